@@ -1,0 +1,383 @@
+//! Weighted GW barycenter `argmin_C sum_s w_s GW(C, C_s)` by block-coordinate descent:
+//! couplings by Frank–Wolfe (warm-started from the previous outer iteration's couplings, each
+//! input keeping its own warm LP state), then the closed-form update of `C`
+//! (square loss: `C = sum_s w_s T_s C_s T_sᵀ ⊘ ppᵀ`; KL: `C = exp(sum_s w_s T_s log(C_s) T_sᵀ ⊘ ppᵀ)`).
+//! Both steps never increase the objective, so the loop stops when it stops decreasing.
+
+use ndarray::{Array2, ArrayView1, ArrayView2};
+use rayon::prelude::*;
+
+use crate::error::{OtError, Result};
+use crate::grad::plan_permutation;
+use crate::gw::{CoreResult, GwOptions, GwSolver, Structures, Symmetry};
+use crate::linalg::{gemm, gemm_bt};
+use crate::loss::Loss;
+use crate::validate;
+
+/// One input structure and its marginal (uniform when `None`).
+#[derive(Debug, Clone, Copy)]
+pub struct BarycenterInput<'a> {
+    /// Square structure matrix.
+    pub c: ArrayView2<'a, f64>,
+    /// Its marginal.
+    pub p: Option<ArrayView1<'a, f64>>,
+}
+
+/// How each outer iteration starts its coupling solves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CouplingStart {
+    /// From the previous outer iteration's couplings (cheapest, monotone; can settle early in
+    /// a poor local optimum). Stops at the first iteration that does not decrease the objective.
+    Warm,
+    /// From `p qᵀ` in every iteration, as POT does. The objective is then not monotone: the
+    /// loop stops after `patience` iterations without improvement (so it never cycles to the
+    /// cap), then polishes its best iterate with warm iterations, which only descend.
+    #[default]
+    Cold,
+    /// Both, keeping the lower value per input (twice the solves, monotone).
+    Best,
+}
+
+/// Options of the barycenter loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BarycenterOptions {
+    /// Element loss.
+    pub loss: Loss,
+    /// Outer iterations (coupling solves + update) at most.
+    pub max_iter: usize,
+    /// Stop when the weighted objective decreases by less than this, relatively.
+    pub tol_rel: f64,
+    /// Options of each coupling solve (its `loss` is overridden by `loss`).
+    pub gw: GwOptions,
+    /// Solve the couplings of the inputs on rayon's threads.
+    pub parallel: bool,
+    /// Re-solve each final GW from `p qᵀ` too and report the lower value.
+    pub final_cold_restart: bool,
+    /// Start of the coupling solves in each outer iteration.
+    pub start: CouplingStart,
+    /// With [`CouplingStart::Cold`]: iterations without improvement before stopping.
+    pub patience: usize,
+}
+
+impl Default for BarycenterOptions {
+    fn default() -> Self {
+        BarycenterOptions {
+            loss: Loss::Square,
+            max_iter: 100,
+            tol_rel: 1e-6,
+            gw: GwOptions::default(),
+            parallel: true,
+            final_cold_restart: true,
+            start: CouplingStart::Cold,
+            patience: 10,
+        }
+    }
+}
+
+/// Outcome of a barycenter computation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BarycenterResult {
+    /// The barycenter, `size×size`.
+    pub c: Array2<f64>,
+    /// `sum_s w_s GW(C, C_s)` at the returned `C`.
+    pub objective: f64,
+    /// `GW(C, C_s)` per input.
+    pub values: Vec<f64>,
+    /// Couplings `T_s` (`size×n_s`) achieving `values`.
+    pub couplings: Vec<Array2<f64>>,
+    /// Outer iterations run.
+    pub iterations: usize,
+    /// Whether the objective stopped decreasing before the cap.
+    pub converged: bool,
+}
+
+struct Input {
+    c: Vec<f64>,
+    n: usize,
+    p: Vec<f64>,
+}
+
+/// Computes the weighted barycenter of `inputs` with `weights` (non-negative, summing to 1),
+/// of `size` points with uniform marginal, starting from `init` or from the weighted mean of
+/// the inputs that have `size` points.
+///
+/// ```
+/// use ndarray::array;
+/// use unioma_ot::{gw_barycenter, BarycenterInput, BarycenterOptions};
+/// let a = array![[0.0, 1.0], [1.0, 0.0]];
+/// let b = array![[0.0, 3.0], [3.0, 0.0]];
+/// let inputs = [BarycenterInput { c: a.view(), p: None }, BarycenterInput { c: b.view(), p: None }];
+/// let r = gw_barycenter(&inputs, &[0.5, 0.5], 2, None, &BarycenterOptions::default()).unwrap();
+/// assert!((r.c[[0, 1]] - 2.0).abs() < 1e-9);
+/// ```
+pub fn gw_barycenter(
+    inputs: &[BarycenterInput<'_>],
+    weights: &[f64],
+    size: usize,
+    init: Option<ArrayView2<'_, f64>>,
+    opts: &BarycenterOptions,
+) -> Result<BarycenterResult> {
+    if inputs.is_empty() {
+        return Err(OtError::Empty { name: "inputs" });
+    }
+    if size == 0 {
+        return Err(OtError::InvalidOption {
+            name: "size",
+            reason: "must be at least 1".into(),
+        });
+    }
+    if opts.max_iter == 0 {
+        return Err(OtError::InvalidOption {
+            name: "max_iter",
+            reason: "must be at least 1".into(),
+        });
+    }
+    check_weights(weights, inputs.len())?;
+    let gw_opts = GwOptions {
+        loss: opts.loss,
+        ..opts.gw
+    };
+    gw_opts.check()?;
+    let mut data = Vec::with_capacity(inputs.len());
+    for inp in inputs {
+        let (c, n) = validate::square_matrix("input structure", inp.c)?;
+        let p = validate::marginal("input marginal", inp.p, n, "its structure")?;
+        opts.loss.check_domain(&[], 0, &c, n)?;
+        data.push(Input { c, n, p });
+    }
+    let pb = vec![1.0 / size as f64; size];
+    let mut c = match init {
+        Some(c0) => {
+            let (c0, n0) = validate::square_matrix("init", c0)?;
+            if n0 != size {
+                return Err(OtError::ShapeMismatch {
+                    name: "init",
+                    got: n0,
+                    expected: size,
+                    against: "size",
+                });
+            }
+            c0
+        }
+        None => default_init(&data, weights, &pb, opts.loss),
+    };
+    let symmetry = if data.iter().all(|d| crate::linalg::is_symmetric(&d.c, d.n, 1e-10)) {
+        Symmetry::Symmetric
+    } else {
+        Symmetry::Asymmetric
+    };
+    let mut solvers: Vec<GwSolver> = (0..data.len()).map(|_| GwSolver::new()).collect();
+    let none = vec![None; data.len()];
+    let mut couplings: Vec<Option<Vec<f64>>> = none.clone();
+    let mut best: Option<(f64, Vec<f64>, Vec<CoreResult>)> = None;
+    let mut stall = 0;
+    let mut converged = false;
+    let mut it = 0;
+    loop {
+        it += 1;
+        let warm_start = if opts.start == CouplingStart::Cold { &none } else { &couplings };
+        let mut results = solve_all(&mut solvers, &data, &c, size, &pb, warm_start, &gw_opts, symmetry, opts.parallel)?;
+        if opts.start == CouplingStart::Best && it > 1 {
+            let cold = solve_all(&mut solvers, &data, &c, size, &pb, &none, &gw_opts, symmetry, opts.parallel)?;
+            keep_lower(&mut results, cold);
+        }
+        let obj: f64 = results.iter().zip(weights).map(|(r, w)| w * r.value).sum();
+        let best_obj = best.as_ref().map_or(f64::INFINITY, |b| b.0);
+        let improved = !best_obj.is_finite() || best_obj - obj > opts.tol_rel * best_obj.abs();
+        for (slot, r) in couplings.iter_mut().zip(&results) {
+            *slot = Some(r.plan.clone());
+        }
+        if obj < best_obj {
+            best = Some((obj, c.clone(), results));
+        }
+        stall = if improved { 0 } else { stall + 1 };
+        let limit = if opts.start == CouplingStart::Cold { opts.patience.max(1) } else { 1 };
+        if stall >= limit {
+            converged = true;
+            break;
+        }
+        // The solve after the last update evaluates the final C.
+        if it > opts.max_iter {
+            break;
+        }
+        c = update(&data, weights, &couplings, size, &pb, opts.loss);
+    }
+    let (mut best_obj, mut c, mut results) = best.expect("at least one outer iteration");
+    if opts.start == CouplingStart::Cold {
+        // Warm block-coordinate descent from the best iterate: monotone, so it only helps.
+        loop {
+            let warm: Vec<Option<Vec<f64>>> = results.iter().map(|r| Some(r.plan.clone())).collect();
+            let c_next = update(&data, weights, &warm, size, &pb, opts.loss);
+            let next = solve_all(&mut solvers, &data, &c_next, size, &pb, &warm, &gw_opts, symmetry, opts.parallel)?;
+            let obj: f64 = next.iter().zip(weights).map(|(r, w)| w * r.value).sum();
+            if best_obj - obj <= opts.tol_rel * best_obj.abs() {
+                break;
+            }
+            (best_obj, c, results) = (obj, c_next, next);
+        }
+    }
+    if opts.final_cold_restart && opts.start == CouplingStart::Warm {
+        let cold = solve_all(&mut solvers, &data, &c, size, &pb, &none, &gw_opts, symmetry, opts.parallel)?;
+        keep_lower(&mut results, cold);
+    }
+    let values: Vec<f64> = results.iter().map(|r| r.value).collect();
+    let objective = values.iter().zip(weights).map(|(v, w)| v * w).sum();
+    let couplings = results
+        .into_iter()
+        .zip(&data)
+        .map(|(r, d)| Array2::from_shape_vec((size, d.n), r.plan).expect("size×n plan"))
+        .collect();
+    Ok(BarycenterResult {
+        c: Array2::from_shape_vec((size, size), c).expect("size×size"),
+        objective,
+        values,
+        couplings,
+        iterations: it.min(opts.max_iter),
+        converged,
+    })
+}
+
+fn keep_lower(results: &mut [CoreResult], other: Vec<CoreResult>) {
+    for (r, o) in results.iter_mut().zip(other) {
+        if o.value < r.value {
+            *r = o;
+        }
+    }
+}
+
+fn check_weights(weights: &[f64], n: usize) -> Result<()> {
+    if weights.len() != n {
+        return Err(OtError::ShapeMismatch {
+            name: "weights",
+            got: weights.len(),
+            expected: n,
+            against: "inputs",
+        });
+    }
+    if let Some(i) = weights.iter().position(|w| !(w.is_finite() && *w >= 0.0)) {
+        return Err(OtError::InvalidOption {
+            name: "weights",
+            reason: format!("weight {i} is {}; weights must be finite and >= 0", weights[i]),
+        });
+    }
+    let sum: f64 = weights.iter().sum();
+    if (sum - 1.0).abs() > validate::MARGINAL_SUM_TOL {
+        return Err(OtError::NotNormalised {
+            name: "weights",
+            sum,
+            tol: validate::MARGINAL_SUM_TOL,
+        });
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn solve_all(
+    solvers: &mut [GwSolver],
+    data: &[Input],
+    c: &[f64],
+    size: usize,
+    pb: &[f64],
+    couplings: &[Option<Vec<f64>>],
+    opts: &GwOptions,
+    symmetry: Symmetry,
+    parallel: bool,
+) -> Result<Vec<CoreResult>> {
+    let job = |(solver, (d, t0)): (&mut GwSolver, (&Input, &Option<Vec<f64>>))| -> Result<CoreResult> {
+        let s = Structures::new(c.to_vec(), size, d.c.clone(), d.n, pb.to_vec(), d.p.clone(), opts.loss, symmetry)?;
+        Ok(solver.solve_prepared(&s, t0.as_deref(), opts))
+    };
+    if parallel {
+        solvers.par_iter_mut().zip(data.par_iter().zip(couplings.par_iter())).map(job).collect()
+    } else {
+        solvers.iter_mut().zip(data.iter().zip(couplings.iter())).map(job).collect()
+    }
+}
+
+/// `T C_s Tᵀ` for a `size×n` coupling (O(size²) when `T` is a scaled permutation).
+fn transported(t: &[f64], cs: &[f64], size: usize, n: usize) -> Vec<f64> {
+    if let Some(sigma) = plan_permutation(t, size, n) {
+        let w = 1.0 / (size * size) as f64;
+        let mut out = vec![0.0; size * size];
+        for i in 0..size {
+            for k in 0..size {
+                out[i * size + k] = w * cs[sigma[i] * n + sigma[k]];
+            }
+        }
+        return out;
+    }
+    let mut tmp = vec![0.0; size * n];
+    let mut out = vec![0.0; size * size];
+    gemm(size, n, n, 1.0, t, cs, 0.0, &mut tmp);
+    gemm_bt(size, n, size, 1.0, &tmp, t, 0.0, &mut out);
+    out
+}
+
+fn update(data: &[Input], weights: &[f64], couplings: &[Option<Vec<f64>>], size: usize, pb: &[f64], loss: Loss) -> Vec<f64> {
+    let mut acc = vec![0.0; size * size];
+    for ((d, w), t) in data.iter().zip(weights).zip(couplings) {
+        if *w == 0.0 {
+            continue;
+        }
+        let t = t.as_ref().expect("couplings solved before the update");
+        let cs: Vec<f64> = match loss {
+            Loss::Square => d.c.clone(),
+            Loss::Kl => d.c.iter().map(|v| v.ln()).collect(),
+        };
+        for (a, v) in acc.iter_mut().zip(transported(t, &cs, size, d.n)) {
+            *a += w * v;
+        }
+    }
+    for i in 0..size {
+        for k in 0..size {
+            let v = acc[i * size + k] / (pb[i] * pb[k]);
+            acc[i * size + k] = match loss {
+                Loss::Square => v,
+                Loss::Kl => v.exp(),
+            };
+        }
+    }
+    acc
+}
+
+/// Weighted mean of the inputs of `size` points (the samples are paired: identity coupling);
+/// when none has that size, all inputs mapped through their north-west-corner couplings.
+fn default_init(data: &[Input], weights: &[f64], pb: &[f64], loss: Loss) -> Vec<f64> {
+    let size = pb.len();
+    let same: Vec<usize> = (0..data.len()).filter(|&s| data[s].n == size && weights[s] > 0.0).collect();
+    let chosen: Vec<usize> = if same.is_empty() { (0..data.len()).collect() } else { same };
+    let wsum: f64 = chosen.iter().map(|&s| weights[s]).sum();
+    let mut couplings = vec![None; data.len()];
+    let mut w = vec![0.0; data.len()];
+    for &s in &chosen {
+        couplings[s] = Some(northwest(pb, &data[s].p));
+        w[s] = if wsum > 0.0 { weights[s] / wsum } else { 1.0 / chosen.len() as f64 };
+    }
+    update(data, &w, &couplings, size, pb, loss)
+}
+
+/// The north-west-corner coupling of `a` and `b` in index order, dense.
+fn northwest(a: &[f64], b: &[f64]) -> Vec<f64> {
+    let (n1, n2) = (a.len(), b.len());
+    let mut t = vec![0.0; n1 * n2];
+    let (mut i, mut j) = (0, 0);
+    let (mut ra, mut rb) = (a[0], b[0]);
+    while i < n1 && j < n2 {
+        let f = ra.min(rb);
+        t[i * n2 + j] += f;
+        ra -= f;
+        rb -= f;
+        if ra <= rb {
+            i += 1;
+            if i < n1 {
+                ra = a[i];
+            }
+        } else {
+            j += 1;
+            if j < n2 {
+                rb = b[j];
+            }
+        }
+    }
+    t
+}

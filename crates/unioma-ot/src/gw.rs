@@ -1,0 +1,471 @@
+//! Exact Gromov–Wasserstein by conditional gradient (Frank–Wolfe) with exact line search.
+//!
+//! The objective is `GW(T) = sum_{ijkl} L(C1_ik, C2_jl) T_ij T_kl`. With the separable loss
+//! `L = f1(a) + f2(b) - h1(a) h2(b)` and fixed marginals it is `c0 - <T, A>` where
+//! `A = H1 T H2ᵀ`. The solver tracks `A` instead of recomputing it: after the LP returns a
+//! vertex `G`, one product `B = H1 G H2ᵀ` (a GEMM against a row-gathered `H2`, since `G` has at
+//! most `n1 + n2 - 1` cells) gives both the exact line search and the update
+//! `A <- (1 - tau) A + tau B`. POT spends four to six GEMMs per iteration on the same step.
+
+use ndarray::{Array2, ArrayView1, ArrayView2};
+
+use crate::error::{OtError, Result};
+use crate::linalg::{dot, gemm, gemm_bt, is_symmetric, matvec, matvec_t, transpose};
+use crate::loss::Loss;
+use crate::lp::{CouplingLp, SparsePlan};
+use crate::validate;
+
+/// Whether the structure matrices are symmetric (which halves the work).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Symmetry {
+    /// Test both matrices (`|C - Cᵀ| <= 1e-10` entrywise, as POT does).
+    #[default]
+    Auto,
+    /// Assume both symmetric.
+    Symmetric,
+    /// Treat as asymmetric.
+    Asymmetric,
+}
+
+impl std::str::FromStr for Symmetry {
+    type Err = OtError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(Symmetry::Auto),
+            "yes" | "true" | "symmetric" => Ok(Symmetry::Symmetric),
+            "no" | "false" | "asymmetric" => Ok(Symmetry::Asymmetric),
+            other => Err(OtError::InvalidOption {
+                name: "symmetric",
+                reason: format!("'{other}' is not one of auto, yes, no"),
+            }),
+        }
+    }
+}
+
+/// Options of the conditional-gradient solver; defaults are POT's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GwOptions {
+    /// Element loss.
+    pub loss: Loss,
+    /// Symmetry handling.
+    pub symmetry: Symmetry,
+    /// Iteration cap.
+    pub max_iter: usize,
+    /// Stop when `|Δ value| / |value|` falls below this.
+    pub tol_rel: f64,
+    /// Stop when `|Δ value|` falls below this.
+    pub tol_abs: f64,
+}
+
+impl Default for GwOptions {
+    fn default() -> Self {
+        GwOptions {
+            loss: Loss::Square,
+            symmetry: Symmetry::Auto,
+            max_iter: 10_000,
+            tol_rel: 1e-9,
+            tol_abs: 1e-9,
+        }
+    }
+}
+
+impl GwOptions {
+    pub(crate) fn check(&self) -> Result<()> {
+        for (name, v) in [("tol_rel", self.tol_rel), ("tol_abs", self.tol_abs)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(OtError::InvalidOption {
+                    name,
+                    reason: format!("must be finite and >= 0, got {v}"),
+                });
+            }
+        }
+        if self.max_iter == 0 {
+            return Err(OtError::InvalidOption {
+                name: "max_iter",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Outcome of a GW solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GwResult {
+    /// `GW(T)` at the returned plan.
+    pub value: f64,
+    /// The coupling, `n1×n2`.
+    pub plan: Array2<f64>,
+    /// Frank–Wolfe (or outer) iterations run.
+    pub iterations: usize,
+    /// Whether a stopping tolerance was met before the iteration cap.
+    pub converged: bool,
+}
+
+/// A validated GW problem in contiguous storage with the loss's `H2` (and transposes) ready.
+#[derive(Debug, Clone)]
+pub(crate) struct Structures {
+    pub n1: usize,
+    pub n2: usize,
+    pub c1: Vec<f64>,
+    pub p: Vec<f64>,
+    pub q: Vec<f64>,
+    pub symmetric: bool,
+    /// `h2(C2)`.
+    pub h2: Vec<f64>,
+    /// `C1ᵀ` and `h2(C2)ᵀ`, kept only for asymmetric problems.
+    pub c1t: Vec<f64>,
+    pub h2t: Vec<f64>,
+    /// `pᵀ f1(C1) p + qᵀ f2(C2) q`.
+    pub c0: f64,
+}
+
+impl Structures {
+    /// Validates views and builds the structures.
+    pub(crate) fn from_views(
+        c1: ArrayView2<'_, f64>,
+        c2: ArrayView2<'_, f64>,
+        p: Option<ArrayView1<'_, f64>>,
+        q: Option<ArrayView1<'_, f64>>,
+        loss: Loss,
+        symmetry: Symmetry,
+    ) -> Result<Self> {
+        let (c1, n1) = validate::square_matrix("C1", c1)?;
+        let (c2, n2) = validate::square_matrix("C2", c2)?;
+        let p = validate::marginal("p", p, n1, "C1")?;
+        let q = validate::marginal("q", q, n2, "C2")?;
+        Self::new(c1, n1, c2, n2, p, q, loss, symmetry)
+    }
+
+    /// Builds from checked parts (finite, square, normalised marginals).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        c1: Vec<f64>,
+        n1: usize,
+        c2: Vec<f64>,
+        n2: usize,
+        p: Vec<f64>,
+        q: Vec<f64>,
+        loss: Loss,
+        symmetry: Symmetry,
+    ) -> Result<Self> {
+        loss.check_domain(&c1, n1, &c2, n2)?;
+        let symmetric = match symmetry {
+            Symmetry::Symmetric => true,
+            Symmetry::Asymmetric => false,
+            Symmetry::Auto => is_symmetric(&c1, n1, 1e-10) && is_symmetric(&c2, n2, 1e-10),
+        };
+        let h2: Vec<f64> = c2.iter().map(|&b| loss.h2(b)).collect();
+        let f1: Vec<f64> = c1.iter().map(|&a| loss.f1(a)).collect();
+        let f2: Vec<f64> = c2.iter().map(|&b| loss.f2(b)).collect();
+        let c0 = dot(&p, &matvec(&f1, n1, n1, &p)) + dot(&q, &matvec(&f2, n2, n2, &q));
+        let (c1t, h2t) = if symmetric {
+            (Vec::new(), Vec::new())
+        } else {
+            (transpose(&c1, n1, n1), transpose(&h2, n2, n2))
+        };
+        Ok(Structures {
+            n1,
+            n2,
+            c1,
+            p,
+            q,
+            symmetric,
+            h2,
+            c1t,
+            h2t,
+            c0,
+        })
+    }
+
+    /// `H1 X H2ᵀ` for a dense plan `x` (two GEMMs), into `out`; `tmp` is scratch.
+    pub(crate) fn cross(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
+        let (n1, n2) = (self.n1, self.n2);
+        gemm_bt(n1, n2, n2, 1.0, x, &self.h2, 0.0, tmp);
+        gemm(n1, n1, n2, 1.0, &self.c1, tmp, 0.0, out);
+    }
+
+    /// `H1ᵀ X H2` (the adjoint cross term, asymmetric problems only).
+    pub(crate) fn cross_adjoint(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
+        let (n1, n2) = (self.n1, self.n2);
+        gemm(n1, n2, n2, 1.0, x, &self.h2, 0.0, tmp);
+        gemm(n1, n1, n2, 1.0, &self.c1t, tmp, 0.0, out);
+    }
+
+    /// `GW(T)` for a dense plan, from scratch.
+    pub(crate) fn value_dense(&self, t: &[f64]) -> f64 {
+        let nn = self.n1 * self.n2;
+        let mut tmp = vec![0.0; nn];
+        let mut a = vec![0.0; nn];
+        self.cross(t, &mut tmp, &mut a);
+        self.c0 - dot(t, &a)
+    }
+}
+
+/// The minimiser of `a x² + b x` on `[0, 1]` (POT's `solve_1d_linesearch_quad`).
+pub(crate) fn line_search_quad(a: f64, b: f64) -> f64 {
+    if a > 0.0 {
+        (-b / (2.0 * a)).clamp(0.0, 1.0)
+    } else if a + b < 0.0 {
+        1.0
+    } else {
+        0.0
+    }
+}
+
+/// Raw result of a solve on prepared structures.
+#[derive(Debug, Clone)]
+pub(crate) struct CoreResult {
+    pub value: f64,
+    pub plan: Vec<f64>,
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+/// A conditional-gradient GW solver that owns its scratch space and warm LP state, for reuse
+/// across many solves (one per thread in batches).
+///
+/// ```
+/// use ndarray::array;
+/// use unioma_ot::{GwOptions, GwSolver};
+/// let c = array![[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 0.0]];
+/// let mut solver = GwSolver::new();
+/// let r = solver.solve(c.view(), c.view(), None, None, None, &GwOptions::default()).unwrap();
+/// assert!(r.value.abs() < 1e-12 && r.converged);
+/// ```
+#[derive(Debug, Default, Clone)]
+pub struct GwSolver {
+    lp: CouplingLp,
+    a: Vec<f64>,
+    ap: Vec<f64>,
+    b: Vec<f64>,
+    bp: Vec<f64>,
+    y: Vec<f64>,
+    cost: Vec<f64>,
+}
+
+impl GwSolver {
+    /// A solver with empty scratch.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Solves `min_T GW(T)` between `(C1, p)` and `(C2, q)` (uniform marginals when `None`),
+    /// from `p qᵀ` or from `init`.
+    pub fn solve(
+        &mut self,
+        c1: ArrayView2<'_, f64>,
+        c2: ArrayView2<'_, f64>,
+        p: Option<ArrayView1<'_, f64>>,
+        q: Option<ArrayView1<'_, f64>>,
+        init: Option<ArrayView2<'_, f64>>,
+        opts: &GwOptions,
+    ) -> Result<GwResult> {
+        opts.check()?;
+        let s = Structures::from_views(c1, c2, p, q, opts.loss, opts.symmetry)?;
+        let init = match init {
+            Some(t0) => {
+                if t0.dim() != (s.n1, s.n2) {
+                    return Err(OtError::ShapeMismatch {
+                        name: "init",
+                        got: t0.nrows() * t0.ncols(),
+                        expected: s.n1 * s.n2,
+                        against: "C1 rows × C2 rows",
+                    });
+                }
+                let t0: Vec<f64> = t0.iter().copied().collect();
+                validate::plan_marginals(&t0, &s.p, &s.q, 1e-8)?;
+                Some(t0)
+            }
+            None => None,
+        };
+        let r = self.solve_prepared(&s, init.as_deref(), opts);
+        Ok(GwResult {
+            value: r.value,
+            plan: Array2::from_shape_vec((s.n1, s.n2), r.plan).expect("n1×n2 plan"),
+            iterations: r.iterations,
+            converged: r.converged,
+        })
+    }
+
+    /// Frank–Wolfe on validated structures.
+    pub(crate) fn solve_prepared(&mut self, s: &Structures, init: Option<&[f64]>, opts: &GwOptions) -> CoreResult {
+        let (n1, n2) = (s.n1, s.n2);
+        let nn = n1 * n2;
+        for buf in [&mut self.a, &mut self.b, &mut self.y, &mut self.cost] {
+            buf.clear();
+            buf.resize(nn, 0.0);
+        }
+        if !s.symmetric {
+            for buf in [&mut self.ap, &mut self.bp] {
+                buf.clear();
+                buf.resize(nn, 0.0);
+            }
+        }
+        // Start plan and its cross terms. At p qᵀ they are rank one: no GEMM.
+        let mut t: Vec<f64>;
+        let mut rank_one: Option<(Vec<f64>, Vec<f64>)> = None;
+        match init {
+            None => {
+                t = vec![0.0; nn];
+                for i in 0..n1 {
+                    for j in 0..n2 {
+                        t[i * n2 + j] = s.p[i] * s.q[j];
+                    }
+                }
+                let x = matvec(&s.c1, n1, n1, &s.p);
+                let yv = matvec(&s.h2, n2, n2, &s.q);
+                outer_into(&x, &yv, &mut self.a);
+                if s.symmetric {
+                    rank_one = Some((x, yv));
+                } else {
+                    let xt = matvec_t(&s.c1, n1, n1, &s.p);
+                    let yt = matvec_t(&s.h2, n2, n2, &s.q);
+                    outer_into(&xt, &yt, &mut self.ap);
+                }
+            }
+            Some(t0) => {
+                t = t0.to_vec();
+                s.cross(&t, &mut self.y, &mut self.a);
+                if !s.symmetric {
+                    s.cross_adjoint(&t, &mut self.y, &mut self.ap);
+                }
+            }
+        }
+        let mut value = s.c0 - dot(&t, &self.a);
+        let mut converged = false;
+        let mut fractional = false;
+        let mut it = 0;
+        let warm_first = init.is_some();
+        while it < opts.max_iter {
+            it += 1;
+            let g = match rank_one.take() {
+                Some((x, yv)) => self.lp.solve_rank_one(&s.p, &s.q, &x, &yv),
+                None => {
+                    if s.symmetric {
+                        for (c, a) in self.cost.iter_mut().zip(&self.a) {
+                            *c = -a;
+                        }
+                    } else {
+                        for ((c, a), ap) in self.cost.iter_mut().zip(&self.a).zip(&self.ap) {
+                            *c = -(a + ap);
+                        }
+                    }
+                    self.lp.solve(&s.p, &s.q, &self.cost, it > 1 || warm_first)
+                }
+            };
+            self.vertex_cross(s, &g);
+            let ta = dot(&t, &self.a);
+            let tb = dot(&t, &self.b);
+            let ga = g.inner(&self.a);
+            let gb = g.inner(&self.b);
+            // cross(tau) = <T + tau D, A + tau (B - A)>, D = G - T.
+            let quad = (gb - ga) - (tb - ta);
+            let lin = (ga - ta) + (tb - ta);
+            let tau = line_search_quad(-quad, -lin);
+            if tau == 1.0 {
+                t.iter_mut().for_each(|v| *v = 0.0);
+                for &(i, j, f) in &g.cells {
+                    t[i * n2 + j] = f;
+                }
+                self.a.copy_from_slice(&self.b);
+                if !s.symmetric {
+                    self.ap.copy_from_slice(&self.bp);
+                }
+            } else if tau > 0.0 {
+                fractional = true;
+                let keep = 1.0 - tau;
+                t.iter_mut().for_each(|v| *v *= keep);
+                for &(i, j, f) in &g.cells {
+                    t[i * n2 + j] += tau * f;
+                }
+                blend(&mut self.a, &self.b, tau);
+                if !s.symmetric {
+                    blend(&mut self.ap, &self.bp, tau);
+                }
+            }
+            let new_value = value - quad * tau * tau - lin * tau;
+            let delta = (new_value - value).abs();
+            value = new_value;
+            let rel = if value != 0.0 { delta / value.abs() } else { f64::NAN };
+            if rel < opts.tol_rel || delta < opts.tol_abs {
+                converged = true;
+                break;
+            }
+        }
+        if fractional {
+            // Blended cross terms drift by round-off; report the plan's exact value.
+            value = s.value_dense(&t);
+        } else {
+            value = s.c0 - dot(&t, &self.a);
+        }
+        CoreResult {
+            value,
+            plan: t,
+            iterations: it,
+            converged,
+        }
+    }
+
+    /// `B = H1 G H2ᵀ` (and `B' = H1ᵀ G H2`) for a sparse vertex `G`.
+    fn vertex_cross(&mut self, s: &Structures, g: &SparsePlan) {
+        let (n1, n2) = (s.n1, s.n2);
+        // Row i of G H2ᵀ is sum over cells (i, j) of f * column j of H2.
+        let h2_cols = if s.symmetric { &s.h2 } else { &s.h2t };
+        gather_rows(g, h2_cols, n2, &mut self.y);
+        gemm(n1, n1, n2, 1.0, &s.c1, &self.y, 0.0, &mut self.b);
+        if !s.symmetric {
+            gather_rows(g, &s.h2, n2, &mut self.y);
+            gemm(n1, n1, n2, 1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
+        }
+    }
+}
+
+/// `out = G · m` for sparse `G` (n1×n2) and row-major `m` (n2×n2).
+fn gather_rows(g: &SparsePlan, m: &[f64], n2: usize, out: &mut [f64]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for &(i, j, f) in &g.cells {
+        let src = &m[j * n2..(j + 1) * n2];
+        let dst = &mut out[i * n2..(i + 1) * n2];
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d += f * s;
+        }
+    }
+}
+
+fn outer_into(x: &[f64], y: &[f64], out: &mut [f64]) {
+    let n2 = y.len();
+    for (i, &xi) in x.iter().enumerate() {
+        for (o, &yj) in out[i * n2..(i + 1) * n2].iter_mut().zip(y) {
+            *o = xi * yj;
+        }
+    }
+}
+
+/// `a <- (1 - tau) a + tau b`.
+fn blend(a: &mut [f64], b: &[f64], tau: f64) {
+    let keep = 1.0 - tau;
+    for (x, y) in a.iter_mut().zip(b) {
+        *x = keep * *x + tau * y;
+    }
+}
+
+/// One-shot exact GW (see [`GwSolver::solve`]).
+///
+/// ```
+/// use ndarray::array;
+/// let c1 = array![[0.0, 1.0], [1.0, 0.0]];
+/// let c2 = array![[0.0, 2.0], [2.0, 0.0]];
+/// let r = unioma_ot::gromov_wasserstein(c1.view(), c2.view(), None, None, &Default::default()).unwrap();
+/// // Every coupling pairs the off-diagonal 1 against the off-diagonal 2.
+/// assert!((r.value - 0.5).abs() < 1e-12);
+/// ```
+pub fn gromov_wasserstein(
+    c1: ArrayView2<'_, f64>,
+    c2: ArrayView2<'_, f64>,
+    p: Option<ArrayView1<'_, f64>>,
+    q: Option<ArrayView1<'_, f64>>,
+    opts: &GwOptions,
+) -> Result<GwResult> {
+    GwSolver::new().solve(c1, c2, p, q, None, opts)
+}

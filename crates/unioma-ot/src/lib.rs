@@ -1,0 +1,45 @@
+//! # unioma-ot
+//!
+//! Optimal transport between structures, in pure Rust with no deep-learning dependency:
+//!
+//! - [`lp`]: exact OT linear programs (network simplex with warm starts; assignment for `n`
+//!   against `n` uniform points);
+//! - [`gw`]: exact Gromov–Wasserstein by conditional gradient with exact line search
+//!   (square and KL losses, symmetric and asymmetric structures);
+//! - [`entropic`]: entropic and proximal-point GW with a log-domain Sinkhorn;
+//! - [`barycenter`]: weighted GW barycenters of structures of different sizes;
+//! - [`grad`]: GW value and gradients with the coupling held fixed;
+//! - [`batch`]: many independent problems across threads.
+//!
+//! Conventions follow POT (`ot.gromov`): `GW(T) = sum_{ijkl} L(C1_ik, C2_jl) T_ij T_kl`,
+//! marginals default to uniform, the solve starts from `p qᵀ`.
+//!
+//! ```
+//! use ndarray::array;
+//! use unioma_ot::{gromov_wasserstein, GwOptions};
+//! let c1 = array![[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 0.0]];
+//! // The same structure with its points listed in another order.
+//! let c2 = array![[0.0, 1.0, 1.0], [1.0, 0.0, 2.0], [1.0, 2.0, 0.0]];
+//! let r = gromov_wasserstein(c1.view(), c2.view(), None, None, &GwOptions::default()).unwrap();
+//! assert!(r.value.abs() < 1e-12);
+//! ```
+
+pub mod barycenter;
+pub mod batch;
+pub mod entropic;
+pub mod error;
+pub mod grad;
+pub mod gw;
+mod linalg;
+pub mod loss;
+pub mod lp;
+mod validate;
+
+pub use barycenter::{gw_barycenter, BarycenterInput, CouplingStart, BarycenterOptions, BarycenterResult};
+pub use batch::{solve_batch, GwProblem};
+pub use entropic::{entropic_gromov_wasserstein, EntropicOptions, EntropicScheme, LogSinkhorn};
+pub use error::{OtError, Result};
+pub use grad::{fixed_plan_gradients, gw_value, plan_permutation, FixedPlanGradients};
+pub use gw::{gromov_wasserstein, GwOptions, GwResult, GwSolver, Symmetry};
+pub use loss::Loss;
+pub use validate::MARGINAL_SUM_TOL;

@@ -1,0 +1,98 @@
+//! Dense row-major kernels: GEMM through `matrixmultiply`, plus the small loops the solvers share.
+
+/// `c = alpha * a(m×k) · b(k×n) + beta * c`, all row-major and contiguous.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm(m: usize, k: usize, n: usize, alpha: f64, a: &[f64], b: &[f64], beta: f64, c: &mut [f64]) {
+    debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: slices are at least the sizes the strides address, and c does not alias a or b
+    // (guaranteed by the borrow checker: c is a unique borrow).
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// `c = alpha * a(m×k) · bᵀ + beta * c` where `b` is (n×k) row-major.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_bt(m: usize, k: usize, n: usize, alpha: f64, a: &[f64], b: &[f64], beta: f64, c: &mut [f64]) {
+    debug_assert!(a.len() >= m * k && b.len() >= n * k && c.len() >= m * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: as in `gemm`; b is read through transposed strides inside its n×k extent.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            1,
+            k as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// `aᵀ` of a row-major (rows×cols) matrix.
+pub(crate) fn transpose(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
+    let mut t = vec![0.0; rows * cols];
+    for i in 0..rows {
+        for j in 0..cols {
+            t[j * rows + i] = a[i * cols + j];
+        }
+    }
+    t
+}
+
+/// Frobenius inner product.
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `y = m(rows×cols) · x`.
+pub(crate) fn matvec(m: &[f64], rows: usize, cols: usize, x: &[f64]) -> Vec<f64> {
+    (0..rows)
+        .map(|i| dot(&m[i * cols..(i + 1) * cols], x))
+        .collect()
+}
+
+/// `x = mᵀ · y` for row-major m (rows×cols).
+pub(crate) fn matvec_t(m: &[f64], rows: usize, cols: usize, y: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; cols];
+    for i in 0..rows {
+        let yi = y[i];
+        for (o, v) in out.iter_mut().zip(&m[i * cols..(i + 1) * cols]) {
+            *o += yi * v;
+        }
+    }
+    out
+}
+
+/// Whether a square row-major matrix equals its transpose within `atol`.
+pub(crate) fn is_symmetric(a: &[f64], n: usize, atol: f64) -> bool {
+    (0..n).all(|i| (i + 1..n).all(|j| (a[i * n + j] - a[j * n + i]).abs() <= atol))
+}

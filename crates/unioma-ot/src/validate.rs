@@ -1,0 +1,118 @@
+//! Input checks shared by every solver: shapes, finiteness, marginals.
+
+use ndarray::{ArrayView1, ArrayView2};
+
+use crate::error::{OtError, Result};
+
+/// Tolerance on `|sum(p) - 1|` for a marginal to count as normalised.
+pub const MARGINAL_SUM_TOL: f64 = 1e-8;
+
+/// A square structure matrix copied to contiguous row-major storage, checked finite.
+pub(crate) fn square_matrix(name: &'static str, c: ArrayView2<'_, f64>) -> Result<(Vec<f64>, usize)> {
+    let (rows, cols) = c.dim();
+    if rows == 0 || cols == 0 {
+        return Err(OtError::Empty { name });
+    }
+    if rows != cols {
+        return Err(OtError::NotSquare { name, rows, cols });
+    }
+    let data = finite_matrix(name, c)?;
+    Ok((data, rows))
+}
+
+/// Any matrix copied to contiguous row-major storage, checked finite.
+pub(crate) fn finite_matrix(name: &'static str, c: ArrayView2<'_, f64>) -> Result<Vec<f64>> {
+    let cols = c.ncols();
+    let data: Vec<f64> = c.iter().copied().collect();
+    if let Some(k) = data.iter().position(|v| !v.is_finite()) {
+        return Err(OtError::NonFinite {
+            name,
+            index: (k / cols.max(1), k % cols.max(1)),
+            value: data[k],
+        });
+    }
+    Ok(data)
+}
+
+/// A marginal of length `n`: uniform when absent; positive, finite and summing to one otherwise.
+/// The returned vector is rescaled to sum to one in floating point.
+pub(crate) fn marginal(
+    name: &'static str,
+    p: Option<ArrayView1<'_, f64>>,
+    n: usize,
+    against: &'static str,
+) -> Result<Vec<f64>> {
+    let Some(p) = p else {
+        return Ok(vec![1.0 / n as f64; n]);
+    };
+    marginal_slice(name, &p.to_vec(), n, against)
+}
+
+/// As [`marginal`], for a slice.
+pub(crate) fn marginal_slice(name: &'static str, p: &[f64], n: usize, against: &'static str) -> Result<Vec<f64>> {
+    if p.len() != n {
+        return Err(OtError::ShapeMismatch {
+            name,
+            got: p.len(),
+            expected: n,
+            against,
+        });
+    }
+    for (i, &v) in p.iter().enumerate() {
+        if !v.is_finite() {
+            return Err(OtError::NonFinite {
+                name,
+                index: (i, 0),
+                value: v,
+            });
+        }
+        if v <= 0.0 {
+            return Err(OtError::NonPositiveMass { name, index: i, value: v });
+        }
+    }
+    let sum: f64 = p.iter().sum();
+    if (sum - 1.0).abs() > MARGINAL_SUM_TOL {
+        return Err(OtError::NotNormalised {
+            name,
+            sum,
+            tol: MARGINAL_SUM_TOL,
+        });
+    }
+    Ok(p.iter().map(|v| v / sum).collect())
+}
+
+/// Checks that `plan` (n1×n2, row-major) has row sums `p` and column sums `q`.
+pub(crate) fn plan_marginals(plan: &[f64], p: &[f64], q: &[f64], tol: f64) -> Result<()> {
+    let (n1, n2) = (p.len(), q.len());
+    if let Some(k) = plan.iter().position(|v| !v.is_finite() || *v < 0.0) {
+        return Err(OtError::InvalidOption {
+            name: "init",
+            reason: format!("plan entry ({}, {}) is {}; entries must be finite and >= 0", k / n2, k % n2, plan[k]),
+        });
+    }
+    let mut col = vec![0.0; n2];
+    let mut row_err: f64 = 0.0;
+    for i in 0..n1 {
+        let r = &plan[i * n2..(i + 1) * n2];
+        row_err = row_err.max((r.iter().sum::<f64>() - p[i]).abs());
+        for (c, v) in col.iter_mut().zip(r) {
+            *c += v;
+        }
+    }
+    if row_err > tol {
+        return Err(OtError::InfeasibleInit {
+            axis: "row",
+            error: row_err,
+            tol,
+        });
+    }
+    let col_err = col.iter().zip(q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    if col_err > tol {
+        return Err(OtError::InfeasibleInit {
+            axis: "column",
+            error: col_err,
+            tol,
+        });
+    }
+    Ok(())
+}
