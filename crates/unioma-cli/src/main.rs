@@ -1,1 +1,51 @@
-fn main(){}
+//! `unioma`: structure-aware multimodal alignment from the command line.
+
+mod arrays;
+mod bench;
+mod error;
+mod examples;
+mod solve;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Structure-aware multimodal alignment: Gromov–Wasserstein distances and barycenters.
+#[derive(Debug, Parser)]
+#[command(name = "unioma", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Gromov–Wasserstein between two structure matrices.
+    Gw(solve::GwArgs),
+    /// Weighted GW barycenter of several structure matrices.
+    Barycenter(solve::BarycenterArgs),
+    /// Demonstration on built-in example data: GW and a barycenter of three point clouds.
+    Demo(solve::DemoArgs),
+    /// Benchmarks, with ratios against POT when a Python with POT is given.
+    Bench {
+        #[command(subcommand)]
+        which: bench::BenchCommand,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Gw(a) => solve::gw(a),
+        Command::Barycenter(a) => solve::barycenter(a),
+        Command::Demo(a) => solve::demo(a),
+        Command::Bench { which } => bench::run(which),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -227,6 +227,9 @@ pub fn entropic_gromov_wasserstein(
             break;
         }
     }
+    // Sinkhorn leaves the column marginal off by its tolerance (more where it hit its cap):
+    // project onto the couplings so the returned plan is feasible to round-off.
+    round_to_couplings(&mut t, &s.p, &s.q);
     let value = s.value_dense(&t);
     Ok(GwResult {
         value,
@@ -234,4 +237,42 @@ pub fn entropic_gromov_wasserstein(
         iterations: it,
         converged,
     })
+}
+
+/// Rounds a positive matrix onto the couplings of `p` and `q` (Altschuler, Weed & Rigollet
+/// 2017, Alg. 2): scale rows then columns down to their marginals, then add the rank-one
+/// correction of the remaining deficits.
+pub(crate) fn round_to_couplings(t: &mut [f64], p: &[f64], q: &[f64]) {
+    let (n1, n2) = (p.len(), q.len());
+    for i in 0..n1 {
+        let row = &mut t[i * n2..(i + 1) * n2];
+        let s: f64 = row.iter().sum();
+        if s > p[i] {
+            let f = p[i] / s;
+            row.iter_mut().for_each(|v| *v *= f);
+        }
+    }
+    let mut col = vec![0.0; n2];
+    for i in 0..n1 {
+        col.iter_mut().zip(&t[i * n2..(i + 1) * n2]).for_each(|(c, v)| *c += v);
+    }
+    let scale: Vec<f64> = col.iter().zip(q).map(|(&c, &qj)| if c > qj { qj / c } else { 1.0 }).collect();
+    for i in 0..n1 {
+        t[i * n2..(i + 1) * n2].iter_mut().zip(&scale).for_each(|(v, f)| *v *= f);
+    }
+    let mut dr = vec![0.0; n1];
+    let mut dc = q.to_vec();
+    for i in 0..n1 {
+        let row = &t[i * n2..(i + 1) * n2];
+        dr[i] = (p[i] - row.iter().sum::<f64>()).max(0.0);
+        dc.iter_mut().zip(row).for_each(|(d, v)| *d -= v);
+    }
+    dc.iter_mut().for_each(|d| *d = d.max(0.0));
+    let total: f64 = dr.iter().sum();
+    if total > 0.0 {
+        for i in 0..n1 {
+            let f = dr[i] / total;
+            t[i * n2..(i + 1) * n2].iter_mut().zip(&dc).for_each(|(v, d)| *v += f * d);
+        }
+    }
 }

@@ -192,6 +192,18 @@ impl Structures {
         gemm(n1, n1, n2, 1.0, &self.c1t, tmp, 0.0, out);
     }
 
+    /// `GW(P_sigma / n)` in O(n²): `c0 - sum_ik C1_ik h2(C2)_{sigma(i) sigma(k)} / n²`.
+    pub(crate) fn value_permutation(&self, sigma: &[usize]) -> f64 {
+        let n = sigma.len();
+        let mut cross = 0.0;
+        for i in 0..n {
+            let row = &self.c1[i * n..(i + 1) * n];
+            let h = &self.h2[sigma[i] * n..(sigma[i] + 1) * n];
+            cross += row.iter().zip(sigma).map(|(c, &sk)| c * h[sk]).sum::<f64>();
+        }
+        self.c0 - cross / (n * n) as f64
+    }
+
     /// `GW(T)` for a dense plan, from scratch.
     pub(crate) fn value_dense(&self, t: &[f64]) -> f64 {
         let nn = self.n1 * self.n2;
@@ -242,6 +254,10 @@ pub struct GwSolver {
     bp: Vec<f64>,
     y: Vec<f64>,
     cost: Vec<f64>,
+    /// Row-sorted cells of the last LP vertex, whose product `B` holds.
+    prev_vertex: Option<Vec<(usize, usize, f64)>>,
+    dy: Vec<f64>,
+    lr: Vec<f64>,
 }
 
 impl GwSolver {
@@ -292,6 +308,7 @@ impl GwSolver {
     pub(crate) fn solve_prepared(&mut self, s: &Structures, init: Option<&[f64]>, opts: &GwOptions) -> CoreResult {
         let (n1, n2) = (s.n1, s.n2);
         let nn = n1 * n2;
+        self.prev_vertex = None;
         for buf in [&mut self.a, &mut self.b, &mut self.y, &mut self.cost] {
             buf.clear();
             buf.resize(nn, 0.0);
@@ -334,7 +351,6 @@ impl GwSolver {
         }
         let mut value = s.c0 - dot(&t, &self.a);
         let mut converged = false;
-        let mut fractional = false;
         let mut it = 0;
         let warm_first = init.is_some();
         while it < opts.max_iter {
@@ -351,10 +367,17 @@ impl GwSolver {
                             *c = -(a + ap);
                         }
                     }
-                    self.lp.solve(&s.p, &s.q, &self.cost, it > 1 || warm_first)
+                    let t0 = std::time::Instant::now();
+                    let r = self.lp.solve(&s.p, &s.q, &self.cost, it > 1 || warm_first);
+                    if std::env::var_os("UNIOMA_DEBUG").is_some() { eprintln!("lp {:.3}ms", t0.elapsed().as_secs_f64()*1e3); }
+                    r
                 }
             };
+            let t_lp = std::time::Instant::now();
             self.vertex_cross(s, &g);
+            if std::env::var_os("UNIOMA_DEBUG").is_some() {
+                eprintln!("it {it} gemm {:.3}ms changed {}", t_lp.elapsed().as_secs_f64()*1e3, g.permutation.as_ref().map_or(0, |p| p.iter().enumerate().filter(|(i, j)| t[i * n2 + **j] == 0.0).count()));
+            }
             let ta = dot(&t, &self.a);
             let tb = dot(&t, &self.b);
             let ga = g.inner(&self.a);
@@ -373,7 +396,6 @@ impl GwSolver {
                     self.ap.copy_from_slice(&self.bp);
                 }
             } else if tau > 0.0 {
-                fractional = true;
                 let keep = 1.0 - tau;
                 t.iter_mut().for_each(|v| *v *= keep);
                 for &(i, j, f) in &g.cells {
@@ -393,12 +415,12 @@ impl GwSolver {
                 break;
             }
         }
-        if fractional {
-            // Blended cross terms drift by round-off; report the plan's exact value.
-            value = s.value_dense(&t);
-        } else {
-            value = s.c0 - dot(&t, &self.a);
-        }
+        // Tracked cross terms carry round-off from blends and rank updates: report the plan's
+        // exact value (O(n²) for a permutation).
+        value = match crate::grad::plan_permutation(&t, n1, n2) {
+            Some(sigma) => s.value_permutation(&sigma),
+            None => s.value_dense(&t),
+        };
         CoreResult {
             value,
             plan: t,
@@ -407,24 +429,108 @@ impl GwSolver {
         }
     }
 
-    /// `B = H1 G H2ᵀ` (and `B' = H1ᵀ G H2`) for a sparse vertex `G`.
+    /// `B = H1 G H2ᵀ` (and `B' = H1ᵀ G H2`) for a sparse vertex `G`. When `G` differs from
+    /// the previous vertex in few rows `R`, `B` is updated by a rank-`|R|` product instead
+    /// (consecutive LP solutions usually differ in a fraction of the rows).
     fn vertex_cross(&mut self, s: &Structures, g: &SparsePlan) {
         let (n1, n2) = (s.n1, s.n2);
-        // Row i of G H2ᵀ is sum over cells (i, j) of f * column j of H2.
         let h2_cols = if s.symmetric { &s.h2 } else { &s.h2t };
-        gather_rows(g, h2_cols, n2, &mut self.y);
+        let mut cells = g.cells.clone();
+        cells.sort_unstable_by_key(|&(i, j, _)| (i, j));
+        if let Some(prev) = self.prev_vertex.take() {
+            let rows = changed_rows(&prev, &cells, n1);
+            if rows.len() * 2 <= n1 {
+                if !rows.is_empty() {
+                    let m = rows.len();
+                    // Column i of H1 is row i of H1ᵀ; for symmetric problems H1ᵀ = H1.
+                    let h1t = if s.symmetric { &s.c1 } else { &s.c1t };
+                    self.rank_update(&rows, &prev, &cells, h1t, n1, h2_cols, n2, m, false);
+                    if !s.symmetric {
+                        self.rank_update(&rows, &prev, &cells, &s.c1, n1, &s.h2, n2, m, true);
+                    }
+                }
+                self.prev_vertex = Some(cells);
+                return;
+            }
+        }
+        gather_rows(&cells, h2_cols, n2, &mut self.y);
         gemm(n1, n1, n2, 1.0, &s.c1, &self.y, 0.0, &mut self.b);
         if !s.symmetric {
-            gather_rows(g, &s.h2, n2, &mut self.y);
+            gather_rows(&cells, &s.h2, n2, &mut self.y);
             gemm(n1, n1, n2, 1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
         }
+        self.prev_vertex = Some(cells);
+    }
+
+    /// `out += L[:, R] · (ΔG H)[R, :]` where `lt` holds `Lᵀ` row-major, `h` the rows that
+    /// cells pick, and `ΔG = new - prev` on rows `R`. Writes `B` (or `B'` when `adjoint`).
+    #[allow(clippy::too_many_arguments)]
+    fn rank_update(
+        &mut self,
+        rows: &[usize],
+        prev: &[(usize, usize, f64)],
+        new: &[(usize, usize, f64)],
+        lt: &[f64],
+        n1: usize,
+        h: &[f64],
+        n2: usize,
+        m: usize,
+        adjoint: bool,
+    ) {
+        self.dy.clear();
+        self.dy.resize(m * n2, 0.0);
+        self.lr.clear();
+        self.lr.resize(n1 * m, 0.0);
+        for (r, &i) in rows.iter().enumerate() {
+            let dst = &mut self.dy[r * n2..(r + 1) * n2];
+            for (cells, sign) in [(new, 1.0), (prev, -1.0)] {
+                for &(_, j, f) in row_cells(cells, i) {
+                    let w = sign * f;
+                    for (d, x) in dst.iter_mut().zip(&h[j * n2..(j + 1) * n2]) {
+                        *d += w * x;
+                    }
+                }
+            }
+            for (a, &x) in lt[i * n1..(i + 1) * n1].iter().enumerate() {
+                self.lr[a * m + r] = x;
+            }
+        }
+        let out = if adjoint { &mut self.bp } else { &mut self.b };
+        gemm(n1, m, n2, 1.0, &self.lr, &self.dy, 1.0, out);
     }
 }
 
-/// `out = G · m` for sparse `G` (n1×n2) and row-major `m` (n2×n2).
-fn gather_rows(g: &SparsePlan, m: &[f64], n2: usize, out: &mut [f64]) {
+/// The cells of row `i` in a row-sorted cell list.
+fn row_cells(cells: &[(usize, usize, f64)], i: usize) -> &[(usize, usize, f64)] {
+    let lo = cells.partition_point(|c| c.0 < i);
+    let hi = cells.partition_point(|c| c.0 <= i);
+    &cells[lo..hi]
+}
+
+/// Rows whose cells differ between two row-sorted cell lists.
+fn changed_rows(a: &[(usize, usize, f64)], b: &[(usize, usize, f64)], n1: usize) -> Vec<usize> {
+    let (mut x, mut y) = (0, 0);
+    let mut rows = Vec::new();
+    for i in 0..n1 {
+        let xa = x;
+        while x < a.len() && a[x].0 == i {
+            x += 1;
+        }
+        let yb = y;
+        while y < b.len() && b[y].0 == i {
+            y += 1;
+        }
+        if a[xa..x] != b[yb..y] {
+            rows.push(i);
+        }
+    }
+    rows
+}
+
+/// `out = G · m` for sparse `G` (n1×n2) given by its cells and row-major `m` (n2×n2).
+fn gather_rows(cells: &[(usize, usize, f64)], m: &[f64], n2: usize, out: &mut [f64]) {
     out.iter_mut().for_each(|v| *v = 0.0);
-    for &(i, j, f) in &g.cells {
+    for &(i, j, f) in cells {
         let src = &m[j * n2..(j + 1) * n2];
         let dst = &mut out[i * n2..(i + 1) * n2];
         for (d, s) in dst.iter_mut().zip(src) {

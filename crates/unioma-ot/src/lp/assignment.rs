@@ -1,5 +1,7 @@
-//! Dense linear assignment by shortest augmenting paths (Hungarian method in the
-//! Jonker–Volgenant form), warm-startable from the column duals of a previous solve.
+//! Dense linear assignment by the Jonker–Volgenant method (1987): column reduction, two
+//! rounds of augmenting row reduction, then shortest augmenting paths with the bucketed
+//! Dijkstra that only re-prices the columns it settled. Warm-startable from the column duals
+//! of a previous solve, which is what Frank–Wolfe needs when the cost moves a little.
 //!
 //! Used as the LP of Frank–Wolfe when both sides have `n` points of mass `1/n`: the optimal
 //! vertex of the transport polytope is then a permutation.
@@ -10,14 +12,16 @@ const NONE: usize = usize::MAX;
 #[derive(Debug, Default, Clone)]
 pub struct Assignment {
     n: usize,
-    u: Vec<f64>,
+    /// Column duals; row duals are implicit (`u_i = c_{i,x_i} - v_{x_i}`).
     v: Vec<f64>,
-    /// `row_of_col[j]`, with a dummy column at index `n`.
-    row_of_col: Vec<usize>,
-    col_of_row: Vec<usize>,
-    minv: Vec<f64>,
-    way: Vec<usize>,
-    used: Vec<bool>,
+    /// Column assigned to each row.
+    x: Vec<usize>,
+    /// Row assigned to each column.
+    y: Vec<usize>,
+    d: Vec<f64>,
+    pred: Vec<usize>,
+    collist: Vec<usize>,
+    u: Vec<f64>,
     has_duals: bool,
 }
 
@@ -42,134 +46,224 @@ impl Assignment {
         &self.u
     }
 
-    /// Minimises `sum_i cost[i, sigma(i)]` over permutations of a row-major `n×n` cost.
-    /// With `warm`, starts from the column duals of the previous solve of the same size.
-    /// Returns `sigma` (row -> column).
+    /// Minimises `sum_i cost[i, sigma(i)]` over permutations of a row-major `n×n` cost of
+    /// finite values. With `warm`, starts from the column duals of the previous solve of the
+    /// same size. Returns `sigma` (row -> column).
     pub fn solve(&mut self, cost: &[f64], n: usize, warm: bool) -> &[usize] {
         assert_eq!(cost.len(), n * n, "assignment cost must be n×n");
         let warm = warm && self.has_duals && self.n == n;
+        self.n = n;
         if !warm {
-            self.n = n;
+            self.x.clear();
+            self.x.resize(n, NONE);
+            self.y.clear();
+            self.y.resize(n, NONE);
+        }
+        self.d.resize(n, 0.0);
+        self.pred.resize(n, 0);
+        self.collist.resize(n, 0);
+        if n == 1 {
+            self.x[0] = 0;
+            self.y[0] = 0;
             self.v.clear();
-            self.v.resize(n + 1, 0.0);
+            self.v.push(cost[0]);
+            self.u = vec![0.0];
+            self.has_duals = true;
+            return &self.x;
         }
-        self.u.clear();
-        self.u.resize(n, 0.0);
-        self.row_of_col.clear();
-        self.row_of_col.resize(n + 1, NONE);
-        self.col_of_row.clear();
-        self.col_of_row.resize(n, NONE);
-        self.minv.resize(n + 1, 0.0);
-        self.way.resize(n + 1, 0);
-        self.used.resize(n + 1, false);
-
-        // Feasible duals: u_i = min_j (c_ij - v_j), then raise v_j = min_i (c_ij - u_i).
-        // Their argmins are tight edges; take those that do not collide as the start matching.
-        let mut row_arg = vec![0usize; n];
-        for i in 0..n {
-            let row = &cost[i * n..(i + 1) * n];
-            let (mut best, mut arg) = (f64::INFINITY, 0);
-            for (j, (&c, &vj)) in row.iter().zip(&self.v[..n]).enumerate() {
-                let r = c - vj;
-                if r < best {
-                    best = r;
-                    arg = j;
-                }
+        let mut free: Vec<usize> = if warm {
+            self.keep_tight_rows(cost, n)
+        } else {
+            self.column_reduction(cost, n)
+        };
+        for _ in 0..2 {
+            if free.is_empty() {
+                break;
             }
-            self.u[i] = best;
-            row_arg[i] = arg;
+            free = self.augmenting_row_reduction(cost, n, free);
         }
-        for i in 0..n {
-            let j = row_arg[i];
-            if self.row_of_col[j] == NONE {
-                self.row_of_col[j] = i;
-                self.col_of_row[i] = j;
-            }
+        let t0 = std::time::Instant::now();
+        let nf = free.len();
+        for f in free {
+            self.shortest_augmenting_path(cost, n, f);
         }
-        // Column pass only raises v for columns still free (matched ones stay tight).
-        for j in 0..n {
-            if self.row_of_col[j] != NONE {
-                continue;
-            }
-            let (mut best, mut arg) = (f64::INFINITY, 0);
-            for i in 0..n {
-                let r = cost[i * n + j] - self.u[i];
-                if r < best {
-                    best = r;
-                    arg = i;
-                }
-            }
-            self.v[j] = best;
-            if self.col_of_row[arg] == NONE {
-                self.row_of_col[j] = arg;
-                self.col_of_row[arg] = j;
-            }
-        }
-        for i in 0..n {
-            if self.col_of_row[i] == NONE {
-                self.augment(cost, n, i);
-            }
-        }
-        for j in 0..n {
-            self.col_of_row[self.row_of_col[j]] = j;
-        }
+        if std::env::var_os("UNIOMA_DEBUG").is_some() { eprintln!("  sp free {nf} {:.3}ms", t0.elapsed().as_secs_f64()*1e3); }
+        self.u = (0..n).map(|i| cost[i * n + self.x[i]] - self.v[self.x[i]]).collect();
         self.has_duals = true;
-        &self.col_of_row
+        &self.x
     }
 
-    /// Adds free row `i` by a Dijkstra search over reduced costs from the dummy column.
-    fn augment(&mut self, cost: &[f64], n: usize, i: usize) {
-        let dummy = n;
-        self.minv.iter_mut().for_each(|m| *m = f64::INFINITY);
-        self.used.iter_mut().for_each(|u| *u = false);
-        self.row_of_col[dummy] = i;
-        let mut j0 = dummy;
-        loop {
-            self.used[j0] = true;
-            let i0 = self.row_of_col[j0];
-            let ui0 = self.u[i0];
-            let row = &cost[i0 * n..(i0 + 1) * n];
-            let mut delta = f64::INFINITY;
-            let mut j1 = dummy;
-            for j in 0..n {
-                if self.used[j] {
-                    continue;
-                }
-                let cur = row[j] - ui0 - self.v[j];
-                if cur < self.minv[j] {
-                    self.minv[j] = cur;
-                    self.way[j] = j0;
-                }
-                if self.minv[j] < delta {
-                    delta = self.minv[j];
-                    j1 = j;
-                }
-            }
-            if j1 == dummy {
-                // Only reachable with non-finite costs, which callers exclude.
-                break;
-            }
-            for j in 0..=n {
-                if self.used[j] {
-                    let r = self.row_of_col[j];
-                    self.u[r] += delta;
-                    self.v[j] -= delta;
-                } else {
-                    self.minv[j] -= delta;
-                }
-            }
-            j0 = j1;
-            if self.row_of_col[j0] == NONE {
-                break;
+    /// Warm start: keeps each previous pair whose column is still a cheapest one for its row
+    /// under the old column duals (the invariant of the later phases) and frees the rest.
+    fn keep_tight_rows(&mut self, cost: &[f64], n: usize) -> Vec<usize> {
+        let mut free = Vec::new();
+        for i in 0..n {
+            let row = &cost[i * n..(i + 1) * n];
+            let min = row.iter().zip(&self.v).fold(f64::INFINITY, |m, (c, v)| m.min(c - v));
+            let j = self.x[i];
+            if row[j] - self.v[j] > min {
+                self.x[i] = NONE;
+                self.y[j] = NONE;
+                free.push(i);
             }
         }
+        free
+    }
+
+    /// `v_j = min_i c_ij`, each column to its argmin row when that row is still free.
+    fn column_reduction(&mut self, cost: &[f64], n: usize) -> Vec<usize> {
+        self.v.clear();
+        self.v.resize(n, 0.0);
+        let mut best = cost[..n].to_vec();
+        let mut arg = vec![0usize; n];
+        for i in 1..n {
+            for (j, &c) in cost[i * n..(i + 1) * n].iter().enumerate() {
+                if c < best[j] {
+                    best[j] = c;
+                    arg[j] = i;
+                }
+            }
+        }
+        for j in (0..n).rev() {
+            self.v[j] = best[j];
+            let i = arg[j];
+            if self.x[i] == NONE {
+                self.x[i] = j;
+                self.y[j] = i;
+            }
+        }
+        (0..n).filter(|&i| self.x[i] == NONE).collect()
+    }
+
+    /// One round of JV's augmenting row reduction: each free row takes its cheapest column,
+    /// lowering that column's dual to the gap to its second cheapest, and evicts the owner.
+    /// Every assigned row keeps a column of minimum reduced cost (the invariant the
+    /// shortest-path phase needs). Returns the rows still free.
+    fn augmenting_row_reduction(&mut self, cost: &[f64], n: usize, mut list: Vec<usize>) -> Vec<usize> {
+        let mut out = Vec::new();
+        let end = list.len();
+        let mut k = 0;
+        // Bounded re-processing: ties resolved by tiny decrements could otherwise run long.
+        let mut budget = 8 * n + 64;
+        while k < end {
+            let i = list[k];
+            k += 1;
+            let row = &cost[i * n..(i + 1) * n];
+            let (mut u1, mut j1, mut u2, mut j2) = (f64::INFINITY, 0usize, f64::INFINITY, 0usize);
+            for (j, (&c, &vj)) in row.iter().zip(&self.v).enumerate() {
+                let h = c - vj;
+                if h < u2 {
+                    if h >= u1 {
+                        u2 = h;
+                        j2 = j;
+                    } else {
+                        u2 = u1;
+                        j2 = j1;
+                        u1 = h;
+                        j1 = j;
+                    }
+                }
+            }
+            let mut i0 = self.y[j1];
+            let strict = u1 < u2;
+            if strict {
+                self.v[j1] -= u2 - u1;
+            } else if i0 != NONE {
+                j1 = j2;
+                i0 = self.y[j1];
+            }
+            if i0 != NONE {
+                self.x[i0] = NONE;
+            }
+            self.x[i] = j1;
+            self.y[j1] = i;
+            if i0 != NONE {
+                if strict && budget > 0 {
+                    budget -= 1;
+                    k -= 1;
+                    list[k] = i0;
+                } else {
+                    out.push(i0);
+                }
+            }
+        }
+        out
+    }
+
+    /// Augments from free row `f` along a shortest path of reduced costs (Dijkstra with the
+    /// columns at the current minimum distance kept as a bucket at the front of `collist`).
+    fn shortest_augmenting_path(&mut self, cost: &[f64], n: usize, f: usize) {
+        let frow = &cost[f * n..(f + 1) * n];
+        for j in 0..n {
+            self.collist[j] = j;
+            self.d[j] = frow[j] - self.v[j];
+            self.pred[j] = f;
+        }
+        let (mut lo, mut hi, mut last) = (0usize, 0usize, 0usize);
+        let mut mind = 0.0;
+        let end_of_path;
+        'search: loop {
+            if lo == hi {
+                // Next bucket: all unsettled columns at the new minimum distance.
+                last = lo;
+                mind = self.d[self.collist[hi]];
+                hi += 1;
+                for k in hi..n {
+                    let j = self.collist[k];
+                    let h = self.d[j];
+                    if h <= mind {
+                        if h < mind {
+                            hi = lo;
+                            mind = h;
+                        }
+                        self.collist.swap(k, hi);
+                        hi += 1;
+                    }
+                }
+                for k in lo..hi {
+                    let j = self.collist[k];
+                    if self.y[j] == NONE {
+                        end_of_path = j;
+                        break 'search;
+                    }
+                }
+            }
+            let j1 = self.collist[lo];
+            lo += 1;
+            let i = self.y[j1];
+            let row = &cost[i * n..(i + 1) * n];
+            let h = row[j1] - self.v[j1] - mind;
+            for k in hi..n {
+                let j = self.collist[k];
+                let cred = row[j] - self.v[j] - h;
+                if cred < self.d[j] {
+                    self.pred[j] = i;
+                    if cred == mind {
+                        if self.y[j] == NONE {
+                            end_of_path = j;
+                            break 'search;
+                        }
+                        self.collist.swap(k, hi);
+                        hi += 1;
+                    }
+                    self.d[j] = cred;
+                }
+            }
+        }
+        for k in 0..last {
+            let j = self.collist[k];
+            self.v[j] += self.d[j] - mind;
+        }
+        let mut j = end_of_path;
         loop {
-            let j1 = self.way[j0];
-            self.row_of_col[j0] = self.row_of_col[j1];
-            j0 = j1;
-            if j0 == dummy {
+            let i = self.pred[j];
+            self.y[j] = i;
+            let prev = self.x[i];
+            self.x[i] = j;
+            if i == f {
                 break;
             }
+            j = prev;
         }
     }
 }

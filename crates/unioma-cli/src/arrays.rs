@@ -1,0 +1,74 @@
+//! Reading and writing `.npy` arrays with errors that name the file, and atomic writes.
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array, Array1, Array2, Dimension};
+use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+
+use crate::error::CliError;
+
+fn open(path: &Path) -> Result<BufReader<File>, CliError> {
+    File::open(path).map(BufReader::new).map_err(|e| CliError::Io {
+        path: path.to_path_buf(),
+        action: "open",
+        source: e,
+    })
+}
+
+/// Reads an array of float64 (or float32, widened) with dimension `D`.
+fn read<D: Dimension>(path: &Path, what: &str) -> Result<Array<f64, D>, CliError> {
+    match Array::<f64, D>::read_npy(open(path)?) {
+        Ok(a) => Ok(a),
+        Err(first) => match Array::<f32, D>::read_npy(open(path)?) {
+            Ok(a) => Ok(a.mapv(f64::from)),
+            Err(_) => Err(CliError::Npy {
+                path: path.to_path_buf(),
+                reason: format!("not a {what} of float64/float32 ({first})"),
+            }),
+        },
+    }
+}
+
+/// Reads a 2-D matrix.
+pub fn read_matrix(path: &Path) -> Result<Array2<f64>, CliError> {
+    read(path, "2-D array")
+}
+
+/// Reads a 1-D vector.
+pub fn read_vector(path: &Path) -> Result<Array1<f64>, CliError> {
+    read(path, "1-D array")
+}
+
+/// Writes through a temporary file in the same folder and renames it into place, so a failed
+/// write never leaves a truncated file where a good one was.
+pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<(), CliError> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp: PathBuf = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let io = |e, action| CliError::Io {
+        path: path.to_path_buf(),
+        action,
+        source: e,
+    };
+    let result = (|| {
+        let mut w = BufWriter::new(File::create(&tmp)?);
+        write(&mut w)?;
+        w.flush()?;
+        w.get_ref().sync_all()
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e, "write"));
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e, "rename into")
+    })
+}
+
+/// Writes an array as `.npy`, atomically.
+pub fn write_array<D: Dimension>(path: &Path, a: &Array<f64, D>) -> Result<(), CliError> {
+    write_atomic(path, |w| a.write_npy(w).map_err(std::io::Error::other))
+}

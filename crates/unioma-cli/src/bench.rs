@@ -1,0 +1,300 @@
+//! `unioma bench`: timings of the solvers, with ratios against POT run on the same inputs in
+//! the same run when `--pot PYTHON` names an interpreter that has POT (see `bench/setup_pot.sh`).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use clap::{Args, Subcommand};
+use serde_json::{json, Value};
+use unioma_ot::{gw_barycenter, gromov_wasserstein, BarycenterInput, BarycenterOptions, CouplingStart, GwOptions};
+
+use crate::arrays::{write_array, write_atomic};
+use crate::error::CliError;
+use crate::examples::cloud_distances;
+
+/// The POT timing helper, shipped inside the binary so `unioma bench` runs from anywhere.
+const POT_HELPER: &str = include_str!("../../../bench/pot_gw.py");
+
+/// Which benchmark.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Exact GW between random 2-D and 3-D clouds (distances normalised by their maximum).
+    Gw(GwBench),
+    /// Weighted barycenter of random clouds.
+    Barycenter(BaryBench),
+}
+
+/// Arguments of `unioma bench gw`.
+#[derive(Debug, Args)]
+pub struct GwBench {
+    /// Problem sizes.
+    #[arg(long, value_delimiter = ',', default_value = "64,128,256,512")]
+    sizes: Vec<usize>,
+    /// Instances per size (different seeds).
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Base seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A Python interpreter with POT: run POT on the same inputs and print ratios.
+    #[arg(long)]
+    pot: Option<PathBuf>,
+    /// Also write the table as JSON here.
+    #[arg(long)]
+    json_out: Option<PathBuf>,
+}
+
+/// Arguments of `unioma bench barycenter`.
+#[derive(Debug, Args)]
+pub struct BaryBench {
+    /// Points per input and in the barycenter.
+    #[arg(long, default_value_t = 128)]
+    n: usize,
+    /// Number of inputs.
+    #[arg(long, default_value_t = 3)]
+    inputs: usize,
+    /// Outer iterations.
+    #[arg(long, default_value_t = 5)]
+    outer: usize,
+    /// Timed repetitions.
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Base seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A Python interpreter with POT: run POT on the same inputs and print ratios.
+    #[arg(long)]
+    pot: Option<PathBuf>,
+}
+
+/// Runs a benchmark.
+pub fn run(which: BenchCommand) -> Result<(), CliError> {
+    match which {
+        BenchCommand::Gw(a) => bench_gw(a),
+        BenchCommand::Barycenter(a) => bench_barycenter(a),
+    }
+}
+
+fn mean_std(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    let v = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (m, v.sqrt())
+}
+
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new() -> Result<Self, CliError> {
+        let dir = std::env::temp_dir().join(format!("unioma-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| CliError::Io {
+            path: dir.clone(),
+            action: "create",
+            source: e,
+        })?;
+        Ok(Scratch(dir))
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs the POT helper on `job`, single-threaded, and returns its `result`.
+fn run_pot(python: &Path, dir: &Path, job: &Value) -> Result<(Value, String), CliError> {
+    let script = dir.join("pot_gw.py");
+    std::fs::write(&script, POT_HELPER).map_err(|e| CliError::Io {
+        path: script.clone(),
+        action: "write",
+        source: e,
+    })?;
+    let job_path = dir.join("job.json");
+    write_atomic(&job_path, |w| serde_json::to_writer(w, job).map_err(std::io::Error::other))?;
+    let out = Command::new(python)
+        .arg(&script)
+        .arg(&job_path)
+        .env("OMP_NUM_THREADS", "1")
+        .env("OPENBLAS_NUM_THREADS", "1")
+        .env("MKL_NUM_THREADS", "1")
+        .output()
+        .map_err(|e| CliError::Io {
+            path: python.to_path_buf(),
+            action: "run",
+            source: e,
+        })?;
+    if !out.status.success() {
+        return Err(CliError::Usage(format!(
+            "POT helper failed under {}: {}",
+            python.display(),
+            String::from_utf8_lossy(&out.stderr)
+        )));
+    }
+    let v: Value = serde_json::from_slice(&out.stdout).map_err(|e| CliError::Usage(format!("POT helper printed no JSON: {e}")))?;
+    let version = format!("POT {} (numpy {})", v["pot_version"].as_str().unwrap_or("?"), v["numpy_version"].as_str().unwrap_or("?"));
+    Ok((v["result"].clone(), version))
+}
+
+fn bench_gw(a: GwBench) -> Result<(), CliError> {
+    if a.repeats == 0 || a.sizes.is_empty() {
+        return Err(CliError::Usage("need at least one size and one repeat".into()));
+    }
+    let scratch = Scratch::new()?;
+    let opts = GwOptions::default();
+    let mut rows = Vec::new();
+    let mut cases = Vec::new();
+    for &n in &a.sizes {
+        let (mut times, mut values, mut iters) = (Vec::new(), Vec::new(), Vec::new());
+        for r in 0..a.repeats {
+            let seed = a.seed + 1000 * n as u64 + 2 * r as u64;
+            let c1 = cloud_distances(n, 2, seed);
+            let c2 = cloud_distances(n, 3, seed + 1);
+            let t = Instant::now();
+            let res = gromov_wasserstein(c1.view(), c2.view(), None, None, &opts).map_err(CliError::solver(format!("bench n={n}")))?;
+            times.push(t.elapsed().as_secs_f64());
+            values.push(res.value);
+            iters.push(res.iterations as f64);
+            if a.pot.is_some() {
+                let (p1, p2) = (scratch.0.join(format!("c1_{n}_{r}.npy")), scratch.0.join(format!("c2_{n}_{r}.npy")));
+                write_array(&p1, &c1)?;
+                write_array(&p2, &c2)?;
+                cases.push(json!({"n": n, "c1": p1, "c2": p2}));
+            }
+        }
+        rows.push((n, times, values, iters));
+    }
+    let pot = match &a.pot {
+        Some(py) => Some(run_pot(py, &scratch.0, &json!({"kind": "gw", "cases": cases}))?),
+        None => None,
+    };
+    println!("exact GW, square loss, uniform marginals, 2-D vs 3-D clouds, {} instances per size, 1 thread", a.repeats);
+    if let Some((_, version)) = &pot {
+        println!("baseline: {version}, ot.gromov.gromov_wasserstein, 1 thread");
+        println!("{:>5} {:>18} {:>6} {:>18} {:>14} {:>16} {:>8}", "N", "ours ms", "iters", "POT ms", "POT/ours time", "POT/ours value", "ours<=POT");
+    } else {
+        println!("{:>5} {:>18} {:>6} {:>14}", "N", "ours ms", "iters", "mean GW");
+    }
+    let mut table = Vec::new();
+    let mut k = 0;
+    for (n, times, values, iters) in &rows {
+        let (tm, ts) = mean_std(times);
+        let (vm, _) = mean_std(values);
+        let (im, _) = mean_std(iters);
+        let mut row = json!({"n": n, "ours_ms_mean": tm * 1e3, "ours_ms_std": ts * 1e3, "ours_value_mean": vm, "iterations_mean": im});
+        if let Some((res, _)) = &pot {
+            let slice = &res.as_array().expect("POT result list")[k..k + times.len()];
+            k += times.len();
+            let pt: Vec<f64> = slice.iter().map(|v| v["seconds"].as_f64().unwrap_or(f64::NAN)).collect();
+            let pv: Vec<f64> = slice.iter().map(|v| v["gw"].as_f64().unwrap_or(f64::NAN)).collect();
+            let (pm, ps) = mean_std(&pt);
+            let (pvm, _) = mean_std(&pv);
+            let wins = values.iter().zip(&pv).filter(|(o, p)| **o <= **p + 1e-9).count();
+            println!(
+                "{:>5} {:>10.2} ± {:>5.2} {:>6.1} {:>10.1} ± {:>5.1} {:>13.1}x {:>16.4} {:>5}/{}",
+                n,
+                tm * 1e3,
+                ts * 1e3,
+                im,
+                pm * 1e3,
+                ps * 1e3,
+                pm / tm,
+                pvm / vm,
+                wins,
+                values.len()
+            );
+            row["pot_ms_mean"] = json!(pm * 1e3);
+            row["pot_value_mean"] = json!(pvm);
+            row["time_ratio_pot_over_ours"] = json!(pm / tm);
+            row["value_ratio_pot_over_ours"] = json!(pvm / vm);
+        } else {
+            println!("{:>5} {:>10.2} ± {:>5.2} {:>6.1} {:>14.6e}", n, tm * 1e3, ts * 1e3, im, vm);
+        }
+        table.push(row);
+    }
+    if let Some(path) = &a.json_out {
+        write_atomic(path, |w| serde_json::to_writer_pretty(w, &table).map_err(std::io::Error::other))?;
+    }
+    Ok(())
+}
+
+fn bench_barycenter(a: BaryBench) -> Result<(), CliError> {
+    if a.inputs == 0 || a.repeats == 0 || a.outer == 0 {
+        return Err(CliError::Usage("--inputs, --outer and --repeats must be at least 1".into()));
+    }
+    let cs: Vec<_> = (0..a.inputs).map(|s| cloud_distances(a.n, 2 + s % 2, a.seed + s as u64)).collect();
+    let mut weights: Vec<f64> = (0..a.inputs).map(|s| (a.inputs - s) as f64).collect();
+    let wsum: f64 = weights.iter().sum();
+    weights.iter_mut().for_each(|w| *w /= wsum);
+    let inputs: Vec<BarycenterInput> = cs.iter().map(|c| BarycenterInput { c: c.view(), p: None }).collect();
+    println!(
+        "GW barycenter: {} inputs of {} points (2-D/3-D clouds), weights {:?}, at most {} outer iterations, start = weighted mean",
+        a.inputs, a.n, weights, a.outer
+    );
+    let mut results = Vec::new();
+    for (label, start, parallel) in [
+        ("warm, 1 thread", CouplingStart::Warm, false),
+        ("warm, parallel", CouplingStart::Warm, true),
+        ("cold (POT's path), 1 thread", CouplingStart::Cold, false),
+    ] {
+        let opts = BarycenterOptions {
+            max_iter: a.outer,
+            start,
+            parallel,
+            final_cold_restart: false,
+            patience: a.outer,
+            ..Default::default()
+        };
+        let mut times = Vec::new();
+        let mut obj = 0.0;
+        for _ in 0..a.repeats {
+            let t = Instant::now();
+            let r = gw_barycenter(&inputs, &weights, a.n, None, &opts).map_err(CliError::solver("bench barycenter"))?;
+            times.push(t.elapsed().as_secs_f64());
+            obj = r.objective;
+        }
+        let (m, s) = mean_std(&times);
+        results.push((label, m, s, obj));
+    }
+    let pot = match &a.pot {
+        Some(py) => {
+            let scratch = Scratch::new()?;
+            let mut paths = Vec::new();
+            for (s, c) in cs.iter().enumerate() {
+                let p = scratch.0.join(format!("c{s}.npy"));
+                write_array(&p, c)?;
+                paths.push(p);
+            }
+            let mut init = ndarray::Array2::<f64>::zeros((a.n, a.n));
+            for (c, w) in cs.iter().zip(&weights) {
+                init.scaled_add(*w, c);
+            }
+            let ip = scratch.0.join("init.npy");
+            write_array(&ip, &init)?;
+            let job = json!({"kind": "barycenter", "inputs": paths, "weights": weights, "size": a.n, "max_iter": a.outer, "init": ip});
+            let mut runs = Vec::new();
+            let mut version = String::new();
+            for _ in 0..a.repeats.min(3) {
+                let (r, v) = run_pot(py, &scratch.0, &job)?;
+                version = v;
+                runs.push(r);
+            }
+            let times: Vec<f64> = runs.iter().map(|r| r["seconds"].as_f64().unwrap_or(f64::NAN)).collect();
+            let (m, _) = mean_std(&times);
+            Some((version, m, runs[0]["objective"].as_f64().unwrap_or(f64::NAN)))
+        }
+        None => None,
+    };
+    println!("{:>30} {:>18} {:>14}", "ours", "ms", "objective");
+    for (label, m, s, obj) in &results {
+        println!("{:>30} {:>10.2} ± {:>5.2} {:>14.6e}", label, m * 1e3, s * 1e3, obj);
+    }
+    if let Some((version, pm, pobj)) = pot {
+        println!("{:>30} {:>18.2} {:>14.6e}   ({version}, gromov_barycenters, 1 thread)", "POT", pm * 1e3, pobj);
+        for (label, m, _, obj) in &results {
+            println!("  POT/ours [{label}]: time {:.1}x, objective {:.4}", pm / m, pobj / obj);
+        }
+    }
+    Ok(())
+}

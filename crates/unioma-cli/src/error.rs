@@ -1,0 +1,35 @@
+//! The CLI's error type: every failure names the file, option or input at fault.
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+use unioma_ot::OtError;
+
+/// A failure of one command.
+#[derive(Debug, Error)]
+pub enum CliError {
+    /// A file could not be opened, written or renamed.
+    #[error("cannot {action} {path}: {source}")]
+    Io {
+        path: PathBuf,
+        action: &'static str,
+        source: std::io::Error,
+    },
+    /// A file is not a readable `.npy` array of the expected kind.
+    #[error("{path}: {reason}")]
+    Npy { path: PathBuf, reason: String },
+    /// The solver refused its input; `context` says which files it came from.
+    #[error("{context}: {source}")]
+    Solver { context: String, source: OtError },
+    /// Arguments that parse but do not fit together.
+    #[error("{0}")]
+    Usage(String),
+}
+
+impl CliError {
+    /// Wraps a solver error with the files it concerns.
+    pub fn solver(context: impl Into<String>) -> impl FnOnce(OtError) -> CliError {
+        let context = context.into();
+        move |source| CliError::Solver { context, source }
+    }
+}

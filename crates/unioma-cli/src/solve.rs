@@ -1,0 +1,403 @@
+//! `unioma gw`, `unioma barycenter` and `unioma demo`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::{Args, ValueEnum};
+use ndarray::{Array1, Array2};
+use serde_json::json;
+use unioma_ot::{
+    entropic_gromov_wasserstein, gw_barycenter, BarycenterInput, BarycenterOptions, CouplingStart, EntropicOptions,
+    EntropicScheme, GwOptions, GwSolver, Loss, Symmetry,
+};
+
+use crate::arrays::{read_matrix, read_vector, write_array, write_atomic};
+use crate::error::CliError;
+use crate::examples::cloud_distances;
+
+/// Element loss.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum LossArg {
+    /// (a - b)^2
+    Square,
+    /// a log(a/b) - a + b
+    Kl,
+}
+
+impl From<LossArg> for Loss {
+    fn from(l: LossArg) -> Loss {
+        match l {
+            LossArg::Square => Loss::Square,
+            LossArg::Kl => Loss::Kl,
+        }
+    }
+}
+
+/// GW solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SolverArg {
+    /// Exact conditional gradient.
+    Cg,
+    /// Entropic projected gradient.
+    Entropic,
+    /// Proximal point.
+    Proximal,
+}
+
+/// Symmetry of the inputs.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SymArg {
+    /// Test the matrices.
+    Auto,
+    /// Assume symmetric.
+    Yes,
+    /// Treat as asymmetric.
+    No,
+}
+
+impl From<SymArg> for Symmetry {
+    fn from(s: SymArg) -> Symmetry {
+        match s {
+            SymArg::Auto => Symmetry::Auto,
+            SymArg::Yes => Symmetry::Symmetric,
+            SymArg::No => Symmetry::Asymmetric,
+        }
+    }
+}
+
+/// Arguments of `unioma gw`.
+#[derive(Debug, Args)]
+pub struct GwArgs {
+    /// First structure matrix (.npy, square).
+    #[arg(long)]
+    c1: PathBuf,
+    /// Second structure matrix (.npy, square).
+    #[arg(long)]
+    c2: PathBuf,
+    /// Marginal of C1 (.npy, 1-D); uniform when absent.
+    #[arg(long)]
+    p: Option<PathBuf>,
+    /// Marginal of C2 (.npy, 1-D); uniform when absent.
+    #[arg(long)]
+    q: Option<PathBuf>,
+    /// Element loss.
+    #[arg(long, value_enum, default_value_t = LossArg::Square)]
+    loss: LossArg,
+    /// Solver.
+    #[arg(long, value_enum, default_value_t = SolverArg::Cg)]
+    solver: SolverArg,
+    /// Entropic regularisation (entropic and proximal solvers; default 0.1).
+    #[arg(long)]
+    epsilon: Option<f64>,
+    /// Symmetry of the inputs.
+    #[arg(long, value_enum, default_value_t = SymArg::Auto)]
+    symmetric: SymArg,
+    /// Iteration cap (default: 10000 for cg, 1000 for the entropic solvers).
+    #[arg(long)]
+    max_iter: Option<usize>,
+    /// Start coupling (.npy, n1×n2); p qᵀ when absent.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Where to write the coupling (.npy).
+    #[arg(long)]
+    plan_out: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+fn read_opt_vector(p: &Option<PathBuf>) -> Result<Option<Array1<f64>>, CliError> {
+    p.as_deref().map(read_vector).transpose()
+}
+
+/// Runs `unioma gw`.
+pub fn gw(a: GwArgs) -> Result<(), CliError> {
+    let c1 = read_matrix(&a.c1)?;
+    let c2 = read_matrix(&a.c2)?;
+    let p = read_opt_vector(&a.p)?;
+    let q = read_opt_vector(&a.q)?;
+    let init = a.init.as_deref().map(read_matrix).transpose()?;
+    if a.solver == SolverArg::Cg && a.epsilon.is_some() {
+        return Err(CliError::Usage("--epsilon applies to --solver entropic or proximal, not cg".into()));
+    }
+    let context = format!("gw between {} and {}", a.c1.display(), a.c2.display());
+    let start = Instant::now();
+    let r = match a.solver {
+        SolverArg::Cg => {
+            let mut opts = GwOptions {
+                loss: a.loss.into(),
+                symmetry: a.symmetric.into(),
+                ..Default::default()
+            };
+            if let Some(m) = a.max_iter {
+                opts.max_iter = m;
+            }
+            GwSolver::new().solve(
+                c1.view(),
+                c2.view(),
+                p.as_ref().map(|v| v.view()),
+                q.as_ref().map(|v| v.view()),
+                init.as_ref().map(|t| t.view()),
+                &opts,
+            )
+        }
+        SolverArg::Entropic | SolverArg::Proximal => {
+            let mut opts = EntropicOptions {
+                loss: a.loss.into(),
+                symmetry: a.symmetric.into(),
+                epsilon: a.epsilon.unwrap_or(0.1),
+                scheme: if a.solver == SolverArg::Entropic {
+                    EntropicScheme::ProjectedGradient
+                } else {
+                    EntropicScheme::ProximalPoint
+                },
+                ..Default::default()
+            };
+            if let Some(m) = a.max_iter {
+                opts.max_iter = m;
+            }
+            entropic_gromov_wasserstein(
+                c1.view(),
+                c2.view(),
+                p.as_ref().map(|v| v.view()),
+                q.as_ref().map(|v| v.view()),
+                init.as_ref().map(|t| t.view()),
+                &opts,
+            )
+        }
+    }
+    .map_err(CliError::solver(context))?;
+    let seconds = start.elapsed().as_secs_f64();
+    if let Some(path) = &a.plan_out {
+        write_array(path, &r.plan)?;
+    }
+    if a.json {
+        let out = json!({
+            "gw": r.value,
+            "iterations": r.iterations,
+            "converged": r.converged,
+            "seconds": seconds,
+            "solver": format!("{:?}", a.solver).to_lowercase(),
+            "loss": format!("{:?}", a.loss).to_lowercase(),
+            "n1": c1.nrows(),
+            "n2": c2.nrows(),
+        });
+        println!("{out}");
+    } else {
+        println!("GW = {:.12e}", r.value);
+        println!(
+            "{} iterations, {}, {:.3} ms ({}x{})",
+            r.iterations,
+            if r.converged { "converged" } else { "iteration cap reached" },
+            seconds * 1e3,
+            c1.nrows(),
+            c2.nrows()
+        );
+    }
+    Ok(())
+}
+
+/// How barycenter iterations start their couplings.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum StartArg {
+    /// From p qᵀ every iteration (POT's path), best iterate, warm polish.
+    Cold,
+    /// From the previous couplings (fastest).
+    Warm,
+    /// Both, keeping the lower.
+    Best,
+}
+
+impl From<StartArg> for CouplingStart {
+    fn from(s: StartArg) -> Self {
+        match s {
+            StartArg::Cold => CouplingStart::Cold,
+            StartArg::Warm => CouplingStart::Warm,
+            StartArg::Best => CouplingStart::Best,
+        }
+    }
+}
+
+/// Arguments of `unioma barycenter`.
+#[derive(Debug, Args)]
+pub struct BarycenterArgs {
+    /// Input structure matrices (.npy, square, any sizes).
+    #[arg(long, num_args = 1.., required = true)]
+    inputs: Vec<PathBuf>,
+    /// Their marginals (.npy, 1-D), one per input; uniform when absent.
+    #[arg(long, num_args = 1..)]
+    marginals: Vec<PathBuf>,
+    /// Weights, one per input, summing to 1.
+    #[arg(long, num_args = 1.., required = true)]
+    weights: Vec<f64>,
+    /// Points in the barycenter.
+    #[arg(long)]
+    size: usize,
+    /// Start matrix (.npy, size×size); the weighted mean of the same-size inputs when absent.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Outer iterations at most.
+    #[arg(long, default_value_t = 100)]
+    max_iter: usize,
+    /// Element loss.
+    #[arg(long, value_enum, default_value_t = LossArg::Square)]
+    loss: LossArg,
+    /// Start of each iteration's coupling solves.
+    #[arg(long, value_enum, default_value_t = StartArg::Cold)]
+    start: StartArg,
+    /// Worker threads for the per-input solves (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Where to write the barycenter (.npy).
+    #[arg(long)]
+    out: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `f` on a rayon pool of `threads` workers (the global pool when `None`).
+pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T, CliError> {
+    match threads {
+        None => Ok(f()),
+        Some(0) => Err(CliError::Usage("--threads must be at least 1".into())),
+        Some(n) => {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| CliError::Usage(format!("cannot start {n} threads: {e}")))?;
+            Ok(pool.install(f))
+        }
+    }
+}
+
+/// Runs `unioma barycenter`.
+pub fn barycenter(a: BarycenterArgs) -> Result<(), CliError> {
+    if !a.marginals.is_empty() && a.marginals.len() != a.inputs.len() {
+        return Err(CliError::Usage(format!(
+            "--marginals has {} files but --inputs has {}; give one marginal per input or none",
+            a.marginals.len(),
+            a.inputs.len()
+        )));
+    }
+    if a.weights.len() != a.inputs.len() {
+        return Err(CliError::Usage(format!(
+            "--weights has {} values but --inputs has {} files",
+            a.weights.len(),
+            a.inputs.len()
+        )));
+    }
+    let cs: Vec<Array2<f64>> = a.inputs.iter().map(|p| read_matrix(p)).collect::<Result<_, _>>()?;
+    let ps: Vec<Array1<f64>> = a.marginals.iter().map(|p| read_vector(p)).collect::<Result<_, _>>()?;
+    let init = a.init.as_deref().map(read_matrix).transpose()?;
+    let inputs: Vec<BarycenterInput> = cs
+        .iter()
+        .enumerate()
+        .map(|(s, c)| BarycenterInput {
+            c: c.view(),
+            p: ps.get(s).map(|p| p.view()),
+        })
+        .collect();
+    let opts = BarycenterOptions {
+        loss: a.loss.into(),
+        max_iter: a.max_iter,
+        start: a.start.into(),
+        ..Default::default()
+    };
+    let names: Vec<String> = a.inputs.iter().map(|p| p.display().to_string()).collect();
+    let start = Instant::now();
+    let r = with_threads(a.threads, || gw_barycenter(&inputs, &a.weights, a.size, init.as_ref().map(|c| c.view()), &opts))?
+        .map_err(CliError::solver(format!("barycenter of {}", names.join(", "))))?;
+    let seconds = start.elapsed().as_secs_f64();
+    write_array(&a.out, &r.c)?;
+    if a.json {
+        println!(
+            "{}",
+            json!({
+                "objective": r.objective,
+                "values": r.values,
+                "iterations": r.iterations,
+                "converged": r.converged,
+                "seconds": seconds,
+                "size": a.size,
+                "out": a.out.display().to_string(),
+            })
+        );
+    } else {
+        println!("objective sum_s w_s GW(C, C_s) = {:.12e}", r.objective);
+        for (n, v) in names.iter().zip(&r.values) {
+            println!("  GW(C, {n}) = {v:.6e}");
+        }
+        println!("{} outer iterations, {:.3} ms; barycenter written to {}", r.iterations, seconds * 1e3, a.out.display());
+    }
+    Ok(())
+}
+
+/// Arguments of `unioma demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Points per cloud.
+    #[arg(long, default_value_t = 128)]
+    n: usize,
+    /// Seed of the example clouds.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder for the example matrices, the barycenter and summary.json.
+    #[arg(long, default_value = "unioma-demo")]
+    out: PathBuf,
+}
+
+/// Runs `unioma demo`: three seeded clouds (2-D, 3-D and a smaller 2-D one), their pairwise
+/// GW distances and their weighted barycenter.
+pub fn demo(a: DemoArgs) -> Result<(), CliError> {
+    if a.n < 4 {
+        return Err(CliError::Usage("--n must be at least 4".into()));
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| CliError::Io {
+        path: a.out.clone(),
+        action: "create",
+        source: e,
+    })?;
+    let small = (a.n * 3 / 4).max(2);
+    let clouds = [
+        ("cloud_2d", cloud_distances(a.n, 2, a.seed)),
+        ("cloud_3d", cloud_distances(a.n, 3, a.seed + 1)),
+        ("cloud_2d_small", cloud_distances(small, 2, a.seed + 2)),
+    ];
+    for (name, c) in &clouds {
+        write_array(&a.out.join(format!("{name}.npy")), c)?;
+    }
+    println!("unioma demo: {} clouds of {}, {} and {} points in {}", clouds.len(), a.n, a.n, small, a.out.display());
+    let mut pairs = Vec::new();
+    let mut solver = GwSolver::new();
+    for i in 0..clouds.len() {
+        for j in i + 1..clouds.len() {
+            let t = Instant::now();
+            let r = solver
+                .solve(clouds[i].1.view(), clouds[j].1.view(), None, None, None, &GwOptions::default())
+                .map_err(CliError::solver(format!("gw {} vs {}", clouds[i].0, clouds[j].0)))?;
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            println!("  GW({}, {}) = {:.6e}  ({} iterations, {:.2} ms)", clouds[i].0, clouds[j].0, r.value, r.iterations, ms);
+            pairs.push(json!({"a": clouds[i].0, "b": clouds[j].0, "gw": r.value, "iterations": r.iterations, "ms": ms}));
+        }
+    }
+    let weights = [0.5, 0.3, 0.2];
+    let inputs: Vec<BarycenterInput> = clouds.iter().map(|(_, c)| BarycenterInput { c: c.view(), p: None }).collect();
+    let t = Instant::now();
+    let bary = gw_barycenter(&inputs, &weights, a.n, None, &BarycenterOptions::default())
+        .map_err(CliError::solver("demo barycenter"))?;
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    write_array(&a.out.join("barycenter.npy"), &bary.c)?;
+    println!(
+        "  barycenter ({} points, weights {:?}): objective {:.6e} after {} outer iterations ({:.1} ms)",
+        a.n, weights, bary.objective, bary.iterations, ms
+    );
+    let summary = json!({
+        "n": a.n, "seed": a.seed, "pairs": pairs,
+        "barycenter": {"weights": weights, "objective": bary.objective, "values": bary.values, "iterations": bary.iterations, "ms": ms},
+    });
+    let path = a.out.join("summary.json");
+    write_atomic(&path, |w| serde_json::to_writer_pretty(w, &summary).map_err(std::io::Error::other))?;
+    println!("wrote {}", Path::new(&path).display());
+    Ok(())
+}
