@@ -15,6 +15,9 @@ import ot
 
 def gw_cases(job):
     out = []
+    # Untimed warm-up call, as on our side.
+    first = np.load(job["cases"][0]["c1"])
+    ot.gromov.gromov_wasserstein(first, first, ot.unif(first.shape[0]), ot.unif(first.shape[0]))
     for case in job["cases"]:
         c1, c2 = np.load(case["c1"]), np.load(case["c2"])
         p, q = ot.unif(c1.shape[0]), ot.unif(c2.shape[0])

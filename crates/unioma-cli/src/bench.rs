@@ -145,6 +145,9 @@ fn bench_gw(a: GwBench) -> Result<(), CliError> {
     let opts = GwOptions::default();
     let mut rows = Vec::new();
     let mut cases = Vec::new();
+    // Untimed warm-up: first-call costs (page faults of GEMM packing buffers) are not the solver's.
+    let w = cloud_distances(a.sizes[0], 2, a.seed);
+    gromov_wasserstein(w.view(), w.view(), None, None, &opts).map_err(CliError::solver("warm-up"))?;
     for &n in &a.sizes {
         let (mut times, mut values, mut iters) = (Vec::new(), Vec::new(), Vec::new());
         for r in 0..a.repeats {

@@ -367,17 +367,10 @@ impl GwSolver {
                             *c = -(a + ap);
                         }
                     }
-                    let t0 = std::time::Instant::now();
-                    let r = self.lp.solve(&s.p, &s.q, &self.cost, it > 1 || warm_first);
-                    if std::env::var_os("UNIOMA_DEBUG").is_some() { eprintln!("lp {:.3}ms", t0.elapsed().as_secs_f64()*1e3); }
-                    r
+                    self.lp.solve(&s.p, &s.q, &self.cost, it > 1 || warm_first)
                 }
             };
-            let t_lp = std::time::Instant::now();
             self.vertex_cross(s, &g);
-            if std::env::var_os("UNIOMA_DEBUG").is_some() {
-                eprintln!("it {it} gemm {:.3}ms changed {}", t_lp.elapsed().as_secs_f64()*1e3, g.permutation.as_ref().map_or(0, |p| p.iter().enumerate().filter(|(i, j)| t[i * n2 + **j] == 0.0).count()));
-            }
             let ta = dot(&t, &self.a);
             let tb = dot(&t, &self.b);
             let ga = g.inner(&self.a);

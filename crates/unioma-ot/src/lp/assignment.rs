@@ -8,6 +8,46 @@
 
 const NONE: usize = usize::MAX;
 
+/// Above this size a solve starts with an auction instead of column reduction.
+pub const AUCTION_MIN: usize = 32;
+
+/// `max_j |c_j|`.
+fn max_abs(c: &[f64]) -> f64 {
+    let mut m = [0.0f64; 8];
+    let chunks = c.chunks_exact(8);
+    let rest = chunks.remainder();
+    for ch in chunks {
+        for t in 0..8 {
+            let a = ch[t].abs();
+            if a > m[t] {
+                m[t] = a;
+            }
+        }
+    }
+    rest.iter().fold(m.iter().fold(0.0f64, |a, &b| a.max(b)), |a, &b| a.max(b.abs()))
+}
+
+/// `min_j (row_j - v_j)`, in eight lanes so it vectorises.
+#[inline]
+fn reduced_min(row: &[f64], v: &[f64]) -> f64 {
+    let mut m = [f64::INFINITY; 8];
+    let (rc, vc) = (row.chunks_exact(8), v.chunks_exact(8));
+    let (rr, vr) = (rc.remainder(), vc.remainder());
+    for (a, b) in rc.zip(vc) {
+        for t in 0..8 {
+            let r = a[t] - b[t];
+            if r < m[t] {
+                m[t] = r;
+            }
+        }
+    }
+    let mut out = m.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    for (a, b) in rr.iter().zip(vr) {
+        out = out.min(a - b);
+    }
+    out
+}
+
 /// Reusable solver state: duals and scratch for one size.
 #[derive(Debug, Default, Clone)]
 pub struct Assignment {
@@ -47,8 +87,12 @@ impl Assignment {
     }
 
     /// Minimises `sum_i cost[i, sigma(i)]` over permutations of a row-major `n×n` cost of
-    /// finite values. With `warm`, starts from the column duals of the previous solve of the
-    /// same size. Returns `sigma` (row -> column).
+    /// finite values. With `warm`, starts from the duals and assignment of the previous solve
+    /// of the same size. Returns `sigma` (row -> column).
+    ///
+    /// From [`AUCTION_MIN`] rows on, an epsilon-scaling auction first finds near-equilibrium
+    /// duals (these structured costs make plain column reduction leave most rows free); the
+    /// exact Jonker–Volgenant phases then make the solution optimal.
     pub fn solve(&mut self, cost: &[f64], n: usize, warm: bool) -> &[usize] {
         assert_eq!(cost.len(), n * n, "assignment cost must be n×n");
         let warm = warm && self.has_duals && self.n == n;
@@ -71,7 +115,10 @@ impl Assignment {
             self.has_duals = true;
             return &self.x;
         }
-        let mut free: Vec<usize> = if warm {
+        let mut free: Vec<usize> = if n >= AUCTION_MIN {
+            self.auction(cost, n, warm);
+            self.keep_tight_rows(cost, n)
+        } else if warm {
             self.keep_tight_rows(cost, n)
         } else {
             self.column_reduction(cost, n)
@@ -82,15 +129,72 @@ impl Assignment {
             }
             free = self.augmenting_row_reduction(cost, n, free);
         }
-        let t0 = std::time::Instant::now();
-        let nf = free.len();
         for f in free {
             self.shortest_augmenting_path(cost, n, f);
         }
-        if std::env::var_os("UNIOMA_DEBUG").is_some() { eprintln!("  sp free {nf} {:.3}ms", t0.elapsed().as_secs_f64()*1e3); }
         self.u = (0..n).map(|i| cost[i * n + self.x[i]] - self.v[self.x[i]]).collect();
         self.has_duals = true;
         &self.x
+    }
+
+    /// Forward auction with epsilon scaling (Bertsekas 1988) for near-equilibrium column duals
+    /// and an assignment; the exact phases then only repair what epsilon left. Warm starts
+    /// keep the previous duals and start at a small epsilon.
+    fn auction(&mut self, cost: &[f64], n: usize, warm: bool) {
+        let scale = max_abs(cost).max(f64::MIN_POSITIVE);
+        // Prices p_j = -v_j: each bid raises the price of the best column to make it
+        // eps worse than the bidder's second best.
+        if !warm {
+            self.v.clear();
+            self.v.resize(n, 0.0);
+        }
+        let mut eps = scale / if warm { 3000.0 } else { 8.0 };
+        // Stop coarse: the exact phases settle the last digits more cheaply than more phases.
+        let eps_final = scale * 1e-3 / n as f64;
+        let mut queue: Vec<usize> = Vec::with_capacity(n);
+        loop {
+            self.x.iter_mut().for_each(|x| *x = NONE);
+            self.y.iter_mut().for_each(|y| *y = NONE);
+            queue.clear();
+            queue.extend((0..n).rev());
+            while let Some(i) = queue.pop() {
+                let row = &cost[i * n..(i + 1) * n];
+                let (mut w1, mut j1, mut w2) = (f64::INFINITY, 0usize, f64::INFINITY);
+                for (j, (&c, &vj)) in row.iter().zip(&self.v).enumerate() {
+                    let r = c - vj;
+                    if r < w2 {
+                        if r < w1 {
+                            w2 = w1;
+                            w1 = r;
+                            j1 = j;
+                        } else {
+                            w2 = r;
+                        }
+                    }
+                }
+                self.v[j1] -= (w2 - w1) + eps;
+                let owner = self.y[j1];
+                if owner != NONE {
+                    self.x[owner] = NONE;
+                    queue.push(owner);
+                }
+                self.x[i] = j1;
+                self.y[j1] = i;
+            }
+            if eps <= eps_final {
+                break;
+            }
+            eps = (eps / 6.0).max(eps_final);
+        }
+        // From eps-complementary slackness to exact: raise each assigned column's dual by its
+        // row's gap to the row minimum. Only rows that were within the gap of another column
+        // can lose their minimum; the exact phases repair those.
+        for i in 0..n {
+            let row = &cost[i * n..(i + 1) * n];
+            let j = self.x[i];
+            let gap = row[j] - self.v[j] - reduced_min(row, &self.v);
+            self.v[j] += gap;
+        }
     }
 
     /// Warm start: keeps each previous pair whose column is still a cheapest one for its row
@@ -288,6 +392,48 @@ mod tests {
             best
         }
         rec(cost, n, 0, &mut vec![false; n])
+    }
+
+    /// Above the auction threshold, against the network simplex (an independent exact LP), on
+    /// random costs, integer costs with ties, and GW-like low-rank-plus-noise costs, cold and
+    /// warm across a drifting sequence.
+    #[test]
+    fn auction_path_matches_network_simplex() {
+        let mut state = 99u64;
+        let mut rnd = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let mut solver = Assignment::new();
+        let mut simplex = crate::lp::NetworkSimplex::new();
+        for n in [33usize, 64, 120] {
+            let a: Vec<f64> = (0..n).map(|_| rnd()).collect();
+            let b: Vec<f64> = (0..n).map(|_| rnd()).collect();
+            let mass = vec![1.0 / n as f64; n];
+            for kind in 0..3 {
+                for step in 0..4 {
+                    let cost: Vec<f64> = (0..n * n)
+                        .map(|k| match kind {
+                            0 => rnd(),
+                            1 => (rnd() * 4.0).floor(),
+                            _ => -a[k / n] * b[k % n] - 0.05 * (step as f64) * rnd(),
+                        })
+                        .collect();
+                    let sigma = solver.solve(&cost, n, step > 0).to_vec();
+                    let ours: f64 = (0..n).map(|i| cost[i * n + sigma[i]]).sum::<f64>() / n as f64;
+                    simplex.reset();
+                    let exact = simplex.solve(&mass, &mass, &cost);
+                    assert!((ours - exact).abs() <= 1e-12 * (1.0 + exact.abs()), "n={n} kind={kind} step={step}: {ours} vs {exact}");
+                    // Duals certify optimality: u_i + v_j <= c_ij everywhere.
+                    let (u, v) = (solver.row_duals(), solver.column_duals());
+                    for i in 0..n {
+                        for j in 0..n {
+                            assert!(cost[i * n + j] - u[i] - v[j] >= -1e-9);
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]
