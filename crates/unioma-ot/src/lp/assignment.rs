@@ -27,9 +27,102 @@ fn max_abs(c: &[f64]) -> f64 {
     rest.iter().fold(m.iter().fold(0.0f64, |a, &b| a.max(b)), |a, &b| a.max(b.abs()))
 }
 
-/// `min_j (row_j - v_j)`, in eight lanes so it vectorises.
+/// Runs `$body` compiled for AVX-512 or AVX2 when the CPU has them (the crate itself targets
+/// baseline x86-64), else the portable build.
+macro_rules! dispatch {
+    ($generic:ident, $avx512:ident, $avx2:ident, ($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        unsafe fn $avx512($($arg: $ty),*) -> $ret {
+            $generic($($arg),*)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $avx2($($arg: $ty),*) -> $ret {
+            $generic($($arg),*)
+        }
+    };
+}
+
+dispatch!(top2_lanes, top2_avx512, top2_avx2, (row: &[f64], v: &[f64]) -> (f64, usize, f64));
+dispatch!(reduced_min_lanes, reduced_min_avx512, reduced_min_avx2, (row: &[f64], v: &[f64]) -> f64);
+
+/// The smallest and second smallest `row_j - v_j`, with the index of the smallest (the
+/// auction's and ARR's inner loop).
+#[inline]
+fn top2(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the feature the function is compiled for.
+            return unsafe { top2_avx512(row, v) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            return unsafe { top2_avx2(row, v) };
+        }
+    }
+    top2_lanes(row, v)
+}
+
+/// `min_j (row_j - v_j)`.
 #[inline]
 fn reduced_min(row: &[f64], v: &[f64]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the feature the function is compiled for.
+            return unsafe { reduced_min_avx512(row, v) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            return unsafe { reduced_min_avx2(row, v) };
+        }
+    }
+    reduced_min_lanes(row, v)
+}
+
+/// [`top2`] in eight branch-free lanes, so that it vectorises.
+#[inline(always)]
+fn top2_lanes(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
+    const L: usize = 8;
+    let mut m1 = [f64::INFINITY; L];
+    let mut m2 = [f64::INFINITY; L];
+    let mut i1 = [0usize; L];
+    let chunks = row.len() / L;
+    for c in 0..chunks {
+        let (rc, vc) = (&row[c * L..c * L + L], &v[c * L..c * L + L]);
+        for t in 0..L {
+            let r = rc[t] - vc[t];
+            let lt = r < m1[t];
+            let hi = if lt { m1[t] } else { r };
+            m2[t] = if hi < m2[t] { hi } else { m2[t] };
+            i1[t] = if lt { c * L + t } else { i1[t] };
+            m1[t] = if lt { r } else { m1[t] };
+        }
+    }
+    let (mut w1, mut j1, mut w2) = (f64::INFINITY, 0usize, f64::INFINITY);
+    let mut merge = |r: f64, j: usize, second: f64| {
+        if r < w1 {
+            w2 = w1.min(second);
+            w1 = r;
+            j1 = j;
+        } else {
+            w2 = w2.min(r);
+        }
+    };
+    for t in 0..L {
+        merge(m1[t], i1[t], m2[t]);
+    }
+    for j in chunks * L..row.len() {
+        merge(row[j] - v[j], j, f64::INFINITY);
+    }
+    (w1, j1, w2)
+}
+
+/// [`reduced_min`] in eight lanes, so that it vectorises.
+#[inline(always)]
+fn reduced_min_lanes(row: &[f64], v: &[f64]) -> f64 {
     let mut m = [f64::INFINITY; 8];
     let (rc, vc) = (row.chunks_exact(8), v.chunks_exact(8));
     let (rr, vr) = (rc.remainder(), vc.remainder());
@@ -158,20 +251,7 @@ impl Assignment {
             queue.clear();
             queue.extend((0..n).rev());
             while let Some(i) = queue.pop() {
-                let row = &cost[i * n..(i + 1) * n];
-                let (mut w1, mut j1, mut w2) = (f64::INFINITY, 0usize, f64::INFINITY);
-                for (j, (&c, &vj)) in row.iter().zip(&self.v).enumerate() {
-                    let r = c - vj;
-                    if r < w2 {
-                        if r < w1 {
-                            w2 = w1;
-                            w1 = r;
-                            j1 = j;
-                        } else {
-                            w2 = r;
-                        }
-                    }
-                }
+                let (w1, j1, w2) = top2(&cost[i * n..(i + 1) * n], &self.v);
                 self.v[j1] -= (w2 - w1) + eps;
                 let owner = self.y[j1];
                 if owner != NONE {
@@ -203,7 +283,7 @@ impl Assignment {
         let mut free = Vec::new();
         for i in 0..n {
             let row = &cost[i * n..(i + 1) * n];
-            let min = row.iter().zip(&self.v).fold(f64::INFINITY, |m, (c, v)| m.min(c - v));
+            let min = reduced_min(row, &self.v);
             let j = self.x[i];
             if row[j] - self.v[j] > min {
                 self.x[i] = NONE;
@@ -253,27 +333,15 @@ impl Assignment {
             let i = list[k];
             k += 1;
             let row = &cost[i * n..(i + 1) * n];
-            let (mut u1, mut j1, mut u2, mut j2) = (f64::INFINITY, 0usize, f64::INFINITY, 0usize);
-            for (j, (&c, &vj)) in row.iter().zip(&self.v).enumerate() {
-                let h = c - vj;
-                if h < u2 {
-                    if h >= u1 {
-                        u2 = h;
-                        j2 = j;
-                    } else {
-                        u2 = u1;
-                        j2 = j1;
-                        u1 = h;
-                        j1 = j;
-                    }
-                }
-            }
+            let (u1, mut j1, u2) = top2(row, &self.v);
             let mut i0 = self.y[j1];
             let strict = u1 < u2;
             if strict {
                 self.v[j1] -= u2 - u1;
             } else if i0 != NONE {
-                j1 = j2;
+                // A tie: take another cheapest column instead of evicting.
+                let first = j1;
+                j1 = (0..n).find(|&j| j != first && row[j] - self.v[j] == u2).unwrap_or(first);
                 i0 = self.y[j1];
             }
             if i0 != NONE {
