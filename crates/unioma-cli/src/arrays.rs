@@ -10,11 +10,13 @@ use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use crate::error::CliError;
 
 fn open(path: &Path) -> Result<BufReader<File>, CliError> {
-    File::open(path).map(BufReader::new).map_err(|e| CliError::Io {
-        path: path.to_path_buf(),
-        action: "open",
-        source: e,
-    })
+    File::open(path)
+        .map(BufReader::new)
+        .map_err(|e| CliError::Io {
+            path: path.to_path_buf(),
+            action: "open",
+            source: e,
+        })
 }
 
 /// Reads an array of float64 (or float32, widened) with dimension `D`.
@@ -43,9 +45,18 @@ pub fn read_vector(path: &Path) -> Result<Array1<f64>, CliError> {
 
 /// Writes through a temporary file in the same folder and renames it into place, so a failed
 /// write never leaves a truncated file where a good one was.
-pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>) -> Result<(), CliError> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+pub fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<(), CliError> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp: PathBuf = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let io = |e, action| CliError::Io {
         path: path.to_path_buf(),

@@ -7,7 +7,9 @@ use std::time::Instant;
 
 use clap::{Args, Subcommand};
 use serde_json::{json, Value};
-use unioma_ot::{gw_barycenter, gromov_wasserstein, BarycenterInput, BarycenterOptions, CouplingStart, GwOptions};
+use unioma_ot::{
+    gromov_wasserstein, gw_barycenter, BarycenterInput, BarycenterOptions, CouplingStart, GwOptions,
+};
 
 use crate::arrays::{write_array, write_atomic};
 use crate::error::CliError;
@@ -112,7 +114,9 @@ fn run_pot(python: &Path, dir: &Path, job: &Value) -> Result<(Value, String), Cl
         source: e,
     })?;
     let job_path = dir.join("job.json");
-    write_atomic(&job_path, |w| serde_json::to_writer(w, job).map_err(std::io::Error::other))?;
+    write_atomic(&job_path, |w| {
+        serde_json::to_writer(w, job).map_err(std::io::Error::other)
+    })?;
     let out = Command::new(python)
         .arg(&script)
         .arg(&job_path)
@@ -132,14 +136,21 @@ fn run_pot(python: &Path, dir: &Path, job: &Value) -> Result<(Value, String), Cl
             String::from_utf8_lossy(&out.stderr)
         )));
     }
-    let v: Value = serde_json::from_slice(&out.stdout).map_err(|e| CliError::Usage(format!("POT helper printed no JSON: {e}")))?;
-    let version = format!("POT {} (numpy {})", v["pot_version"].as_str().unwrap_or("?"), v["numpy_version"].as_str().unwrap_or("?"));
+    let v: Value = serde_json::from_slice(&out.stdout)
+        .map_err(|e| CliError::Usage(format!("POT helper printed no JSON: {e}")))?;
+    let version = format!(
+        "POT {} (numpy {})",
+        v["pot_version"].as_str().unwrap_or("?"),
+        v["numpy_version"].as_str().unwrap_or("?")
+    );
     Ok((v["result"].clone(), version))
 }
 
 fn bench_gw(a: GwBench) -> Result<(), CliError> {
     if a.repeats == 0 || a.sizes.is_empty() {
-        return Err(CliError::Usage("need at least one size and one repeat".into()));
+        return Err(CliError::Usage(
+            "need at least one size and one repeat".into(),
+        ));
     }
     let scratch = Scratch::new()?;
     let opts = GwOptions::default();
@@ -147,7 +158,8 @@ fn bench_gw(a: GwBench) -> Result<(), CliError> {
     let mut cases = Vec::new();
     // Untimed warm-up: first-call costs (page faults of GEMM packing buffers) are not the solver's.
     let w = cloud_distances(a.sizes[0], 2, a.seed);
-    gromov_wasserstein(w.view(), w.view(), None, None, &opts).map_err(CliError::solver("warm-up"))?;
+    gromov_wasserstein(w.view(), w.view(), None, None, &opts)
+        .map_err(CliError::solver("warm-up"))?;
     for &n in &a.sizes {
         let (mut times, mut values, mut iters) = (Vec::new(), Vec::new(), Vec::new());
         for r in 0..a.repeats {
@@ -155,12 +167,16 @@ fn bench_gw(a: GwBench) -> Result<(), CliError> {
             let c1 = cloud_distances(n, 2, seed);
             let c2 = cloud_distances(n, 3, seed + 1);
             let t = Instant::now();
-            let res = gromov_wasserstein(c1.view(), c2.view(), None, None, &opts).map_err(CliError::solver(format!("bench n={n}")))?;
+            let res = gromov_wasserstein(c1.view(), c2.view(), None, None, &opts)
+                .map_err(CliError::solver(format!("bench n={n}")))?;
             times.push(t.elapsed().as_secs_f64());
             values.push(res.value);
             iters.push(res.iterations as f64);
             if a.pot.is_some() {
-                let (p1, p2) = (scratch.0.join(format!("c1_{n}_{r}.npy")), scratch.0.join(format!("c2_{n}_{r}.npy")));
+                let (p1, p2) = (
+                    scratch.0.join(format!("c1_{n}_{r}.npy")),
+                    scratch.0.join(format!("c2_{n}_{r}.npy")),
+                );
                 write_array(&p1, &c1)?;
                 write_array(&p2, &c2)?;
                 cases.push(json!({"n": n, "c1": p1, "c2": p2}));
@@ -169,15 +185,25 @@ fn bench_gw(a: GwBench) -> Result<(), CliError> {
         rows.push((n, times, values, iters));
     }
     let pot = match &a.pot {
-        Some(py) => Some(run_pot(py, &scratch.0, &json!({"kind": "gw", "cases": cases}))?),
+        Some(py) => Some(run_pot(
+            py,
+            &scratch.0,
+            &json!({"kind": "gw", "cases": cases}),
+        )?),
         None => None,
     };
     println!("exact GW, square loss, uniform marginals, 2-D vs 3-D clouds, {} instances per size, 1 thread", a.repeats);
     if let Some((_, version)) = &pot {
         println!("baseline: {version}, ot.gromov.gromov_wasserstein, 1 thread");
-        println!("{:>5} {:>18} {:>6} {:>18} {:>14} {:>16} {:>8}", "N", "ours ms", "iters", "POT ms", "POT/ours time", "POT/ours value", "ours<=POT");
+        println!(
+            "{:>5} {:>18} {:>6} {:>18} {:>14} {:>16} {:>8}",
+            "N", "ours ms", "iters", "POT ms", "POT/ours time", "POT/ours value", "ours<=POT"
+        );
     } else {
-        println!("{:>5} {:>18} {:>6} {:>14}", "N", "ours ms", "iters", "mean GW");
+        println!(
+            "{:>5} {:>18} {:>6} {:>14}",
+            "N", "ours ms", "iters", "mean GW"
+        );
     }
     let mut table = Vec::new();
     let mut k = 0;
@@ -189,11 +215,21 @@ fn bench_gw(a: GwBench) -> Result<(), CliError> {
         if let Some((res, _)) = &pot {
             let slice = &res.as_array().expect("POT result list")[k..k + times.len()];
             k += times.len();
-            let pt: Vec<f64> = slice.iter().map(|v| v["seconds"].as_f64().unwrap_or(f64::NAN)).collect();
-            let pv: Vec<f64> = slice.iter().map(|v| v["gw"].as_f64().unwrap_or(f64::NAN)).collect();
+            let pt: Vec<f64> = slice
+                .iter()
+                .map(|v| v["seconds"].as_f64().unwrap_or(f64::NAN))
+                .collect();
+            let pv: Vec<f64> = slice
+                .iter()
+                .map(|v| v["gw"].as_f64().unwrap_or(f64::NAN))
+                .collect();
             let (pm, ps) = mean_std(&pt);
             let (pvm, _) = mean_std(&pv);
-            let wins = values.iter().zip(&pv).filter(|(o, p)| **o <= **p + 1e-9).count();
+            let wins = values
+                .iter()
+                .zip(&pv)
+                .filter(|(o, p)| **o <= **p + 1e-9)
+                .count();
             println!(
                 "{:>5} {:>10.2} ± {:>5.2} {:>6.1} {:>10.1} ± {:>5.1} {:>13.1}x {:>16.4} {:>5}/{}",
                 n,
@@ -212,25 +248,44 @@ fn bench_gw(a: GwBench) -> Result<(), CliError> {
             row["time_ratio_pot_over_ours"] = json!(pm / tm);
             row["value_ratio_pot_over_ours"] = json!(pvm / vm);
         } else {
-            println!("{:>5} {:>10.2} ± {:>5.2} {:>6.1} {:>14.6e}", n, tm * 1e3, ts * 1e3, im, vm);
+            println!(
+                "{:>5} {:>10.2} ± {:>5.2} {:>6.1} {:>14.6e}",
+                n,
+                tm * 1e3,
+                ts * 1e3,
+                im,
+                vm
+            );
         }
         table.push(row);
     }
     if let Some(path) = &a.json_out {
-        write_atomic(path, |w| serde_json::to_writer_pretty(w, &table).map_err(std::io::Error::other))?;
+        write_atomic(path, |w| {
+            serde_json::to_writer_pretty(w, &table).map_err(std::io::Error::other)
+        })?;
     }
     Ok(())
 }
 
 fn bench_barycenter(a: BaryBench) -> Result<(), CliError> {
     if a.inputs == 0 || a.repeats == 0 || a.outer == 0 {
-        return Err(CliError::Usage("--inputs, --outer and --repeats must be at least 1".into()));
+        return Err(CliError::Usage(
+            "--inputs, --outer and --repeats must be at least 1".into(),
+        ));
     }
-    let cs: Vec<_> = (0..a.inputs).map(|s| cloud_distances(a.n, 2 + s % 2, a.seed + s as u64)).collect();
+    let cs: Vec<_> = (0..a.inputs)
+        .map(|s| cloud_distances(a.n, 2 + s % 2, a.seed + s as u64))
+        .collect();
     let mut weights: Vec<f64> = (0..a.inputs).map(|s| (a.inputs - s) as f64).collect();
     let wsum: f64 = weights.iter().sum();
     weights.iter_mut().for_each(|w| *w /= wsum);
-    let inputs: Vec<BarycenterInput> = cs.iter().map(|c| BarycenterInput { c: c.view(), p: None }).collect();
+    let inputs: Vec<BarycenterInput> = cs
+        .iter()
+        .map(|c| BarycenterInput {
+            c: c.view(),
+            p: None,
+        })
+        .collect();
     println!(
         "GW barycenter: {} inputs of {} points (2-D/3-D clouds), weights {:?}, at most {} outer iterations, start = weighted mean",
         a.inputs, a.n, weights, a.outer
@@ -253,7 +308,8 @@ fn bench_barycenter(a: BaryBench) -> Result<(), CliError> {
         let mut obj = 0.0;
         for _ in 0..a.repeats {
             let t = Instant::now();
-            let r = gw_barycenter(&inputs, &weights, a.n, None, &opts).map_err(CliError::solver("bench barycenter"))?;
+            let r = gw_barycenter(&inputs, &weights, a.n, None, &opts)
+                .map_err(CliError::solver("bench barycenter"))?;
             times.push(t.elapsed().as_secs_f64());
             obj = r.objective;
         }
@@ -283,20 +339,42 @@ fn bench_barycenter(a: BaryBench) -> Result<(), CliError> {
                 version = v;
                 runs.push(r);
             }
-            let times: Vec<f64> = runs.iter().map(|r| r["seconds"].as_f64().unwrap_or(f64::NAN)).collect();
+            let times: Vec<f64> = runs
+                .iter()
+                .map(|r| r["seconds"].as_f64().unwrap_or(f64::NAN))
+                .collect();
             let (m, _) = mean_std(&times);
-            Some((version, m, runs[0]["objective"].as_f64().unwrap_or(f64::NAN)))
+            Some((
+                version,
+                m,
+                runs[0]["objective"].as_f64().unwrap_or(f64::NAN),
+            ))
         }
         None => None,
     };
     println!("{:>30} {:>18} {:>14}", "ours", "ms", "objective");
     for (label, m, s, obj) in &results {
-        println!("{:>30} {:>10.2} ± {:>5.2} {:>14.6e}", label, m * 1e3, s * 1e3, obj);
+        println!(
+            "{:>30} {:>10.2} ± {:>5.2} {:>14.6e}",
+            label,
+            m * 1e3,
+            s * 1e3,
+            obj
+        );
     }
     if let Some((version, pm, pobj)) = pot {
-        println!("{:>30} {:>18.2} {:>14.6e}   ({version}, gromov_barycenters, 1 thread)", "POT", pm * 1e3, pobj);
+        println!(
+            "{:>30} {:>18.2} {:>14.6e}   ({version}, gromov_barycenters, 1 thread)",
+            "POT",
+            pm * 1e3,
+            pobj
+        );
         for (label, m, _, obj) in &results {
-            println!("  POT/ours [{label}]: time {:.1}x, objective {:.4}", pm / m, pobj / obj);
+            println!(
+                "  POT/ours [{label}]: time {:.1}x, objective {:.4}",
+                pm / m,
+                pobj / obj
+            );
         }
     }
     Ok(())

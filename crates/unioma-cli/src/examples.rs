@@ -11,7 +11,9 @@ pub fn cloud_distances(n: usize, d: usize, seed: u64) -> Array2<f64> {
     let mut c = Array2::zeros((n, n));
     for i in 0..n {
         for k in i + 1..n {
-            let s: f64 = (0..d).map(|t| (pts[i * d + t] - pts[k * d + t]).powi(2)).sum();
+            let s: f64 = (0..d)
+                .map(|t| (pts[i * d + t] - pts[k * d + t]).powi(2))
+                .sum();
             c[[i, k]] = s.sqrt();
             c[[k, i]] = c[[i, k]];
         }

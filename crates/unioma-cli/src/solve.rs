@@ -7,8 +7,8 @@ use clap::{Args, ValueEnum};
 use ndarray::{Array1, Array2};
 use serde_json::json;
 use unioma_ot::{
-    entropic_gromov_wasserstein, gw_barycenter, BarycenterInput, BarycenterOptions, CouplingStart, EntropicOptions,
-    EntropicScheme, GwOptions, GwSolver, Loss, Symmetry,
+    entropic_gromov_wasserstein, gw_barycenter, BarycenterInput, BarycenterOptions, CouplingStart,
+    EntropicOptions, EntropicScheme, GwOptions, GwSolver, Loss, Symmetry,
 };
 
 use crate::arrays::{read_matrix, read_vector, write_array, write_atomic};
@@ -118,7 +118,9 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
     let q = read_opt_vector(&a.q)?;
     let init = a.init.as_deref().map(read_matrix).transpose()?;
     if a.solver == SolverArg::Cg && a.epsilon.is_some() {
-        return Err(CliError::Usage("--epsilon applies to --solver entropic or proximal, not cg".into()));
+        return Err(CliError::Usage(
+            "--epsilon applies to --solver entropic or proximal, not cg".into(),
+        ));
     }
     let context = format!("gw between {} and {}", a.c1.display(), a.c2.display());
     let start = Instant::now();
@@ -188,7 +190,11 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
         println!(
             "{} iterations, {}, {:.3} ms ({}x{})",
             r.iterations,
-            if r.converged { "converged" } else { "iteration cap reached" },
+            if r.converged {
+                "converged"
+            } else {
+                "iteration cap reached"
+            },
             seconds * 1e3,
             c1.nrows(),
             c2.nrows()
@@ -257,7 +263,10 @@ pub struct BarycenterArgs {
 }
 
 /// Runs `f` on a rayon pool of `threads` workers (the global pool when `None`).
-pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T, CliError> {
+pub fn with_threads<T: Send>(
+    threads: Option<usize>,
+    f: impl FnOnce() -> T + Send,
+) -> Result<T, CliError> {
     match threads {
         None => Ok(f()),
         Some(0) => Err(CliError::Usage("--threads must be at least 1".into())),
@@ -287,8 +296,16 @@ pub fn barycenter(a: BarycenterArgs) -> Result<(), CliError> {
             a.inputs.len()
         )));
     }
-    let cs: Vec<Array2<f64>> = a.inputs.iter().map(|p| read_matrix(p)).collect::<Result<_, _>>()?;
-    let ps: Vec<Array1<f64>> = a.marginals.iter().map(|p| read_vector(p)).collect::<Result<_, _>>()?;
+    let cs: Vec<Array2<f64>> = a
+        .inputs
+        .iter()
+        .map(|p| read_matrix(p))
+        .collect::<Result<_, _>>()?;
+    let ps: Vec<Array1<f64>> = a
+        .marginals
+        .iter()
+        .map(|p| read_vector(p))
+        .collect::<Result<_, _>>()?;
     let init = a.init.as_deref().map(read_matrix).transpose()?;
     let inputs: Vec<BarycenterInput> = cs
         .iter()
@@ -306,8 +323,19 @@ pub fn barycenter(a: BarycenterArgs) -> Result<(), CliError> {
     };
     let names: Vec<String> = a.inputs.iter().map(|p| p.display().to_string()).collect();
     let start = Instant::now();
-    let r = with_threads(a.threads, || gw_barycenter(&inputs, &a.weights, a.size, init.as_ref().map(|c| c.view()), &opts))?
-        .map_err(CliError::solver(format!("barycenter of {}", names.join(", "))))?;
+    let r = with_threads(a.threads, || {
+        gw_barycenter(
+            &inputs,
+            &a.weights,
+            a.size,
+            init.as_ref().map(|c| c.view()),
+            &opts,
+        )
+    })?
+    .map_err(CliError::solver(format!(
+        "barycenter of {}",
+        names.join(", ")
+    )))?;
     let seconds = start.elapsed().as_secs_f64();
     write_array(&a.out, &r.c)?;
     if a.json {
@@ -328,7 +356,12 @@ pub fn barycenter(a: BarycenterArgs) -> Result<(), CliError> {
         for (n, v) in names.iter().zip(&r.values) {
             println!("  GW(C, {n}) = {v:.6e}");
         }
-        println!("{} outer iterations, {:.3} ms; barycenter written to {}", r.iterations, seconds * 1e3, a.out.display());
+        println!(
+            "{} outer iterations, {:.3} ms; barycenter written to {}",
+            r.iterations,
+            seconds * 1e3,
+            a.out.display()
+        );
     }
     Ok(())
 }
@@ -367,22 +400,48 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
     for (name, c) in &clouds {
         write_array(&a.out.join(format!("{name}.npy")), c)?;
     }
-    println!("unioma demo: {} clouds of {}, {} and {} points in {}", clouds.len(), a.n, a.n, small, a.out.display());
+    println!(
+        "unioma demo: {} clouds of {}, {} and {} points in {}",
+        clouds.len(),
+        a.n,
+        a.n,
+        small,
+        a.out.display()
+    );
     let mut pairs = Vec::new();
     let mut solver = GwSolver::new();
     for i in 0..clouds.len() {
         for j in i + 1..clouds.len() {
             let t = Instant::now();
             let r = solver
-                .solve(clouds[i].1.view(), clouds[j].1.view(), None, None, None, &GwOptions::default())
-                .map_err(CliError::solver(format!("gw {} vs {}", clouds[i].0, clouds[j].0)))?;
+                .solve(
+                    clouds[i].1.view(),
+                    clouds[j].1.view(),
+                    None,
+                    None,
+                    None,
+                    &GwOptions::default(),
+                )
+                .map_err(CliError::solver(format!(
+                    "gw {} vs {}",
+                    clouds[i].0, clouds[j].0
+                )))?;
             let ms = t.elapsed().as_secs_f64() * 1e3;
-            println!("  GW({}, {}) = {:.6e}  ({} iterations, {:.2} ms)", clouds[i].0, clouds[j].0, r.value, r.iterations, ms);
+            println!(
+                "  GW({}, {}) = {:.6e}  ({} iterations, {:.2} ms)",
+                clouds[i].0, clouds[j].0, r.value, r.iterations, ms
+            );
             pairs.push(json!({"a": clouds[i].0, "b": clouds[j].0, "gw": r.value, "iterations": r.iterations, "ms": ms}));
         }
     }
     let weights = [0.5, 0.3, 0.2];
-    let inputs: Vec<BarycenterInput> = clouds.iter().map(|(_, c)| BarycenterInput { c: c.view(), p: None }).collect();
+    let inputs: Vec<BarycenterInput> = clouds
+        .iter()
+        .map(|(_, c)| BarycenterInput {
+            c: c.view(),
+            p: None,
+        })
+        .collect();
     let t = Instant::now();
     let bary = gw_barycenter(&inputs, &weights, a.n, None, &BarycenterOptions::default())
         .map_err(CliError::solver("demo barycenter"))?;
@@ -397,7 +456,9 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
         "barycenter": {"weights": weights, "objective": bary.objective, "values": bary.values, "iterations": bary.iterations, "ms": ms},
     });
     let path = a.out.join("summary.json");
-    write_atomic(&path, |w| serde_json::to_writer_pretty(w, &summary).map_err(std::io::Error::other))?;
+    write_atomic(&path, |w| {
+        serde_json::to_writer_pretty(w, &summary).map_err(std::io::Error::other)
+    })?;
     println!("wrote {}", Path::new(&path).display());
     Ok(())
 }

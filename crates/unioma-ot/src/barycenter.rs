@@ -161,7 +161,10 @@ pub fn gw_barycenter(
         }
         None => default_init(&data, weights, &pb, opts.loss),
     };
-    let symmetry = if data.iter().all(|d| crate::linalg::is_symmetric(&d.c, d.n, 1e-10)) {
+    let symmetry = if data
+        .iter()
+        .all(|d| crate::linalg::is_symmetric(&d.c, d.n, 1e-10))
+    {
         Symmetry::Symmetric
     } else {
         Symmetry::Asymmetric
@@ -175,10 +178,34 @@ pub fn gw_barycenter(
     let mut it = 0;
     loop {
         it += 1;
-        let warm_start = if opts.start == CouplingStart::Cold { &none } else { &couplings };
-        let mut results = solve_all(&mut solvers, &data, &c, size, &pb, warm_start, &gw_opts, symmetry, opts.parallel)?;
+        let warm_start = if opts.start == CouplingStart::Cold {
+            &none
+        } else {
+            &couplings
+        };
+        let mut results = solve_all(
+            &mut solvers,
+            &data,
+            &c,
+            size,
+            &pb,
+            warm_start,
+            &gw_opts,
+            symmetry,
+            opts.parallel,
+        )?;
         if opts.start == CouplingStart::Best && it > 1 {
-            let cold = solve_all(&mut solvers, &data, &c, size, &pb, &none, &gw_opts, symmetry, opts.parallel)?;
+            let cold = solve_all(
+                &mut solvers,
+                &data,
+                &c,
+                size,
+                &pb,
+                &none,
+                &gw_opts,
+                symmetry,
+                opts.parallel,
+            )?;
             keep_lower(&mut results, cold);
         }
         let obj: f64 = results.iter().zip(weights).map(|(r, w)| w * r.value).sum();
@@ -191,7 +218,11 @@ pub fn gw_barycenter(
             best = Some((obj, c.clone(), results));
         }
         stall = if improved { 0 } else { stall + 1 };
-        let limit = if opts.start == CouplingStart::Cold { opts.patience.max(1) } else { 1 };
+        let limit = if opts.start == CouplingStart::Cold {
+            opts.patience.max(1)
+        } else {
+            1
+        };
         if stall >= limit {
             converged = true;
             break;
@@ -206,9 +237,20 @@ pub fn gw_barycenter(
     if opts.start == CouplingStart::Cold {
         // Warm block-coordinate descent from the best iterate: monotone, so it only helps.
         loop {
-            let warm: Vec<Option<Vec<f64>>> = results.iter().map(|r| Some(r.plan.clone())).collect();
+            let warm: Vec<Option<Vec<f64>>> =
+                results.iter().map(|r| Some(r.plan.clone())).collect();
             let c_next = update(&data, weights, &warm, size, &pb, opts.loss);
-            let next = solve_all(&mut solvers, &data, &c_next, size, &pb, &warm, &gw_opts, symmetry, opts.parallel)?;
+            let next = solve_all(
+                &mut solvers,
+                &data,
+                &c_next,
+                size,
+                &pb,
+                &warm,
+                &gw_opts,
+                symmetry,
+                opts.parallel,
+            )?;
             let obj: f64 = next.iter().zip(weights).map(|(r, w)| w * r.value).sum();
             if best_obj - obj <= opts.tol_rel * best_obj.abs() {
                 break;
@@ -217,7 +259,17 @@ pub fn gw_barycenter(
         }
     }
     if opts.final_cold_restart && opts.start == CouplingStart::Warm {
-        let cold = solve_all(&mut solvers, &data, &c, size, &pb, &none, &gw_opts, symmetry, opts.parallel)?;
+        let cold = solve_all(
+            &mut solvers,
+            &data,
+            &c,
+            size,
+            &pb,
+            &none,
+            &gw_opts,
+            symmetry,
+            opts.parallel,
+        )?;
         keep_lower(&mut results, cold);
     }
     let values: Vec<f64> = results.iter().map(|r| r.value).collect();
@@ -257,7 +309,10 @@ fn check_weights(weights: &[f64], n: usize) -> Result<()> {
     if let Some(i) = weights.iter().position(|w| !(w.is_finite() && *w >= 0.0)) {
         return Err(OtError::InvalidOption {
             name: "weights",
-            reason: format!("weight {i} is {}; weights must be finite and >= 0", weights[i]),
+            reason: format!(
+                "weight {i} is {}; weights must be finite and >= 0",
+                weights[i]
+            ),
         });
     }
     let sum: f64 = weights.iter().sum();
@@ -283,14 +338,32 @@ fn solve_all(
     symmetry: Symmetry,
     parallel: bool,
 ) -> Result<Vec<CoreResult>> {
-    let job = |(solver, (d, t0)): (&mut GwSolver, (&Input, &Option<Vec<f64>>))| -> Result<CoreResult> {
-        let s = Structures::new(c.to_vec(), size, d.c.clone(), d.n, pb.to_vec(), d.p.clone(), opts.loss, symmetry)?;
-        Ok(solver.solve_prepared(&s, t0.as_deref(), opts))
-    };
+    let job =
+        |(solver, (d, t0)): (&mut GwSolver, (&Input, &Option<Vec<f64>>))| -> Result<CoreResult> {
+            let s = Structures::new(
+                c.to_vec(),
+                size,
+                d.c.clone(),
+                d.n,
+                pb.to_vec(),
+                d.p.clone(),
+                opts.loss,
+                symmetry,
+            )?;
+            Ok(solver.solve_prepared(&s, t0.as_deref(), opts))
+        };
     if parallel {
-        solvers.par_iter_mut().zip(data.par_iter().zip(couplings.par_iter())).map(job).collect()
+        solvers
+            .par_iter_mut()
+            .zip(data.par_iter().zip(couplings.par_iter()))
+            .map(job)
+            .collect()
     } else {
-        solvers.iter_mut().zip(data.iter().zip(couplings.iter())).map(job).collect()
+        solvers
+            .iter_mut()
+            .zip(data.iter().zip(couplings.iter()))
+            .map(job)
+            .collect()
     }
 }
 
@@ -313,7 +386,14 @@ fn transported(t: &[f64], cs: &[f64], size: usize, n: usize) -> Vec<f64> {
     out
 }
 
-fn update(data: &[Input], weights: &[f64], couplings: &[Option<Vec<f64>>], size: usize, pb: &[f64], loss: Loss) -> Vec<f64> {
+fn update(
+    data: &[Input],
+    weights: &[f64],
+    couplings: &[Option<Vec<f64>>],
+    size: usize,
+    pb: &[f64],
+    loss: Loss,
+) -> Vec<f64> {
     let mut acc = vec![0.0; size * size];
     for ((d, w), t) in data.iter().zip(weights).zip(couplings) {
         if *w == 0.0 {
@@ -344,14 +424,24 @@ fn update(data: &[Input], weights: &[f64], couplings: &[Option<Vec<f64>>], size:
 /// when none has that size, all inputs mapped through their north-west-corner couplings.
 fn default_init(data: &[Input], weights: &[f64], pb: &[f64], loss: Loss) -> Vec<f64> {
     let size = pb.len();
-    let same: Vec<usize> = (0..data.len()).filter(|&s| data[s].n == size && weights[s] > 0.0).collect();
-    let chosen: Vec<usize> = if same.is_empty() { (0..data.len()).collect() } else { same };
+    let same: Vec<usize> = (0..data.len())
+        .filter(|&s| data[s].n == size && weights[s] > 0.0)
+        .collect();
+    let chosen: Vec<usize> = if same.is_empty() {
+        (0..data.len()).collect()
+    } else {
+        same
+    };
     let wsum: f64 = chosen.iter().map(|&s| weights[s]).sum();
     let mut couplings = vec![None; data.len()];
     let mut w = vec![0.0; data.len()];
     for &s in &chosen {
         couplings[s] = Some(northwest(pb, &data[s].p));
-        w[s] = if wsum > 0.0 { weights[s] / wsum } else { 1.0 / chosen.len() as f64 };
+        w[s] = if wsum > 0.0 {
+            weights[s] / wsum
+        } else {
+            1.0 / chosen.len() as f64
+        };
     }
     update(data, &w, &couplings, size, pb, loss)
 }

@@ -48,6 +48,8 @@ impl<'a> GwProblem<'a> {
 pub fn solve_batch(problems: &[GwProblem<'_>], opts: &GwOptions) -> Vec<Result<GwResult>> {
     problems
         .par_iter()
-        .map_init(GwSolver::new, |solver, pb| solver.solve(pb.c1, pb.c2, pb.p, pb.q, pb.init, opts))
+        .map_init(GwSolver::new, |solver, pb| {
+            solver.solve(pb.c1, pb.c2, pb.p, pb.q, pb.init, opts)
+        })
         .collect()
 }

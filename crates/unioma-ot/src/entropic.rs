@@ -49,8 +49,8 @@ impl Default for EntropicOptions {
             scheme: EntropicScheme::ProjectedGradient,
             max_iter: 1000,
             tol: 1e-9,
-            sinkhorn_max_iter: 10_000,
-            sinkhorn_tol: 1e-12,
+            sinkhorn_max_iter: 2_000,
+            sinkhorn_tol: 1e-10,
         }
     }
 }
@@ -72,6 +72,12 @@ impl LogSinkhorn {
     /// A solver with zero potentials.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Zeroes the potentials (the next solve starts cold).
+    pub fn reset(&mut self) {
+        self.f.iter_mut().for_each(|v| *v = 0.0);
+        self.g.iter_mut().for_each(|v| *v = 0.0);
     }
 
     /// Solves `min <M, T> + eps KL(T | a bᵀ)`-style entropic OT; writes `log T` into `log_plan`.
@@ -105,9 +111,14 @@ impl LogSinkhorn {
         self.iterations = 0;
         for _ in 0..max_iter {
             self.iterations += 1;
-            for j in 0..n2 {
-                let lse = soft_min(&self.cost_t[j * n1..(j + 1) * n1], &self.f, eps, &mut self.row);
-                self.g[j] = lb[j] - lse;
+            for (j, lbj) in lb.iter().enumerate() {
+                let lse = soft_min(
+                    &self.cost_t[j * n1..(j + 1) * n1],
+                    &self.f,
+                    eps,
+                    &mut self.row,
+                );
+                self.g[j] = lbj - lse;
             }
             let mut err = 0.0;
             for i in 0..n1 {
@@ -138,7 +149,10 @@ fn soft_min(c: &[f64], pot: &[f64], eps: f64, scratch: &mut [f64]) -> f64 {
         m = m.max(*s);
     }
     let inv = 1.0 / eps;
-    let sum: f64 = scratch[..c.len()].iter().map(|&s| ((s - m) * inv).exp()).sum();
+    let sum: f64 = scratch[..c.len()]
+        .iter()
+        .map(|&s| ((s - m) * inv).exp())
+        .sum();
     m + eps * sum.ln()
 }
 
@@ -193,7 +207,8 @@ pub fn entropic_gromov_wasserstein(
         None => (0..nn).map(|k| s.p[k / n2] * s.q[k % n2]).collect(),
     };
     let mut log_t: Vec<f64> = t.iter().map(|v| v.max(f64::MIN_POSITIVE).ln()).collect();
-    let (mut a, mut ap, mut tmp, mut cost) = (vec![0.0; nn], vec![0.0; nn], vec![0.0; nn], vec![0.0; nn]);
+    let (mut a, mut ap, mut tmp, mut cost) =
+        (vec![0.0; nn], vec![0.0; nn], vec![0.0; nn], vec![0.0; nn]);
     let mut sinkhorn = LogSinkhorn::new();
     let mut converged = false;
     let mut it = 0;
@@ -204,12 +219,24 @@ pub fn entropic_gromov_wasserstein(
             cost.iter_mut().zip(&a).for_each(|(c, x)| *c = -2.0 * x);
         } else {
             s.cross_adjoint(&t, &mut tmp, &mut ap);
-            cost.iter_mut().zip(a.iter().zip(&ap)).for_each(|(c, (x, y))| *c = -(x + y));
+            cost.iter_mut()
+                .zip(a.iter().zip(&ap))
+                .for_each(|(c, (x, y))| *c = -(x + y));
         }
         if opts.scheme == EntropicScheme::ProximalPoint {
-            cost.iter_mut().zip(&log_t).for_each(|(c, l)| *c -= opts.epsilon * l);
+            cost.iter_mut()
+                .zip(&log_t)
+                .for_each(|(c, l)| *c -= opts.epsilon * l);
         }
-        sinkhorn.solve(&s.p, &s.q, &cost, opts.epsilon, opts.sinkhorn_max_iter, opts.sinkhorn_tol, &mut log_t);
+        sinkhorn.solve(
+            &s.p,
+            &s.q,
+            &cost,
+            opts.epsilon,
+            opts.sinkhorn_max_iter,
+            opts.sinkhorn_tol,
+            &mut log_t,
+        );
         let mut diff = 0.0;
         for (tv, &l) in t.iter_mut().zip(&log_t) {
             let nv = l.exp();
@@ -254,11 +281,20 @@ pub(crate) fn round_to_couplings(t: &mut [f64], p: &[f64], q: &[f64]) {
     }
     let mut col = vec![0.0; n2];
     for i in 0..n1 {
-        col.iter_mut().zip(&t[i * n2..(i + 1) * n2]).for_each(|(c, v)| *c += v);
+        col.iter_mut()
+            .zip(&t[i * n2..(i + 1) * n2])
+            .for_each(|(c, v)| *c += v);
     }
-    let scale: Vec<f64> = col.iter().zip(q).map(|(&c, &qj)| if c > qj { qj / c } else { 1.0 }).collect();
+    let scale: Vec<f64> = col
+        .iter()
+        .zip(q)
+        .map(|(&c, &qj)| if c > qj { qj / c } else { 1.0 })
+        .collect();
     for i in 0..n1 {
-        t[i * n2..(i + 1) * n2].iter_mut().zip(&scale).for_each(|(v, f)| *v *= f);
+        t[i * n2..(i + 1) * n2]
+            .iter_mut()
+            .zip(&scale)
+            .for_each(|(v, f)| *v *= f);
     }
     let mut dr = vec![0.0; n1];
     let mut dc = q.to_vec();
@@ -272,7 +308,10 @@ pub(crate) fn round_to_couplings(t: &mut [f64], p: &[f64], q: &[f64]) {
     if total > 0.0 {
         for i in 0..n1 {
             let f = dr[i] / total;
-            t[i * n2..(i + 1) * n2].iter_mut().zip(&dc).for_each(|(v, d)| *v += f * d);
+            t[i * n2..(i + 1) * n2]
+                .iter_mut()
+                .zip(&dc)
+                .for_each(|(v, d)| *v += f * d);
         }
     }
 }

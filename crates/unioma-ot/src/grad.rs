@@ -50,7 +50,12 @@ pub fn plan_permutation(t: &[f64], n1: usize, n2: usize) -> Option<Vec<usize>> {
 }
 
 /// GW value of a fixed plan (no optimisation).
-pub fn gw_value(c1: ArrayView2<'_, f64>, c2: ArrayView2<'_, f64>, plan: ArrayView2<'_, f64>, loss: Loss) -> Result<f64> {
+pub fn gw_value(
+    c1: ArrayView2<'_, f64>,
+    c2: ArrayView2<'_, f64>,
+    plan: ArrayView2<'_, f64>,
+    loss: Loss,
+) -> Result<f64> {
     Ok(fixed_plan_gradients(c1, c2, plan, loss)?.value)
 }
 
@@ -92,7 +97,14 @@ pub fn fixed_plan_gradients(
 }
 
 /// Slice-level core of [`fixed_plan_gradients`].
-pub(crate) fn value_and_grads(c1: &[f64], n1: usize, c2: &[f64], n2: usize, t: &[f64], loss: Loss) -> (f64, Vec<f64>, Vec<f64>) {
+pub(crate) fn value_and_grads(
+    c1: &[f64],
+    n1: usize,
+    c2: &[f64],
+    n2: usize,
+    t: &[f64],
+    loss: Loss,
+) -> (f64, Vec<f64>, Vec<f64>) {
     let p = matvec(t, n1, n2, &vec![1.0; n2]);
     let q = matvec_t(t, n1, n2, &vec![1.0; n1]);
     // tc2t = T h(C2) Tᵀ and tc1t = Tᵀ C1 T, with h the identity (square) or log (KL).
@@ -137,8 +149,12 @@ pub(crate) fn value_and_grads(c1: &[f64], n1: usize, c2: &[f64], n2: usize, t: &
     let (value, g1, g2) = match loss {
         Loss::Square => {
             let value = c0 - 2.0 * cross;
-            let g1 = (0..n1 * n1).map(|k| 2.0 * c1[k] * p[k / n1] * p[k % n1] - 2.0 * tc2t[k]).collect();
-            let g2 = (0..n2 * n2).map(|k| 2.0 * c2[k] * q[k / n2] * q[k % n2] - 2.0 * tc1t[k]).collect();
+            let g1 = (0..n1 * n1)
+                .map(|k| 2.0 * c1[k] * p[k / n1] * p[k % n1] - 2.0 * tc2t[k])
+                .collect();
+            let g2 = (0..n2 * n2)
+                .map(|k| 2.0 * c2[k] * q[k / n2] * q[k % n2] - 2.0 * tc1t[k])
+                .collect();
             (value, g1, g2)
         }
         Loss::Kl => {
@@ -146,7 +162,9 @@ pub(crate) fn value_and_grads(c1: &[f64], n1: usize, c2: &[f64], n2: usize, t: &
             let g1 = (0..n1 * n1)
                 .map(|k| c1[k].max(f64::MIN_POSITIVE).ln() * p[k / n1] * p[k % n1] - tc2t[k])
                 .collect();
-            let g2 = (0..n2 * n2).map(|k| q[k / n2] * q[k % n2] - tc1t[k] / c2[k]).collect();
+            let g2 = (0..n2 * n2)
+                .map(|k| q[k / n2] * q[k % n2] - tc1t[k] / c2[k])
+                .collect();
             (value, g1, g2)
         }
     };

@@ -305,7 +305,12 @@ impl GwSolver {
     }
 
     /// Frank–Wolfe on validated structures.
-    pub(crate) fn solve_prepared(&mut self, s: &Structures, init: Option<&[f64]>, opts: &GwOptions) -> CoreResult {
+    pub(crate) fn solve_prepared(
+        &mut self,
+        s: &Structures,
+        init: Option<&[f64]>,
+        opts: &GwOptions,
+    ) -> CoreResult {
         let (n1, n2) = (s.n1, s.n2);
         let nn = n1 * n2;
         self.prev_vertex = None;
@@ -402,7 +407,11 @@ impl GwSolver {
             let new_value = value - quad * tau * tau - lin * tau;
             let delta = (new_value - value).abs();
             value = new_value;
-            let rel = if value != 0.0 { delta / value.abs() } else { f64::NAN };
+            let rel = if value != 0.0 {
+                delta / value.abs()
+            } else {
+                f64::NAN
+            };
             if rel < opts.tol_rel || delta < opts.tol_abs {
                 converged = true;
                 break;

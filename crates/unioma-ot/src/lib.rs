@@ -35,7 +35,9 @@ pub mod loss;
 pub mod lp;
 mod validate;
 
-pub use barycenter::{gw_barycenter, BarycenterInput, CouplingStart, BarycenterOptions, BarycenterResult};
+pub use barycenter::{
+    gw_barycenter, BarycenterInput, BarycenterOptions, BarycenterResult, CouplingStart,
+};
 pub use batch::{solve_batch, GwProblem};
 pub use entropic::{entropic_gromov_wasserstein, EntropicOptions, EntropicScheme, LogSinkhorn};
 pub use error::{OtError, Result};

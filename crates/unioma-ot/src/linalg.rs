@@ -2,7 +2,16 @@
 
 /// `c = alpha * a(m×k) · b(k×n) + beta * c`, all row-major and contiguous.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn gemm(m: usize, k: usize, n: usize, alpha: f64, a: &[f64], b: &[f64], beta: f64, c: &mut [f64]) {
+pub(crate) fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    b: &[f64],
+    beta: f64,
+    c: &mut [f64],
+) {
     debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
     if m == 0 || n == 0 {
         return;
@@ -31,7 +40,16 @@ pub(crate) fn gemm(m: usize, k: usize, n: usize, alpha: f64, a: &[f64], b: &[f64
 
 /// `c = alpha * a(m×k) · bᵀ + beta * c` where `b` is (n×k) row-major.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn gemm_bt(m: usize, k: usize, n: usize, alpha: f64, a: &[f64], b: &[f64], beta: f64, c: &mut [f64]) {
+pub(crate) fn gemm_bt(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    b: &[f64],
+    beta: f64,
+    c: &mut [f64],
+) {
     debug_assert!(a.len() >= m * k && b.len() >= n * k && c.len() >= m * n);
     if m == 0 || n == 0 {
         return;

@@ -8,7 +8,10 @@ use crate::error::{OtError, Result};
 pub const MARGINAL_SUM_TOL: f64 = 1e-8;
 
 /// A square structure matrix copied to contiguous row-major storage, checked finite.
-pub(crate) fn square_matrix(name: &'static str, c: ArrayView2<'_, f64>) -> Result<(Vec<f64>, usize)> {
+pub(crate) fn square_matrix(
+    name: &'static str,
+    c: ArrayView2<'_, f64>,
+) -> Result<(Vec<f64>, usize)> {
     let (rows, cols) = c.dim();
     if rows == 0 || cols == 0 {
         return Err(OtError::Empty { name });
@@ -49,7 +52,12 @@ pub(crate) fn marginal(
 }
 
 /// As [`marginal`], for a slice.
-pub(crate) fn marginal_slice(name: &'static str, p: &[f64], n: usize, against: &'static str) -> Result<Vec<f64>> {
+pub(crate) fn marginal_slice(
+    name: &'static str,
+    p: &[f64],
+    n: usize,
+    against: &'static str,
+) -> Result<Vec<f64>> {
     if p.len() != n {
         return Err(OtError::ShapeMismatch {
             name,
@@ -67,7 +75,11 @@ pub(crate) fn marginal_slice(name: &'static str, p: &[f64], n: usize, against: &
             });
         }
         if v <= 0.0 {
-            return Err(OtError::NonPositiveMass { name, index: i, value: v });
+            return Err(OtError::NonPositiveMass {
+                name,
+                index: i,
+                value: v,
+            });
         }
     }
     let sum: f64 = p.iter().sum();
@@ -87,7 +99,12 @@ pub(crate) fn plan_marginals(plan: &[f64], p: &[f64], q: &[f64], tol: f64) -> Re
     if let Some(k) = plan.iter().position(|v| !v.is_finite() || *v < 0.0) {
         return Err(OtError::InvalidOption {
             name: "init",
-            reason: format!("plan entry ({}, {}) is {}; entries must be finite and >= 0", k / n2, k % n2, plan[k]),
+            reason: format!(
+                "plan entry ({}, {}) is {}; entries must be finite and >= 0",
+                k / n2,
+                k % n2,
+                plan[k]
+            ),
         });
     }
     let mut col = vec![0.0; n2];
@@ -106,7 +123,11 @@ pub(crate) fn plan_marginals(plan: &[f64], p: &[f64], q: &[f64], tol: f64) -> Re
             tol,
         });
     }
-    let col_err = col.iter().zip(q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let col_err = col
+        .iter()
+        .zip(q)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
     if col_err > tol {
         return Err(OtError::InfeasibleInit {
             axis: "column",

@@ -7,21 +7,51 @@ fn c3() -> Array2<f64> {
     array![[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 0.0]]
 }
 
-fn gw(c1: &Array2<f64>, c2: &Array2<f64>, p: Option<&Array1<f64>>, q: Option<&Array1<f64>>, loss: Loss) -> Result<GwResult> {
-    let opts = GwOptions { loss, ..Default::default() };
-    gromov_wasserstein(c1.view(), c2.view(), p.map(|v| v.view()), q.map(|v| v.view()), &opts)
+fn gw(
+    c1: &Array2<f64>,
+    c2: &Array2<f64>,
+    p: Option<&Array1<f64>>,
+    q: Option<&Array1<f64>>,
+    loss: Loss,
+) -> Result<GwResult> {
+    let opts = GwOptions {
+        loss,
+        ..Default::default()
+    };
+    gromov_wasserstein(
+        c1.view(),
+        c2.view(),
+        p.map(|v| v.view()),
+        q.map(|v| v.view()),
+        &opts,
+    )
 }
 
 #[test]
 fn shape_errors() {
     let rect = Array2::<f64>::zeros((2, 3));
-    assert!(matches!(gw(&rect, &c3(), None, None, Loss::Square), Err(OtError::NotSquare { name: "C1", rows: 2, cols: 3 })));
+    assert!(matches!(
+        gw(&rect, &c3(), None, None, Loss::Square),
+        Err(OtError::NotSquare {
+            name: "C1",
+            rows: 2,
+            cols: 3
+        })
+    ));
     let empty = Array2::<f64>::zeros((0, 0));
-    assert!(matches!(gw(&c3(), &empty, None, None, Loss::Square), Err(OtError::Empty { name: "C2" })));
+    assert!(matches!(
+        gw(&c3(), &empty, None, None, Loss::Square),
+        Err(OtError::Empty { name: "C2" })
+    ));
     let p = array![0.5, 0.5];
     assert!(matches!(
         gw(&c3(), &c3(), Some(&p), None, Loss::Square),
-        Err(OtError::ShapeMismatch { name: "p", got: 2, expected: 3, .. })
+        Err(OtError::ShapeMismatch {
+            name: "p",
+            got: 2,
+            expected: 3,
+            ..
+        })
     ));
 }
 
@@ -30,21 +60,44 @@ fn value_errors() {
     let mut bad = c3();
     bad[[1, 2]] = f64::NAN;
     let e = gw(&bad, &c3(), None, None, Loss::Square).unwrap_err();
-    assert!(matches!(e, OtError::NonFinite { name: "C1", index: (1, 2), .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            OtError::NonFinite {
+                name: "C1",
+                index: (1, 2),
+                ..
+            }
+        ),
+        "{e}"
+    );
     assert!(e.to_string().contains("C1"));
     bad[[1, 2]] = f64::INFINITY;
-    assert!(matches!(gw(&c3(), &bad, None, None, Loss::Square), Err(OtError::NonFinite { name: "C2", .. })));
+    assert!(matches!(
+        gw(&c3(), &bad, None, None, Loss::Square),
+        Err(OtError::NonFinite { name: "C2", .. })
+    ));
 }
 
 #[test]
 fn marginal_errors() {
     let neg = array![0.6, 0.6, -0.2];
-    assert!(matches!(gw(&c3(), &c3(), Some(&neg), None, Loss::Square), Err(OtError::NonPositiveMass { name: "p", index: 2, .. })));
+    assert!(matches!(
+        gw(&c3(), &c3(), Some(&neg), None, Loss::Square),
+        Err(OtError::NonPositiveMass {
+            name: "p",
+            index: 2,
+            ..
+        })
+    ));
     let unnorm = array![0.3, 0.3, 0.3];
     let e = gw(&c3(), &c3(), None, Some(&unnorm), Loss::Square).unwrap_err();
     assert!(matches!(e, OtError::NotNormalised { name: "q", .. }), "{e}");
     let nan = array![0.5, f64::NAN, 0.5];
-    assert!(matches!(gw(&c3(), &c3(), Some(&nan), None, Loss::Square), Err(OtError::NonFinite { name: "p", .. })));
+    assert!(matches!(
+        gw(&c3(), &c3(), Some(&nan), None, Loss::Square),
+        Err(OtError::NonFinite { name: "p", .. })
+    ));
 }
 
 #[test]
@@ -61,19 +114,47 @@ fn kl_domain_errors() {
 fn init_and_option_errors() {
     let mut solver = GwSolver::new();
     let bad_init = Array2::from_elem((3, 3), 0.2);
-    let e = solver.solve(c3().view(), c3().view(), None, None, Some(bad_init.view()), &GwOptions::default()).unwrap_err();
+    let e = solver
+        .solve(
+            c3().view(),
+            c3().view(),
+            None,
+            None,
+            Some(bad_init.view()),
+            &GwOptions::default(),
+        )
+        .unwrap_err();
     assert!(matches!(e, OtError::InfeasibleInit { .. }), "{e}");
     let wrong = Array2::from_elem((3, 2), 1.0 / 6.0);
     assert!(matches!(
-        solver.solve(c3().view(), c3().view(), None, None, Some(wrong.view()), &GwOptions::default()),
+        solver.solve(
+            c3().view(),
+            c3().view(),
+            None,
+            None,
+            Some(wrong.view()),
+            &GwOptions::default()
+        ),
         Err(OtError::ShapeMismatch { name: "init", .. })
     ));
-    let opts = GwOptions { max_iter: 0, ..Default::default() };
-    assert!(matches!(gromov_wasserstein(c3().view(), c3().view(), None, None, &opts), Err(OtError::InvalidOption { .. })));
-    let eopts = EntropicOptions { epsilon: 0.0, ..Default::default() };
+    let opts = GwOptions {
+        max_iter: 0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        gromov_wasserstein(c3().view(), c3().view(), None, None, &opts),
+        Err(OtError::InvalidOption { .. })
+    ));
+    let eopts = EntropicOptions {
+        epsilon: 0.0,
+        ..Default::default()
+    };
     assert!(matches!(
         entropic_gromov_wasserstein(c3().view(), c3().view(), None, None, None, &eopts),
-        Err(OtError::InvalidOption { name: "epsilon", .. })
+        Err(OtError::InvalidOption {
+            name: "epsilon",
+            ..
+        })
     ));
     assert!("cubic".parse::<Loss>().is_err());
     assert!("maybe".parse::<Symmetry>().is_err());
@@ -82,14 +163,47 @@ fn init_and_option_errors() {
 #[test]
 fn barycenter_errors() {
     let c = c3();
-    let inputs = [BarycenterInput { c: c.view(), p: None }, BarycenterInput { c: c.view(), p: None }];
+    let inputs = [
+        BarycenterInput {
+            c: c.view(),
+            p: None,
+        },
+        BarycenterInput {
+            c: c.view(),
+            p: None,
+        },
+    ];
     let o = BarycenterOptions::default();
-    assert!(matches!(gw_barycenter(&inputs, &[0.5], 3, None, &o), Err(OtError::ShapeMismatch { name: "weights", .. })));
-    assert!(matches!(gw_barycenter(&inputs, &[0.7, 0.7], 3, None, &o), Err(OtError::NotNormalised { name: "weights", .. })));
-    assert!(matches!(gw_barycenter(&inputs, &[1.5, -0.5], 3, None, &o), Err(OtError::InvalidOption { name: "weights", .. })));
-    assert!(matches!(gw_barycenter(&[], &[], 3, None, &o), Err(OtError::Empty { .. })));
+    assert!(matches!(
+        gw_barycenter(&inputs, &[0.5], 3, None, &o),
+        Err(OtError::ShapeMismatch {
+            name: "weights",
+            ..
+        })
+    ));
+    assert!(matches!(
+        gw_barycenter(&inputs, &[0.7, 0.7], 3, None, &o),
+        Err(OtError::NotNormalised {
+            name: "weights",
+            ..
+        })
+    ));
+    assert!(matches!(
+        gw_barycenter(&inputs, &[1.5, -0.5], 3, None, &o),
+        Err(OtError::InvalidOption {
+            name: "weights",
+            ..
+        })
+    ));
+    assert!(matches!(
+        gw_barycenter(&[], &[], 3, None, &o),
+        Err(OtError::Empty { .. })
+    ));
     let init = Array2::<f64>::zeros((2, 2));
-    assert!(matches!(gw_barycenter(&inputs, &[0.5, 0.5], 3, Some(init.view()), &o), Err(OtError::ShapeMismatch { name: "init", .. })));
+    assert!(matches!(
+        gw_barycenter(&inputs, &[0.5, 0.5], 3, Some(init.view()), &o),
+        Err(OtError::ShapeMismatch { name: "init", .. })
+    ));
     // Identical inputs: the barycenter is the input, at zero cost.
     let r = gw_barycenter(&inputs, &[0.5, 0.5], 3, None, &o).unwrap();
     assert!(r.objective.abs() < 1e-12);
@@ -108,7 +222,13 @@ fn gradient_errors() {
 fn batch_reports_each_problem() {
     let good = c3();
     let rect = Array2::<f64>::zeros((2, 3));
-    let out = solve_batch(&[GwProblem::new(good.view(), good.view()), GwProblem::new(rect.view(), good.view())], &GwOptions::default());
+    let out = solve_batch(
+        &[
+            GwProblem::new(good.view(), good.view()),
+            GwProblem::new(rect.view(), good.view()),
+        ],
+        &GwOptions::default(),
+    );
     assert!(out[0].is_ok());
     assert!(matches!(out[1], Err(OtError::NotSquare { .. })));
 }

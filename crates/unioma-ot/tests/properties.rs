@@ -20,7 +20,9 @@ fn distances(points: &[f64], d: usize) -> Array2<f64> {
     let mut c = Array2::zeros((n, n));
     for i in 0..n {
         for k in 0..n {
-            let s: f64 = (0..d).map(|t| (points[i * d + t] - points[k * d + t]).powi(2)).sum();
+            let s: f64 = (0..d)
+                .map(|t| (points[i * d + t] - points[k * d + t]).powi(2))
+                .sum();
             c[[i, k]] = s.sqrt();
         }
     }
@@ -29,7 +31,8 @@ fn distances(points: &[f64], d: usize) -> Array2<f64> {
 }
 
 fn cloud(n: std::ops::Range<usize>, d: usize) -> impl Strategy<Value = Array2<f64>> {
-    n.prop_flat_map(move |n| prop::collection::vec(-1.0f64..1.0, n * d)).prop_map(move |pts| distances(&pts, d))
+    n.prop_flat_map(move |n| prop::collection::vec(-1.0f64..1.0, n * d))
+        .prop_map(move |pts| distances(&pts, d))
 }
 
 fn masses(n: usize) -> impl Strategy<Value = Array1<f64>> {

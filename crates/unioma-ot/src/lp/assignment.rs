@@ -24,7 +24,10 @@ fn max_abs(c: &[f64]) -> f64 {
             }
         }
     }
-    rest.iter().fold(m.iter().fold(0.0f64, |a, &b| a.max(b)), |a, &b| a.max(b.abs()))
+    rest.iter()
+        .fold(m.iter().fold(0.0f64, |a, &b| a.max(b)), |a, &b| {
+            a.max(b.abs())
+        })
 }
 
 /// Runs `$body` compiled for AVX-512 or AVX2 when the CPU has them (the crate itself targets
@@ -57,7 +60,8 @@ fn top2(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
             // SAFETY: the CPU has the feature the function is compiled for.
             return unsafe { top2_avx512(row, v) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: as above.
             return unsafe { top2_avx2(row, v) };
         }
@@ -74,7 +78,8 @@ fn reduced_min(row: &[f64], v: &[f64]) -> f64 {
             // SAFETY: the CPU has the feature the function is compiled for.
             return unsafe { reduced_min_avx512(row, v) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: as above.
             return unsafe { reduced_min_avx2(row, v) };
         }
@@ -225,7 +230,9 @@ impl Assignment {
         for f in free {
             self.shortest_augmenting_path(cost, n, f);
         }
-        self.u = (0..n).map(|i| cost[i * n + self.x[i]] - self.v[self.x[i]]).collect();
+        self.u = (0..n)
+            .map(|i| cost[i * n + self.x[i]] - self.v[self.x[i]])
+            .collect();
         self.has_duals = true;
         &self.x
     }
@@ -323,7 +330,12 @@ impl Assignment {
     /// lowering that column's dual to the gap to its second cheapest, and evicts the owner.
     /// Every assigned row keeps a column of minimum reduced cost (the invariant the
     /// shortest-path phase needs). Returns the rows still free.
-    fn augmenting_row_reduction(&mut self, cost: &[f64], n: usize, mut list: Vec<usize>) -> Vec<usize> {
+    fn augmenting_row_reduction(
+        &mut self,
+        cost: &[f64],
+        n: usize,
+        mut list: Vec<usize>,
+    ) -> Vec<usize> {
         let mut out = Vec::new();
         let end = list.len();
         let mut k = 0;
@@ -341,7 +353,9 @@ impl Assignment {
             } else if i0 != NONE {
                 // A tie: take another cheapest column instead of evicting.
                 let first = j1;
-                j1 = (0..n).find(|&j| j != first && row[j] - self.v[j] == u2).unwrap_or(first);
+                j1 = (0..n)
+                    .find(|&j| j != first && row[j] - self.v[j] == u2)
+                    .unwrap_or(first);
                 i0 = self.y[j1];
             }
             if i0 != NONE {
@@ -364,11 +378,14 @@ impl Assignment {
 
     /// Augments from free row `f` along a shortest path of reduced costs (Dijkstra with the
     /// columns at the current minimum distance kept as a bucket at the front of `collist`).
+    // The bucket loops grow `hi` while scanning `hi..n` from its old value, as JV's
+    // `for (k = up; k < dim; k++) ... up++` does: swapped-in entries were already scanned.
+    #[allow(clippy::mut_range_bound)]
     fn shortest_augmenting_path(&mut self, cost: &[f64], n: usize, f: usize) {
         let frow = &cost[f * n..(f + 1) * n];
-        for j in 0..n {
+        for (j, (&c, &vj)) in frow.iter().zip(&self.v).enumerate() {
             self.collist[j] = j;
-            self.d[j] = frow[j] - self.v[j];
+            self.d[j] = c - vj;
             self.pred[j] = f;
         }
         let (mut lo, mut hi, mut last) = (0usize, 0usize, 0usize);
@@ -469,7 +486,9 @@ mod tests {
     fn auction_path_matches_network_simplex() {
         let mut state = 99u64;
         let mut rnd = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64) / ((1u64 << 53) as f64)
         };
         let mut solver = Assignment::new();
@@ -491,7 +510,10 @@ mod tests {
                     let ours: f64 = (0..n).map(|i| cost[i * n + sigma[i]]).sum::<f64>() / n as f64;
                     simplex.reset();
                     let exact = simplex.solve(&mass, &mass, &cost);
-                    assert!((ours - exact).abs() <= 1e-12 * (1.0 + exact.abs()), "n={n} kind={kind} step={step}: {ours} vs {exact}");
+                    assert!(
+                        (ours - exact).abs() <= 1e-12 * (1.0 + exact.abs()),
+                        "n={n} kind={kind} step={step}: {ours} vs {exact}"
+                    );
                     // Duals certify optimality: u_i + v_j <= c_ij everywhere.
                     let (u, v) = (solver.row_duals(), solver.column_duals());
                     for i in 0..n {
@@ -508,7 +530,9 @@ mod tests {
     fn matches_brute_force_and_warm_start() {
         let mut state = 12345u64;
         let mut rnd = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64) / ((1u64 << 53) as f64)
         };
         let mut solver = Assignment::new();

@@ -41,7 +41,10 @@ impl SparsePlan {
 
     /// `<self, x>` for a row-major `n1×n2` matrix.
     pub fn inner(&self, x: &[f64]) -> f64 {
-        self.cells.iter().map(|&(i, j, f)| f * x[i * self.n2 + j]).sum()
+        self.cells
+            .iter()
+            .map(|&(i, j, f)| f * x[i * self.n2 + j])
+            .sum()
     }
 
     /// Dense row-major copy.
@@ -57,7 +60,8 @@ impl SparsePlan {
 /// Whether every mass equals `1/n` to round-off.
 pub(crate) fn is_uniform(p: &[f64]) -> bool {
     let m = 1.0 / p.len() as f64;
-    p.iter().all(|&x| (x - m).abs() <= 1e-14 * m.max(1e-300) + 1e-300)
+    p.iter()
+        .all(|&x| (x - m).abs() <= 1e-14 * m.max(1e-300) + 1e-300)
 }
 
 /// The LP step of Frank–Wolfe, warm across calls with the same marginals.
@@ -83,7 +87,13 @@ impl CouplingLp {
     }
 
     /// The optimal plan of a rank-one cost `-x_i y_j`: the comonotone coupling, by sorting.
-    pub(crate) fn solve_rank_one(&mut self, a: &[f64], b: &[f64], x: &[f64], y: &[f64]) -> SparsePlan {
+    pub(crate) fn solve_rank_one(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        x: &[f64],
+        y: &[f64],
+    ) -> SparsePlan {
         let (n1, n2) = (a.len(), b.len());
         let mut rows: Vec<usize> = (0..n1).collect();
         let mut cols: Vec<usize> = (0..n2).collect();

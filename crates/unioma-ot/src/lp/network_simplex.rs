@@ -57,7 +57,13 @@ impl NetworkSimplex {
     /// Sets the basis to the north-west-corner solution along the given visiting orders of
     /// rows and columns. With orders sorted so that the cost is submodular along them (e.g. a
     /// rank-one cost `-x_i y_j` with x, y sorted decreasingly) this basis is already optimal.
-    pub fn set_northwest_basis(&mut self, a: &[f64], b: &[f64], row_order: &[usize], col_order: &[usize]) {
+    pub fn set_northwest_basis(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        row_order: &[usize],
+        col_order: &[usize],
+    ) {
         let (n1, n2) = (a.len(), b.len());
         self.n1 = n1;
         self.n2 = n2;
@@ -126,7 +132,11 @@ impl NetworkSimplex {
 
     #[inline]
     fn cost_of(&self, cost: &[f64], x: usize, y: usize) -> f64 {
-        let (r, c) = if x < self.n1 { (x, y - self.n1) } else { (y, x - self.n1) };
+        let (r, c) = if x < self.n1 {
+            (x, y - self.n1)
+        } else {
+            (y, x - self.n1)
+        };
         cost[r * self.n2 + c]
     }
 
@@ -155,7 +165,10 @@ impl NetworkSimplex {
             self.set_northwest_basis(a, b, &rows, &cols);
         }
         self.compute_potentials(cost);
-        let scale = cost.iter().fold(0.0f64, |m, c| m.max(c.abs())).max(f64::MIN_POSITIVE);
+        let scale = cost
+            .iter()
+            .fold(0.0f64, |m, c| m.max(c.abs()))
+            .max(f64::MIN_POSITIVE);
         let tol = 1e-13 * scale;
         self.pivots = 0;
         while let Some((i, j)) = self.find_entering(cost, tol) {
@@ -178,7 +191,11 @@ impl NetworkSimplex {
             if p == NONE {
                 continue;
             }
-            let (r, c) = if x < self.n1 { (x, p - self.n1) } else { (p, x - self.n1) };
+            let (r, c) = if x < self.n1 {
+                (x, p - self.n1)
+            } else {
+                (p, x - self.n1)
+            };
             f(r, c, self.flow[x]);
         }
     }
@@ -283,7 +300,10 @@ impl NetworkSimplex {
         } else {
             (std::mem::take(&mut self.path_b), col, row)
         };
-        let t_out = path.iter().position(|&c| c == leave).expect("leaving node on its path");
+        let t_out = path
+            .iter()
+            .position(|&c| c == leave)
+            .expect("leaving node on its path");
         let old_parent = self.parent[leave];
         remove_child(&mut self.children[old_parent], leave);
         for s in (1..=t_out).rev() {
@@ -337,7 +357,9 @@ mod tests {
     use super::*;
 
     fn lcg(state: &mut u64) -> f64 {
-        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((*state >> 11) as f64) / ((1u64 << 53) as f64)
     }
 
@@ -360,7 +382,10 @@ mod tests {
         let (u, v) = ns.duals();
         for i in 0..n1 {
             for j in 0..n2 {
-                assert!(cost[i * n2 + j] - u[i] - v[j] > -1e-9, "dual infeasible at ({i},{j})");
+                assert!(
+                    cost[i * n2 + j] - u[i] - v[j] > -1e-9,
+                    "dual infeasible at ({i},{j})"
+                );
             }
         }
     }
@@ -371,15 +396,20 @@ mod tests {
         let mut ns = NetworkSimplex::new();
         for (n1, n2) in [(1, 1), (1, 5), (5, 1), (3, 4), (10, 10), (17, 9), (40, 60)] {
             for uniform in [true, false] {
-                let mut a: Vec<f64> = (0..n1).map(|_| if uniform { 1.0 } else { 0.1 + lcg(&mut s) }).collect();
-                let mut b: Vec<f64> = (0..n2).map(|_| if uniform { 1.0 } else { 0.1 + lcg(&mut s) }).collect();
+                let mut a: Vec<f64> = (0..n1)
+                    .map(|_| if uniform { 1.0 } else { 0.1 + lcg(&mut s) })
+                    .collect();
+                let mut b: Vec<f64> = (0..n2)
+                    .map(|_| if uniform { 1.0 } else { 0.1 + lcg(&mut s) })
+                    .collect();
                 let sa: f64 = a.iter().sum();
                 let sb: f64 = b.iter().sum();
                 a.iter_mut().for_each(|x| *x /= sa);
                 b.iter_mut().for_each(|x| *x /= sb);
                 for round in 0..3 {
                     // Integer costs make ties, the degenerate case.
-                    let cost: Vec<f64> = (0..n1 * n2).map(|_| (lcg(&mut s) * 5.0).floor()).collect();
+                    let cost: Vec<f64> =
+                        (0..n1 * n2).map(|_| (lcg(&mut s) * 5.0).floor()).collect();
                     if round == 0 {
                         ns.reset();
                     }

@@ -1,0 +1,337 @@
+//! End-to-end runs of the `unioma` binary on small files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
+}
+
+fn unioma(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_unioma"))
+        .args(args)
+        .output()
+        .expect("run unioma")
+}
+
+fn json_of(out: &Output) -> Value {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn gw_json_matches_pot_and_writes_the_plan() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = dir.path().join("T.npy");
+    let (c1, c2, p, q) = (
+        data("u_C1.npy"),
+        data("u_C2.npy"),
+        data("u_p.npy"),
+        data("u_q.npy"),
+    );
+    let out = unioma(&[
+        "gw",
+        "--c1",
+        s(&c1),
+        "--c2",
+        s(&c2),
+        "--p",
+        s(&p),
+        "--q",
+        s(&q),
+        "--plan-out",
+        s(&plan),
+        "--json",
+    ]);
+    let v = json_of(&out);
+    // POT 0.9.7 reaches 0.0193888383350939 on this case.
+    assert!(v["gw"].as_f64().unwrap() <= 0.0193888383350939 + 1e-9);
+    assert_eq!(v["converged"], true);
+    assert!(v["iterations"].as_u64().unwrap() >= 1);
+    assert!(v["seconds"].as_f64().unwrap() >= 0.0);
+    let t: ndarray::Array2<f64> = ndarray_npy::read_npy(&plan).unwrap();
+    assert_eq!(t.dim(), (30, 45));
+    assert!((t.sum() - 1.0).abs() < 1e-9);
+}
+
+#[test]
+fn gw_solvers_losses_and_float32() {
+    let (c1, c2) = (data("e16_C1.npy"), data("e16_C2.npy"));
+    let exact = json_of(&unioma(&["gw", "--c1", s(&c1), "--c2", s(&c2), "--json"]))["gw"]
+        .as_f64()
+        .unwrap();
+    assert!(exact <= 0.03876380783626612 + 1e-9);
+    for solver in ["entropic", "proximal"] {
+        let v = json_of(&unioma(&[
+            "gw",
+            "--c1",
+            s(&c1),
+            "--c2",
+            s(&c2),
+            "--solver",
+            solver,
+            "--epsilon",
+            "0.05",
+            "--max-iter",
+            "100",
+            "--json",
+        ]));
+        // GW is not convex: a smooth solver may land in a lower or higher basin than CG.
+        let g = v["gw"].as_f64().unwrap();
+        assert!(
+            g.is_finite() && g >= -1e-12 && g < 10.0 * exact,
+            "{solver}: {g}"
+        );
+    }
+    let f32 = data("e16_C1_f32.npy");
+    let v = json_of(&unioma(&["gw", "--c1", s(&f32), "--c2", s(&c2), "--json"]));
+    assert!((v["gw"].as_f64().unwrap() - exact).abs() < 1e-6);
+    let (k1, k2) = (data("kl_C1.npy"), data("kl_C2.npy"));
+    let v = json_of(&unioma(&[
+        "gw",
+        "--c1",
+        s(&k1),
+        "--c2",
+        s(&k2),
+        "--loss",
+        "kl",
+        "--json",
+    ]));
+    assert!(v["gw"].as_f64().unwrap() <= 0.024169967139541924 + 1e-9);
+    let human = unioma(&[
+        "gw",
+        "--c1",
+        s(&c1),
+        "--c2",
+        s(&c2),
+        "--symmetric",
+        "yes",
+        "--max-iter",
+        "3",
+    ]);
+    assert!(human.status.success());
+    assert!(String::from_utf8_lossy(&human.stdout).contains("GW = "));
+}
+
+#[test]
+fn barycenter_writes_matrix_and_reports_objective() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_path = dir.path().join("C.npy");
+    let (a, b, c) = (data("e16_C1.npy"), data("e16_C2.npy"), data("u_C1.npy"));
+    let v = json_of(&unioma(&[
+        "barycenter",
+        "--inputs",
+        s(&a),
+        s(&b),
+        s(&c),
+        "--weights",
+        "0.5",
+        "0.3",
+        "0.2",
+        "--size",
+        "16",
+        "--max-iter",
+        "5",
+        "--out",
+        s(&out_path),
+        "--json",
+    ]));
+    let obj = v["objective"].as_f64().unwrap();
+    assert!(obj.is_finite() && obj >= 0.0);
+    assert_eq!(v["values"].as_array().unwrap().len(), 3);
+    let m: ndarray::Array2<f64> = ndarray_npy::read_npy(&out_path).unwrap();
+    assert_eq!(m.dim(), (16, 16));
+    // Warm mode with a marginal per input.
+    let (pu, p16) = (data("u_p.npy"), dir.path().join("p16.npy"));
+    ndarray_npy::write_npy(&p16, &ndarray::Array1::from_elem(16, 1.0 / 16.0)).unwrap();
+    let v = json_of(&unioma(&[
+        "barycenter",
+        "--inputs",
+        s(&a),
+        s(&c),
+        "--marginals",
+        s(&p16),
+        s(&pu),
+        "--weights",
+        "0.5",
+        "0.5",
+        "--size",
+        "12",
+        "--start",
+        "warm",
+        "--threads",
+        "1",
+        "--out",
+        s(&out_path),
+        "--json",
+    ]));
+    assert!(v["objective"].as_f64().unwrap().is_finite());
+}
+
+/// Errors name the file or option at fault, exit with status 2 and never panic.
+#[test]
+fn bad_input_is_reported_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let c = data("e16_C1.npy");
+    let missing = dir.path().join("nope.npy");
+    let check = |args: &[&str], needle: &str| {
+        let out = unioma(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: '{err}' lacks '{needle}'");
+        assert!(!err.contains("panicked"), "{err}");
+    };
+    check(&["gw", "--c1", s(&missing), "--c2", s(&c)], "nope.npy");
+    let corrupt = dir.path().join("corrupt.npy");
+    std::fs::write(&corrupt, b"\x93NUMPY garbage").unwrap();
+    check(&["gw", "--c1", s(&corrupt), "--c2", s(&c)], "corrupt.npy");
+    let truncated = dir.path().join("truncated.npy");
+    let bytes = std::fs::read(&c).unwrap();
+    std::fs::write(&truncated, &bytes[..bytes.len() - 100]).unwrap();
+    check(
+        &["gw", "--c1", s(&c), "--c2", s(&truncated)],
+        "truncated.npy",
+    );
+    check(
+        &["gw", "--c1", s(&data("int.npy")), "--c2", s(&c)],
+        "int.npy",
+    );
+    let rect = dir.path().join("rect.npy");
+    ndarray_npy::write_npy(&rect, &ndarray::Array2::<f64>::zeros((3, 4))).unwrap();
+    check(&["gw", "--c1", s(&rect), "--c2", s(&c)], "square");
+    let nan = dir.path().join("nan.npy");
+    let mut m: ndarray::Array2<f64> = ndarray_npy::read_npy(&c).unwrap();
+    m[[2, 3]] = f64::NAN;
+    ndarray_npy::write_npy(&nan, &m).unwrap();
+    check(
+        &["gw", "--c1", s(&c), "--c2", s(&nan)],
+        "C2 has a non-finite value",
+    );
+    let p = dir.path().join("p.npy");
+    ndarray_npy::write_npy(&p, &ndarray::Array1::from_elem(16, 0.1)).unwrap();
+    check(
+        &["gw", "--c1", s(&c), "--c2", s(&c), "--p", s(&p)],
+        "sums to",
+    );
+    check(
+        &["gw", "--c1", s(&c), "--c2", s(&c), "--epsilon", "0.1"],
+        "--epsilon",
+    );
+    check(
+        &["gw", "--c1", s(&c), "--c2", s(&c), "--loss", "kl"],
+        "kl loss",
+    );
+    let out = dir.path().join("C.npy");
+    check(
+        &[
+            "barycenter",
+            "--inputs",
+            s(&c),
+            s(&c),
+            "--weights",
+            "0.5",
+            "--size",
+            "4",
+            "--out",
+            s(&out),
+        ],
+        "--weights",
+    );
+    check(
+        &[
+            "barycenter",
+            "--inputs",
+            s(&c),
+            s(&c),
+            "--weights",
+            "0.7",
+            "0.7",
+            "--size",
+            "4",
+            "--out",
+            s(&out),
+        ],
+        "weights",
+    );
+    // A failed write leaves the previous result in place.
+    std::fs::write(&out, b"previous").unwrap();
+    check(
+        &[
+            "barycenter",
+            "--inputs",
+            s(&c),
+            s(&missing),
+            "--weights",
+            "0.5",
+            "0.5",
+            "--size",
+            "4",
+            "--out",
+            s(&out),
+        ],
+        "nope.npy",
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), b"previous");
+}
+
+#[test]
+fn demo_runs_on_built_in_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = unioma(&["demo", "--n", "24", "--seed", "3", "--out", s(dir.path())]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["pairs"].as_array().unwrap().len(), 3);
+    assert!(summary["barycenter"]["objective"].as_f64().unwrap() >= 0.0);
+    for f in [
+        "cloud_2d.npy",
+        "cloud_3d.npy",
+        "cloud_2d_small.npy",
+        "barycenter.npy",
+    ] {
+        assert!(dir.path().join(f).exists(), "{f}");
+    }
+    // Same seed, same numbers.
+    let dir2 = tempfile::tempdir().unwrap();
+    assert!(
+        unioma(&["demo", "--n", "24", "--seed", "3", "--out", s(dir2.path())])
+            .status
+            .success()
+    );
+    let again: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir2.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["pairs"][0]["gw"], again["pairs"][0]["gw"]);
+    assert_eq!(
+        summary["barycenter"]["objective"],
+        again["barycenter"]["objective"]
+    );
+}
+
+#[test]
+fn bench_runs_without_a_baseline() {
+    let out = unioma(&["bench", "gw", "--sizes", "8,16", "--repeats", "2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("ours ms"));
+}
