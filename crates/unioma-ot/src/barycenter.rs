@@ -169,7 +169,15 @@ pub fn gw_barycenter(
     } else {
         Symmetry::Asymmetric
     };
-    let mut solvers: Vec<GwSolver> = (0..data.len()).map(|_| GwSolver::new()).collect();
+    let mut couplings_of = Couplings {
+        solvers: (0..data.len()).map(|_| GwSolver::new()).collect(),
+        data: &data,
+        size,
+        pb: &pb,
+        opts: gw_opts,
+        symmetry,
+        parallel: opts.parallel,
+    };
     let none = vec![None; data.len()];
     let mut couplings: Vec<Option<Vec<f64>>> = none.clone();
     let mut best: Option<(f64, Vec<f64>, Vec<CoreResult>)> = None;
@@ -183,29 +191,9 @@ pub fn gw_barycenter(
         } else {
             &couplings
         };
-        let mut results = solve_all(
-            &mut solvers,
-            &data,
-            &c,
-            size,
-            &pb,
-            warm_start,
-            &gw_opts,
-            symmetry,
-            opts.parallel,
-        )?;
+        let mut results = couplings_of.solve(&c, warm_start)?;
         if opts.start == CouplingStart::Best && it > 1 {
-            let cold = solve_all(
-                &mut solvers,
-                &data,
-                &c,
-                size,
-                &pb,
-                &none,
-                &gw_opts,
-                symmetry,
-                opts.parallel,
-            )?;
+            let cold = couplings_of.solve(&c, &none)?;
             keep_lower(&mut results, cold);
         }
         let obj: f64 = results.iter().zip(weights).map(|(r, w)| w * r.value).sum();
@@ -240,17 +228,7 @@ pub fn gw_barycenter(
             let warm: Vec<Option<Vec<f64>>> =
                 results.iter().map(|r| Some(r.plan.clone())).collect();
             let c_next = update(&data, weights, &warm, size, &pb, opts.loss);
-            let next = solve_all(
-                &mut solvers,
-                &data,
-                &c_next,
-                size,
-                &pb,
-                &warm,
-                &gw_opts,
-                symmetry,
-                opts.parallel,
-            )?;
+            let next = couplings_of.solve(&c_next, &warm)?;
             let obj: f64 = next.iter().zip(weights).map(|(r, w)| w * r.value).sum();
             if best_obj - obj <= opts.tol_rel * best_obj.abs() {
                 break;
@@ -259,17 +237,7 @@ pub fn gw_barycenter(
         }
     }
     if opts.final_cold_restart && opts.start == CouplingStart::Warm {
-        let cold = solve_all(
-            &mut solvers,
-            &data,
-            &c,
-            size,
-            &pb,
-            &none,
-            &gw_opts,
-            symmetry,
-            opts.parallel,
-        )?;
+        let cold = couplings_of.solve(&c, &none)?;
         keep_lower(&mut results, cold);
     }
     let values: Vec<f64> = results.iter().map(|r| r.value).collect();
@@ -326,44 +294,38 @@ fn check_weights(weights: &[f64], n: usize) -> Result<()> {
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn solve_all(
-    solvers: &mut [GwSolver],
-    data: &[Input],
-    c: &[f64],
+/// The coupling solves of one barycenter run: one warm solver per input.
+struct Couplings<'a> {
+    solvers: Vec<GwSolver>,
+    data: &'a [Input],
     size: usize,
-    pb: &[f64],
-    couplings: &[Option<Vec<f64>>],
-    opts: &GwOptions,
+    pb: &'a [f64],
+    opts: GwOptions,
     symmetry: Symmetry,
     parallel: bool,
-) -> Result<Vec<CoreResult>> {
-    let job =
-        |(solver, (d, t0)): (&mut GwSolver, (&Input, &Option<Vec<f64>>))| -> Result<CoreResult> {
-            let s = Structures::new(
-                c.to_vec(),
-                size,
-                d.c.clone(),
-                d.n,
-                pb.to_vec(),
-                d.p.clone(),
-                opts.loss,
-                symmetry,
-            )?;
+}
+
+impl Couplings<'_> {
+    /// `GW(C, C_s)` for every input, each from its start (`None`: from p qᵀ).
+    fn solve(&mut self, c: &[f64], starts: &[Option<Vec<f64>>]) -> Result<Vec<CoreResult>> {
+        let (size, pb, opts, symmetry) = (self.size, self.pb, &self.opts, self.symmetry);
+        let job = |(solver, (d, t0)): (&mut GwSolver, (&Input, &Option<Vec<f64>>))| -> Result<CoreResult> {
+            let s = Structures::new(c.to_vec(), size, d.c.clone(), d.n, pb.to_vec(), d.p.clone(), opts.loss, symmetry)?;
             Ok(solver.solve_prepared(&s, t0.as_deref(), opts))
         };
-    if parallel {
-        solvers
-            .par_iter_mut()
-            .zip(data.par_iter().zip(couplings.par_iter()))
-            .map(job)
-            .collect()
-    } else {
-        solvers
-            .iter_mut()
-            .zip(data.iter().zip(couplings.iter()))
-            .map(job)
-            .collect()
+        if self.parallel {
+            self.solvers
+                .par_iter_mut()
+                .zip(self.data.par_iter().zip(starts.par_iter()))
+                .map(job)
+                .collect()
+        } else {
+            self.solvers
+                .iter_mut()
+                .zip(self.data.iter().zip(starts.iter()))
+                .map(job)
+                .collect()
+        }
     }
 }
 

@@ -7,7 +7,6 @@ use ndarray::{Array2, ArrayView1, ArrayView2};
 use crate::error::{OtError, Result};
 use crate::gw::{GwResult, Structures, Symmetry};
 use crate::loss::Loss;
-use crate::validate;
 
 /// Which smooth scheme to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -191,19 +190,7 @@ pub fn entropic_gromov_wasserstein(
     let (n1, n2) = (s.n1, s.n2);
     let nn = n1 * n2;
     let mut t: Vec<f64> = match init {
-        Some(t0) => {
-            if t0.dim() != (n1, n2) {
-                return Err(OtError::ShapeMismatch {
-                    name: "init",
-                    got: t0.nrows() * t0.ncols(),
-                    expected: nn,
-                    against: "C1 rows × C2 rows",
-                });
-            }
-            let t0: Vec<f64> = t0.iter().copied().collect();
-            validate::plan_marginals(&t0, &s.p, &s.q, 1e-8)?;
-            t0
-        }
+        Some(t0) => s.check_plan(t0)?,
         None => (0..nn).map(|k| s.p[k / n2] * s.q[k % n2]).collect(),
     };
     let mut log_t: Vec<f64> = t.iter().map(|v| v.max(f64::MIN_POSITIVE).ln()).collect();

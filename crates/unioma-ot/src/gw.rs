@@ -178,6 +178,22 @@ impl Structures {
         })
     }
 
+    /// A user's start coupling as row-major storage: shape `n1×n2`, finite, non-negative, with
+    /// marginals `p` and `q` to 1e-8.
+    pub(crate) fn check_plan(&self, t0: ArrayView2<'_, f64>) -> Result<Vec<f64>> {
+        if t0.dim() != (self.n1, self.n2) {
+            return Err(OtError::ShapeMismatch {
+                name: "init",
+                got: t0.nrows() * t0.ncols(),
+                expected: self.n1 * self.n2,
+                against: "C1 rows × C2 rows",
+            });
+        }
+        let t0: Vec<f64> = t0.iter().copied().collect();
+        validate::plan_marginals(&t0, &self.p, &self.q, 1e-8)?;
+        Ok(t0)
+    }
+
     /// `H1 X H2ᵀ` for a dense plan `x` (two GEMMs), into `out`; `tmp` is scratch.
     pub(crate) fn cross(&self, x: &[f64], tmp: &mut [f64], out: &mut [f64]) {
         let (n1, n2) = (self.n1, self.n2);
@@ -279,22 +295,7 @@ impl GwSolver {
     ) -> Result<GwResult> {
         opts.check()?;
         let s = Structures::from_views(c1, c2, p, q, opts.loss, opts.symmetry)?;
-        let init = match init {
-            Some(t0) => {
-                if t0.dim() != (s.n1, s.n2) {
-                    return Err(OtError::ShapeMismatch {
-                        name: "init",
-                        got: t0.nrows() * t0.ncols(),
-                        expected: s.n1 * s.n2,
-                        against: "C1 rows × C2 rows",
-                    });
-                }
-                let t0: Vec<f64> = t0.iter().copied().collect();
-                validate::plan_marginals(&t0, &s.p, &s.q, 1e-8)?;
-                Some(t0)
-            }
-            None => None,
-        };
+        let init = init.map(|t0| s.check_plan(t0)).transpose()?;
         let r = self.solve_prepared(&s, init.as_deref(), opts);
         Ok(GwResult {
             value: r.value,
