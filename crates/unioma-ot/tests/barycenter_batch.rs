@@ -1,0 +1,141 @@
+//! Barycenter termination and batch/sequential agreement on seeded random clouds.
+
+use ndarray::Array2;
+use unioma_ot::*;
+
+fn cloud(n: usize, d: usize, seed: u64) -> Array2<f64> {
+    let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let pts: Vec<f64> = (0..n * d).map(|_| next()).collect();
+    let mut c = Array2::from_shape_fn((n, n), |(i, k)| {
+        (0..d)
+            .map(|t| (pts[i * d + t] - pts[k * d + t]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    });
+    let m = c.iter().fold(0.0f64, |a, &b| a.max(b));
+    c /= m;
+    c
+}
+
+/// Every start mode stops well before its cap at N = 96 (POT's default loop can run to its
+/// 1000-iteration cap there), and the objective is consistent with the couplings.
+#[test]
+fn barycenter_terminates_in_every_mode() {
+    let cs = [cloud(96, 2, 1), cloud(96, 3, 2), cloud(80, 2, 3)];
+    let inputs: Vec<BarycenterInput> = cs
+        .iter()
+        .map(|c| BarycenterInput {
+            c: c.view(),
+            p: None,
+        })
+        .collect();
+    let w = [0.5, 0.3, 0.2];
+    for start in [
+        CouplingStart::Warm,
+        CouplingStart::Cold,
+        CouplingStart::Best,
+    ] {
+        let opts = BarycenterOptions {
+            start,
+            ..Default::default()
+        };
+        let r = gw_barycenter(&inputs, &w, 96, None, &opts).unwrap();
+        assert!(r.converged, "{start:?} hit the cap");
+        assert!(
+            r.iterations < opts.max_iter,
+            "{start:?}: {} iterations",
+            r.iterations
+        );
+        let check: f64 = cs
+            .iter()
+            .zip(&r.couplings)
+            .zip(&w)
+            .map(|((c, t), w)| w * gw_value(r.c.view(), c.view(), t.view(), Loss::Square).unwrap())
+            .sum();
+        assert!((check - r.objective).abs() < 1e-10, "{start:?}");
+    }
+    // The weighted mean start with the identity coupling has objective sum_s w_s GW(mean, C_s):
+    // the result never ends above the start.
+    let warm = gw_barycenter(
+        &inputs,
+        &w,
+        96,
+        None,
+        &BarycenterOptions {
+            start: CouplingStart::Warm,
+            max_iter: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let more = gw_barycenter(
+        &inputs,
+        &w,
+        96,
+        None,
+        &BarycenterOptions {
+            start: CouplingStart::Warm,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(more.objective <= warm.objective + 1e-12);
+}
+
+#[test]
+fn batch_equals_sequential_and_is_deterministic() {
+    let cs: Vec<Array2<f64>> = (0..6)
+        .map(|s| cloud(40 + 5 * s, 2 + s % 2, 10 + s as u64))
+        .collect();
+    let problems: Vec<GwProblem> = cs
+        .windows(2)
+        .map(|w| GwProblem::new(w[0].view(), w[1].view()))
+        .collect();
+    let opts = GwOptions::default();
+    let batch = solve_batch(&problems, &opts);
+    let again = solve_batch(&problems, &opts);
+    for ((pb, b), a) in problems.iter().zip(&batch).zip(&again) {
+        let seq = gromov_wasserstein(pb.c1, pb.c2, None, None, &opts).unwrap();
+        let b = b.as_ref().unwrap();
+        assert_eq!(b.value, seq.value);
+        assert_eq!(b.plan, seq.plan);
+        assert_eq!(b.value, a.as_ref().unwrap().value);
+    }
+}
+
+/// Unequal sizes with uniform masses go through the network simplex; the plan is feasible and
+/// the solver reuses its warm basis without error across repeated solves.
+#[test]
+fn network_simplex_path_and_solver_reuse() {
+    let (a, b) = (cloud(30, 2, 5), cloud(45, 3, 6));
+    let mut solver = GwSolver::new();
+    let first = solver
+        .solve(a.view(), b.view(), None, None, None, &GwOptions::default())
+        .unwrap();
+    let second = solver
+        .solve(a.view(), b.view(), None, None, None, &GwOptions::default())
+        .unwrap();
+    assert_eq!(first.value, second.value);
+    let rows = first.plan.sum_axis(ndarray::Axis(1));
+    let cols = first.plan.sum_axis(ndarray::Axis(0));
+    assert!(rows.iter().all(|r| (r - 1.0 / 30.0).abs() < 1e-12));
+    assert!(cols.iter().all(|c| (c - 1.0 / 45.0).abs() < 1e-12));
+    // Warm start from its own optimum: no further descent.
+    let warm = solver
+        .solve(
+            a.view(),
+            b.view(),
+            None,
+            None,
+            Some(first.plan.view()),
+            &GwOptions::default(),
+        )
+        .unwrap();
+    assert!(warm.value <= first.value + 1e-12);
+}
