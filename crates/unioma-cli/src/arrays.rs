@@ -38,6 +38,11 @@ pub fn read_matrix(path: &Path) -> Result<Array2<f64>, CliError> {
     read(path, "2-D array")
 }
 
+/// Reads an array of any rank.
+pub fn read_any(path: &Path) -> Result<ndarray::ArrayD<f64>, CliError> {
+    read(path, "float array")
+}
+
 /// Reads a 1-D vector.
 pub fn read_vector(path: &Path) -> Result<Array1<f64>, CliError> {
     read(path, "1-D array")

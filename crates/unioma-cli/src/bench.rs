@@ -25,6 +25,28 @@ pub enum BenchCommand {
     Gw(GwBench),
     /// Weighted barycenter of random clouds.
     Barycenter(BaryBench),
+    /// TCK fit + training kernel, against the reference Python package when given.
+    Tck(TckBench),
+}
+
+/// Arguments of `unioma bench tck`.
+#[derive(Debug, Args)]
+pub struct TckBench {
+    /// Series.
+    #[arg(long, default_value_t = 500)]
+    n: usize,
+    /// Time steps.
+    #[arg(long, default_value_t = 50)]
+    t: usize,
+    /// Variables.
+    #[arg(long, default_value_t = 6)]
+    v: usize,
+    /// Seed of the data and of the fit.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A Python interpreter with the `tck` package: time it on the same complete data.
+    #[arg(long)]
+    reference: Option<PathBuf>,
 }
 
 /// Arguments of `unioma bench gw`.
@@ -75,6 +97,7 @@ pub fn run(which: BenchCommand) -> Result<(), CliError> {
     match which {
         BenchCommand::Gw(a) => bench_gw(a),
         BenchCommand::Barycenter(a) => bench_barycenter(a),
+        BenchCommand::Tck(a) => bench_tck(a),
     }
 }
 
@@ -376,6 +399,84 @@ fn bench_barycenter(a: BaryBench) -> Result<(), CliError> {
                 pobj / obj
             );
         }
+    }
+    Ok(())
+}
+
+/// The reference TCK helper, shipped inside the binary.
+const TCK_HELPER: &str = include_str!("../../../bench/tck_ref.py");
+
+fn bench_tck(a: TckBench) -> Result<(), CliError> {
+    use unioma_kernels::{cka, Tck, TckOptions};
+    if a.n < 2 || a.t < 6 || a.v == 0 {
+        return Err(CliError::Usage("need --n >= 2, --t >= 6, --v >= 1".into()));
+    }
+    let complete = crate::examples::process_series(a.n, a.t, a.v, 0.0, a.seed);
+    let opts = TckOptions {
+        seed: a.seed,
+        ..Default::default()
+    };
+    println!(
+        "TCK fit + training kernel: N = {}, T = {}, V = {}, G = 30, C = {} ({} threads)",
+        a.n,
+        a.t,
+        a.v,
+        if a.n < 100 { 10 } else { 40 },
+        rayon::current_num_threads()
+    );
+    let run = |x: &ndarray::Array3<f64>| -> Result<(f64, ndarray::Array2<f64>), CliError> {
+        let t = Instant::now();
+        let (model, f) = Tck::fit(x.view(), &opts).map_err(CliError::kernel("bench series"))?;
+        let k = f.dot(&f.t()) / model.ensemble_size() as f64;
+        Ok((t.elapsed().as_secs_f64(), k))
+    };
+    let (ours_s, k_ours) = run(&complete)?;
+    println!("  unioma, complete data: {ours_s:.2} s");
+    for missing in [0.3, 0.5] {
+        let x = crate::examples::process_series(a.n, a.t, a.v, missing, a.seed);
+        let (s, _) = run(&x)?;
+        println!("  unioma, {:.0} % missing: {s:.2} s", missing * 100.0);
+    }
+    if let Some(py) = &a.reference {
+        let scratch = Scratch::new()?;
+        let xp = scratch.0.join("x.npy");
+        let kp = scratch.0.join("k.npy");
+        let script = scratch.0.join("tck_ref.py");
+        write_array(&xp, &complete)?;
+        std::fs::write(&script, TCK_HELPER).map_err(|e| CliError::Io {
+            path: script.clone(),
+            action: "write",
+            source: e,
+        })?;
+        let out = Command::new(py)
+            .arg(&script)
+            .arg(&xp)
+            .arg(&kp)
+            .output()
+            .map_err(|e| CliError::Io {
+                path: py.clone(),
+                action: "run",
+                source: e,
+            })?;
+        if !out.status.success() {
+            return Err(CliError::Usage(format!(
+                "reference TCK failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            )));
+        }
+        let v: Value = serde_json::from_slice(&out.stdout)
+            .map_err(|e| CliError::Usage(format!("reference printed no JSON: {e}")))?;
+        let ref_s = v["fit_seconds"].as_f64().unwrap_or(f64::NAN)
+            + v["kernel_seconds"].as_f64().unwrap_or(f64::NAN);
+        let k_ref = crate::arrays::read_matrix(&kp)?;
+        // The reference kernel has diagonal G (C - 1); CKA is scale-free anyway.
+        let agreement =
+            cka(k_ours.view(), k_ref.view()).map_err(CliError::kernel("kernel comparison"))?;
+        println!("  reference tck (PyPI), complete data: {ref_s:.2} s");
+        println!(
+            "  reference / unioma time: {:.1}x; CKA(ours, reference) = {agreement:.4}",
+            ref_s / ours_s
+        );
     }
     Ok(())
 }

@@ -21,12 +21,26 @@ pub enum CliError {
     /// The solver refused its input; `context` says which files it came from.
     #[error("{context}: {source}")]
     Solver { context: String, source: OtError },
+    /// The kernel layer refused its input; `context` says which file it came from.
+    #[error("{context}: {source}")]
+    Kernel {
+        context: String,
+        source: unioma_kernels::KernelError,
+    },
     /// Arguments that parse but do not fit together.
     #[error("{0}")]
     Usage(String),
 }
 
 impl CliError {
+    /// Wraps a kernel error with the file it concerns.
+    pub fn kernel(
+        context: impl Into<String>,
+    ) -> impl FnOnce(unioma_kernels::KernelError) -> CliError {
+        let context = context.into();
+        move |source| CliError::Kernel { context, source }
+    }
+
     /// Wraps a solver error with the files it concerns.
     pub fn solver(context: impl Into<String>) -> impl FnOnce(OtError) -> CliError {
         let context = context.into();

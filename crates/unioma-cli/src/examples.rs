@@ -24,3 +24,36 @@ pub fn cloud_distances(n: usize, d: usize, seed: u64) -> Array2<f64> {
     }
     c
 }
+
+/// Multivariate series from four generating processes (sinusoids of 1, 2, 3.5 and 5 cycles with
+/// phase noise; each variable a phase-shifted copy with its own noise), a fraction `missing`
+/// of values set to NaN at random. Row order cycles through the processes.
+pub fn process_series(
+    n: usize,
+    t: usize,
+    v: usize,
+    missing: f64,
+    seed: u64,
+) -> ndarray::Array3<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let freqs = [1.0, 2.0, 3.5, 5.0];
+    let mut x = ndarray::Array3::zeros((n, t, v));
+    for i in 0..n {
+        let f = freqs[i % freqs.len()];
+        let phase: f64 = rng.random_range(0.0..0.6);
+        for tt in 0..t {
+            for k in 0..v {
+                let arg = std::f64::consts::TAU * f * tt as f64 / t as f64 + phase + 0.7 * k as f64;
+                x[[i, tt, k]] = arg.sin() + 0.3 * (rng.random::<f64>() - 0.5);
+            }
+        }
+    }
+    if missing > 0.0 {
+        for val in x.iter_mut() {
+            if rng.random::<f64>() < missing {
+                *val = f64::NAN;
+            }
+        }
+    }
+    x
+}

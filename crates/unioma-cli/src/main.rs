@@ -4,6 +4,7 @@ mod arrays;
 mod bench;
 mod error;
 mod examples;
+mod kernel;
 mod solve;
 
 use std::process::ExitCode;
@@ -24,6 +25,8 @@ enum Command {
     Gw(solve::GwArgs),
     /// Weighted GW barycenter of several structure matrices.
     Barycenter(solve::BarycenterArgs),
+    /// Input-space kernel (RBF, cosine, linear, TCK) of features or series.
+    Kernel(kernel::KernelArgs),
     /// Demonstration on built-in example data: GW and a barycenter of three point clouds.
     Demo(solve::DemoArgs),
     /// Benchmarks, with ratios against POT when a Python with POT is given.
@@ -38,6 +41,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Gw(a) => solve::gw(a),
         Command::Barycenter(a) => solve::barycenter(a),
+        Command::Kernel(a) => kernel::kernel(a),
         Command::Demo(a) => solve::demo(a),
         Command::Bench { which } => bench::run(which),
     };

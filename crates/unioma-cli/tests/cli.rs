@@ -335,3 +335,168 @@ fn bench_runs_without_a_baseline() {
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("ours ms"));
 }
+
+#[test]
+fn kernel_command_rbf_and_tck_with_saved_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    let feats = ndarray::Array2::from_shape_fn((12, 3), |(i, j)| {
+        ((i * 7 + j * 3) % 5) as f64 + 0.1 * i as f64
+    });
+    ndarray_npy::write_npy(d("x.npy"), &feats).unwrap();
+    for kind in ["rbf", "cosine", "linear"] {
+        let v = json_of(&unioma(&[
+            "kernel",
+            "--kind",
+            kind,
+            "--input",
+            s(&d("x.npy")),
+            "--out",
+            s(&d("k.npy")),
+        ]));
+        assert_eq!(v["n"], 12);
+        let k: ndarray::Array2<f64> = ndarray_npy::read_npy(d("k.npy")).unwrap();
+        assert!(
+            (&k - &k.t()).iter().all(|x| x.abs() < 1e-12),
+            "{kind} not symmetric"
+        );
+    }
+    let v = json_of(&unioma(&[
+        "kernel",
+        "--kind",
+        "rbf",
+        "--gamma",
+        "0.5",
+        "--raw",
+        "--input",
+        s(&d("x.npy")),
+        "--out",
+        s(&d("k.npy")),
+    ]));
+    assert_eq!(v["kind"], "rbf");
+    let mut series = ndarray::Array3::from_shape_fn((10, 16, 2), |(i, t, v)| {
+        ((t as f64) * (1.0 + (i % 2) as f64) * 0.4 + v as f64).sin()
+    });
+    series[[3, 4, 1]] = f64::NAN;
+    ndarray_npy::write_npy(d("s.npy"), &series).unwrap();
+    json_of(&unioma(&[
+        "kernel",
+        "--kind",
+        "tck",
+        "--randomisations",
+        "2",
+        "--seed",
+        "4",
+        "--input",
+        s(&d("s.npy")),
+        "--fit-out",
+        s(&d("m.json")),
+        "--out",
+        s(&d("kt.npy")),
+    ]));
+    let kt: ndarray::Array2<f64> = ndarray_npy::read_npy(d("kt.npy")).unwrap();
+    assert!(kt.diag().iter().all(|x| (x - 1.0).abs() < 1e-12));
+    let new = series.slice(ndarray::s![..4, .., ..]).to_owned();
+    ndarray_npy::write_npy(d("new.npy"), &new).unwrap();
+    let v = json_of(&unioma(&[
+        "kernel",
+        "--kind",
+        "tck",
+        "--model",
+        s(&d("m.json")),
+        "--input",
+        s(&d("new.npy")),
+        "--against",
+        s(&d("s.npy")),
+        "--out",
+        s(&d("kx.npy")),
+    ]));
+    assert_eq!((v["n"].as_u64(), v["m"].as_u64()), (Some(4), Some(10)));
+    let kx: ndarray::Array2<f64> = ndarray_npy::read_npy(d("kx.npy")).unwrap();
+    // The first rows of the cross kernel are the training kernel's first rows.
+    for i in 0..4 {
+        for j in 0..10 {
+            assert!((kx[[i, j]] - kt[[i, j]]).abs() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn kernel_command_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    let check = |args: &[&str], needle: &str| {
+        let out = unioma(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: '{err}' lacks '{needle}'");
+    };
+    ndarray_npy::write_npy(d("s.npy"), &ndarray::Array3::from_elem((4, 10, 2), 0.5)).unwrap();
+    ndarray_npy::write_npy(d("f.npy"), &ndarray::Array2::from_elem((4, 3), f64::NAN)).unwrap();
+    check(
+        &[
+            "kernel",
+            "--kind",
+            "rbf",
+            "--input",
+            s(&d("s.npy")),
+            "--out",
+            s(&d("k.npy")),
+        ],
+        "rank-3",
+    );
+    check(
+        &[
+            "kernel",
+            "--kind",
+            "tck",
+            "--input",
+            s(&d("f.npy")),
+            "--out",
+            s(&d("k.npy")),
+        ],
+        "rank-2",
+    );
+    check(
+        &[
+            "kernel",
+            "--kind",
+            "rbf",
+            "--input",
+            s(&d("f.npy")),
+            "--out",
+            s(&d("k.npy")),
+        ],
+        "non-finite",
+    );
+    let mut gone = ndarray::Array3::from_elem((4, 10, 2), 0.5);
+    gone.slice_mut(ndarray::s![2, .., ..]).fill(f64::NAN);
+    ndarray_npy::write_npy(d("gone.npy"), &gone).unwrap();
+    check(
+        &[
+            "kernel",
+            "--kind",
+            "tck",
+            "--input",
+            s(&d("gone.npy")),
+            "--out",
+            s(&d("k.npy")),
+        ],
+        "series 2 has every value missing",
+    );
+    std::fs::write(d("bad.json"), "{}").unwrap();
+    check(
+        &[
+            "kernel",
+            "--kind",
+            "tck",
+            "--model",
+            s(&d("bad.json")),
+            "--input",
+            s(&d("s.npy")),
+            "--out",
+            s(&d("k.npy")),
+        ],
+        "bad.json",
+    );
+}

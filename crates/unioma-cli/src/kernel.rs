@@ -1,0 +1,157 @@
+//! `unioma kernel`: input-space kernels from `.npy` features or series.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Args, ValueEnum};
+use ndarray::{Ix2, Ix3};
+use serde_json::json;
+use unioma_kernels::{cosine_kernel, linear_kernel, rbf_kernel, Standardizer, Tck, TckOptions};
+
+use crate::arrays::{read_any, write_array, write_atomic};
+use crate::error::CliError;
+
+/// Kernel kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum KindArg {
+    /// exp(-gamma |x - y|²) on standardised features, gamma by the median heuristic.
+    Rbf,
+    /// Cosine similarity.
+    Cosine,
+    /// Inner product.
+    Linear,
+    /// Time Series Cluster Kernel, divided by the ensemble size (unit diagonal).
+    Tck,
+}
+
+/// Arguments of `unioma kernel`.
+#[derive(Debug, Args)]
+pub struct KernelArgs {
+    /// Kernel kind.
+    #[arg(long, value_enum)]
+    kind: KindArg,
+    /// Features (N, D) for rbf/cosine/linear, series (N, T, V) with NaN = missing for tck.
+    #[arg(long)]
+    input: PathBuf,
+    /// RBF bandwidth (default: median heuristic).
+    #[arg(long)]
+    gamma: Option<f64>,
+    /// Do not standardise features before the RBF.
+    #[arg(long)]
+    raw: bool,
+    /// TCK seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// TCK randomisations per component count (default 30).
+    #[arg(long)]
+    randomisations: Option<usize>,
+    /// Write the fitted TCK model here (JSON).
+    #[arg(long)]
+    fit_out: Option<PathBuf>,
+    /// Use this fitted TCK model instead of fitting on the input.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// With --model: the kernel of the input against these (training) series, (N_in, N_against).
+    #[arg(long)]
+    against: Option<PathBuf>,
+    /// Where to write the kernel (.npy).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Runs `unioma kernel`.
+pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
+    let x = read_any(&a.input)?;
+    let ndim = x.ndim();
+    let input = a.input.display().to_string();
+    let start = Instant::now();
+    let k = if a.kind == KindArg::Tck {
+        let x = x.into_dimensionality::<Ix3>().map_err(|_| {
+            CliError::Usage(format!(
+                "{input}: tck needs series of shape (N, T, V), got rank-{} array",
+                ndim
+            ))
+        })?;
+        let model = match &a.model {
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|e| CliError::Io {
+                    path: path.clone(),
+                    action: "read",
+                    source: e,
+                })?;
+                Tck::from_json(&text).map_err(CliError::kernel(path.display().to_string()))?
+            }
+            None => {
+                if a.against.is_some() {
+                    return Err(CliError::Usage("--against needs --model (the kernel against a fitted model's training series)".into()));
+                }
+                let mut opts = TckOptions {
+                    seed: a.seed,
+                    ..Default::default()
+                };
+                if let Some(g) = a.randomisations {
+                    opts.randomisations = g;
+                }
+                let (m, _) = Tck::fit(x.view(), &opts).map_err(CliError::kernel(input.clone()))?;
+                m
+            }
+        };
+        if let Some(path) = &a.fit_out {
+            let text = model.to_json();
+            write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))?;
+        }
+        let f = model
+            .features(x.view())
+            .map_err(CliError::kernel(input.clone()))?;
+        let other = match &a.against {
+            Some(path) => {
+                let y = read_any(path)?.into_dimensionality::<Ix3>().map_err(|_| {
+                    CliError::Usage(format!(
+                        "{}: series must have shape (N, T, V)",
+                        path.display()
+                    ))
+                })?;
+                model
+                    .features(y.view())
+                    .map_err(CliError::kernel(path.display().to_string()))?
+            }
+            None => f.clone(),
+        };
+        f.dot(&other.t()) / model.ensemble_size() as f64
+    } else {
+        if a.model.is_some() || a.fit_out.is_some() || a.against.is_some() {
+            return Err(CliError::Usage(
+                "--model, --fit-out and --against apply to --kind tck".into(),
+            ));
+        }
+        let x = x.into_dimensionality::<Ix2>().map_err(|_| {
+            CliError::Usage(format!(
+                "{input}: {} needs features of shape (N, D), got rank-{ndim} array",
+                format!("{:?}", a.kind).to_lowercase()
+            ))
+        })?;
+        match a.kind {
+            KindArg::Rbf => {
+                let z = if a.raw {
+                    x
+                } else {
+                    let s = Standardizer::fit(x.view()).map_err(CliError::kernel(input.clone()))?;
+                    s.transform(x.view())
+                        .map_err(CliError::kernel(input.clone()))?
+                };
+                rbf_kernel(z.view(), a.gamma)
+                    .map_err(CliError::kernel(input.clone()))?
+                    .0
+            }
+            KindArg::Cosine => cosine_kernel(x.view()).map_err(CliError::kernel(input.clone()))?,
+            KindArg::Linear => linear_kernel(x.view()).map_err(CliError::kernel(input.clone()))?,
+            KindArg::Tck => unreachable!("handled above"),
+        }
+    };
+    write_array(&a.out, &k)?;
+    println!(
+        "{}",
+        json!({"kind": format!("{:?}", a.kind).to_lowercase(), "n": k.nrows(), "m": k.ncols(), "seconds": start.elapsed().as_secs_f64(), "out": a.out.display().to_string()})
+    );
+    Ok(())
+}

@@ -1,0 +1,32 @@
+//! # unioma-kernels
+//!
+//! The input-space similarity matrices UniOMA builds its structural consensus from, and the
+//! metrics that compare two such matrices. No deep-learning dependency.
+//!
+//! - [`vector`]: RBF (median heuristic, per-dimension standardisation fitted on training data),
+//!   cosine and linear kernels, unit-diagonal normalisation;
+//! - [`tck`]: the Time Series Cluster Kernel for series with missing values;
+//! - [`images`]: pixel features for the image RBF;
+//! - [`metrics`]: linear CKA, k-NN overlap, GW between kernels, the trace term.
+//!
+//! ```
+//! use ndarray::array;
+//! use unioma_kernels::{rbf_kernel, Standardizer};
+//! let x = array![[0.0, 10.0], [1.0, 20.0], [2.0, 40.0]];
+//! let z = Standardizer::fit(x.view()).unwrap().transform(x.view()).unwrap();
+//! let (k, _gamma) = rbf_kernel(z.view(), None).unwrap();
+//! assert!(k.diag().iter().all(|&d| d == 1.0));
+//! ```
+
+pub mod error;
+pub mod images;
+pub mod metrics;
+pub mod tck;
+pub mod vector;
+
+pub use error::{KernelError, Result};
+pub use metrics::{cka, gw_structure, knn_overlap, trace_term};
+pub use tck::{Tck, TckOptions};
+pub use vector::{
+    cosine_kernel, linear_kernel, median_gamma, rbf_kernel, unit_diagonal, Standardizer,
+};

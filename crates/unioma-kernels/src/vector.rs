@@ -1,0 +1,177 @@
+//! Kernels on feature vectors: RBF with per-dimension standardisation and the median
+//! heuristic, cosine and linear; normalisation to unit diagonal.
+
+use ndarray::{Array1, Array2, ArrayView2, Axis};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{check_finite, KernelError, Result};
+
+/// Per-dimension standardisation, fitted on a training split and applied to any split.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Standardizer {
+    /// Mean of each dimension.
+    pub mean: Vec<f64>,
+    /// Standard deviation of each dimension (1 where the dimension is constant).
+    pub std: Vec<f64>,
+}
+
+impl Standardizer {
+    /// Fits on `x` (N×D, finite).
+    pub fn fit(x: ArrayView2<'_, f64>) -> Result<Self> {
+        check_features("X", x)?;
+        let mean = x.mean_axis(Axis(0)).expect("non-empty");
+        let n = x.nrows() as f64;
+        let std: Vec<f64> = (0..x.ncols())
+            .map(|d| {
+                let var = x
+                    .column(d)
+                    .iter()
+                    .map(|v| (v - mean[d]).powi(2))
+                    .sum::<f64>()
+                    / (n - 1.0).max(1.0);
+                if var > 0.0 {
+                    var.sqrt()
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        Ok(Standardizer {
+            mean: mean.to_vec(),
+            std,
+        })
+    }
+
+    /// `(x - mean) / std`, checking the dimension count.
+    pub fn transform(&self, x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
+        check_features("X", x)?;
+        if x.ncols() != self.mean.len() {
+            return Err(KernelError::Shape {
+                name: "X",
+                got: x.shape().to_vec(),
+                expected: format!("(N, {}) as fitted", self.mean.len()),
+            });
+        }
+        let mut out = x.to_owned();
+        for mut row in out.rows_mut() {
+            for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
+                *v = (*v - m) / s;
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn check_features(name: &'static str, x: ArrayView2<'_, f64>) -> Result<()> {
+    if x.nrows() == 0 || x.ncols() == 0 {
+        return Err(KernelError::Empty { name });
+    }
+    check_finite(name, x.iter().copied(), x.shape())
+}
+
+/// Squared Euclidean distances between the rows of `x`.
+pub fn squared_distances(x: ArrayView2<'_, f64>) -> Array2<f64> {
+    let g = x.dot(&x.t());
+    let n = x.nrows();
+    Array2::from_shape_fn((n, n), |(i, j)| {
+        if i == j {
+            0.0
+        } else {
+            (g[[i, i]] + g[[j, j]] - 2.0 * g[[i, j]]).max(0.0)
+        }
+    })
+}
+
+/// `1 / median` of the off-diagonal squared distances.
+pub fn median_gamma(d2: &Array2<f64>) -> Result<f64> {
+    let n = d2.nrows();
+    let mut off: Vec<f64> = (0..n)
+        .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+        .map(|(i, j)| d2[[i, j]])
+        .collect();
+    if off.is_empty() {
+        return Err(KernelError::Bandwidth("needs at least two samples".into()));
+    }
+    let mid = off.len() / 2;
+    off.select_nth_unstable_by(mid, f64::total_cmp);
+    let med = if off.len() % 2 == 1 {
+        off[mid]
+    } else {
+        let lower = off[..mid].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lower + off[mid])
+    };
+    if med > 0.0 {
+        Ok(1.0 / med)
+    } else {
+        Err(KernelError::Bandwidth(
+            "the median squared distance is 0 (most samples coincide); pass a gamma".into(),
+        ))
+    }
+}
+
+/// `exp(-gamma ||x_i - x_j||²)` on rows of `x` as given (standardise first where wanted);
+/// `gamma` by the median heuristic when `None`. Returns the kernel and the gamma used.
+///
+/// ```
+/// use ndarray::array;
+/// let x = array![[0.0], [1.0], [3.0]];
+/// let (k, g) = unioma_kernels::rbf_kernel(x.view(), Some(0.5)).unwrap();
+/// assert_eq!(g, 0.5);
+/// assert!((k[[0, 1]] - (-0.5f64).exp()).abs() < 1e-15);
+/// ```
+pub fn rbf_kernel(x: ArrayView2<'_, f64>, gamma: Option<f64>) -> Result<(Array2<f64>, f64)> {
+    check_features("X", x)?;
+    if let Some(g) = gamma {
+        if !(g.is_finite() && g > 0.0) {
+            return Err(KernelError::InvalidOption {
+                name: "gamma",
+                reason: format!("must be finite and > 0, got {g}"),
+            });
+        }
+    }
+    let d2 = squared_distances(x);
+    let gamma = match gamma {
+        Some(g) => g,
+        None => median_gamma(&d2)?,
+    };
+    Ok((d2.mapv(|d| (-gamma * d).exp()), gamma))
+}
+
+/// Cosine similarity `<x_i, x_j> / (|x_i| |x_j|)`; a zero row is similar only to itself.
+pub fn cosine_kernel(x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
+    check_features("X", x)?;
+    let norms: Array1<f64> = x.rows().into_iter().map(|r| r.dot(&r).sqrt()).collect();
+    let g = x.dot(&x.t());
+    let n = x.nrows();
+    Ok(Array2::from_shape_fn((n, n), |(i, j)| {
+        if norms[i] > 0.0 && norms[j] > 0.0 {
+            g[[i, j]] / (norms[i] * norms[j])
+        } else if i == j {
+            1.0
+        } else {
+            0.0
+        }
+    }))
+}
+
+/// Linear kernel `<x_i, x_j>`.
+pub fn linear_kernel(x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
+    check_features("X", x)?;
+    Ok(x.dot(&x.t()))
+}
+
+/// `K_ij / sqrt(K_ii K_jj)`, so the diagonal is 1 (entries with a non-positive diagonal are 0).
+pub fn unit_diagonal(k: &Array2<f64>) -> Array2<f64> {
+    let d: Vec<f64> = k
+        .diag()
+        .iter()
+        .map(|v| if *v > 0.0 { v.sqrt() } else { 0.0 })
+        .collect();
+    Array2::from_shape_fn(k.dim(), |(i, j)| {
+        if d[i] > 0.0 && d[j] > 0.0 {
+            k[[i, j]] / (d[i] * d[j])
+        } else {
+            0.0
+        }
+    })
+}
