@@ -4,9 +4,12 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Args, ValueEnum};
-use ndarray::{Ix2, Ix3};
+use ndarray::{Array2, ArrayD, Ix2, Ix3, Ix4};
 use serde_json::json;
-use unioma_kernels::{cosine_kernel, linear_kernel, rbf_kernel, Standardizer, Tck, TckOptions};
+use unioma_kernels::{
+    cosine_kernel, linear_kernel, pooled_pixels, rbf_kernel, MlpEncoder, Standardizer, Tck,
+    TckOptions,
+};
 
 use crate::arrays::{read_any, write_array, write_atomic};
 use crate::error::CliError;
@@ -30,9 +33,16 @@ pub struct KernelArgs {
     /// Kernel kind.
     #[arg(long, value_enum)]
     kind: KindArg,
-    /// Features (N, D) for rbf/cosine/linear, series (N, T, V) with NaN = missing for tck.
+    /// Features (N, D) or images (N, H, W) / (N, C, H, W) for rbf/cosine/linear; series
+    /// (N, T, V) with NaN = missing for tck.
     #[arg(long)]
     input: PathBuf,
+    /// Images: average-pool by this factor before flattening.
+    #[arg(long, default_value_t = 1)]
+    pool: usize,
+    /// Pass (pooled) features through this pretrained MLP encoder (safetensors file).
+    #[arg(long)]
+    encoder: Option<PathBuf>,
     /// RBF bandwidth (default: median heuristic).
     #[arg(long)]
     gamma: Option<f64>,
@@ -124,12 +134,16 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
                 "--model, --fit-out and --against apply to --kind tck".into(),
             ));
         }
-        let x = x.into_dimensionality::<Ix2>().map_err(|_| {
-            CliError::Usage(format!(
-                "{input}: {} needs features of shape (N, D), got rank-{ndim} array",
-                format!("{:?}", a.kind).to_lowercase()
-            ))
-        })?;
+        let x = features(x, a.pool, &input)?;
+        let x = match &a.encoder {
+            Some(path) => {
+                let enc =
+                    MlpEncoder::load(path).map_err(CliError::kernel(path.display().to_string()))?;
+                enc.encode(x.view())
+                    .map_err(CliError::kernel(input.clone()))?
+            }
+            None => x,
+        };
         match a.kind {
             KindArg::Rbf => {
                 let z = if a.raw {
@@ -154,4 +168,24 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
         json!({"kind": format!("{:?}", a.kind).to_lowercase(), "n": k.nrows(), "m": k.ncols(), "seconds": start.elapsed().as_secs_f64(), "out": a.out.display().to_string()})
     );
     Ok(())
+}
+
+/// Rows of features from a rank-2 array, or pooled, flattened images from rank 3 (N, H, W) or
+/// rank 4 (N, C, H, W).
+fn features(x: ArrayD<f64>, pool: usize, input: &str) -> Result<Array2<f64>, CliError> {
+    match x.ndim() {
+        2 => Ok(x.into_dimensionality::<Ix2>().expect("rank 2")),
+        3 | 4 => {
+            let x = if x.ndim() == 3 {
+                let (n, h, w) = (x.shape()[0], x.shape()[1], x.shape()[2]);
+                x.into_shape_with_order((n, 1, h, w)).expect("same size").into_dimensionality::<Ix4>().expect("rank 4")
+            } else {
+                x.into_dimensionality::<Ix4>().expect("rank 4")
+            };
+            pooled_pixels(x.view(), pool).map_err(CliError::kernel(input.to_string()))
+        }
+        r => Err(CliError::Usage(format!(
+            "{input}: needs features (N, D) or images (N, H, W) / (N, C, H, W), got a rank-{r} array"
+        ))),
+    }
 }

@@ -433,17 +433,39 @@ fn kernel_command_errors() {
     };
     ndarray_npy::write_npy(d("s.npy"), &ndarray::Array3::from_elem((4, 10, 2), 0.5)).unwrap();
     ndarray_npy::write_npy(d("f.npy"), &ndarray::Array2::from_elem((4, 3), f64::NAN)).unwrap();
+    ndarray_npy::write_npy(d("v.npy"), &ndarray::Array1::from_elem(4, 0.5)).unwrap();
+    let (v, f, k, series) = (d("v.npy"), d("f.npy"), d("k.npy"), d("s.npy"));
+    check(
+        &["kernel", "--kind", "rbf", "--input", s(&v), "--out", s(&k)],
+        "rank-1",
+    );
+    let big_pool = [
+        "kernel",
+        "--kind",
+        "rbf",
+        "--input",
+        s(&series),
+        "--pool",
+        "20",
+        "--out",
+        s(&k),
+    ];
+    check(&big_pool, "factor");
+    std::fs::write(d("enc.safetensors"), b"junk").unwrap();
+    let enc = d("enc.safetensors");
     check(
         &[
             "kernel",
             "--kind",
             "rbf",
             "--input",
-            s(&d("s.npy")),
+            s(&f),
+            "--encoder",
+            s(&enc),
             "--out",
-            s(&d("k.npy")),
+            s(&k),
         ],
-        "rank-3",
+        "enc.safetensors",
     );
     check(
         &[

@@ -42,6 +42,9 @@ pub enum KernelError {
     /// A saved model that cannot be read.
     #[error("TCK model: {0}")]
     Model(String),
+    /// A pretrained encoder file that cannot be used.
+    #[error("encoder {source_name}: {reason}")]
+    Encoder { source_name: String, reason: String },
     /// An error of the GW core.
     #[error(transparent)]
     Ot(#[from] unioma_ot::OtError),

@@ -6,7 +6,8 @@
 //! - [`vector`]: RBF (median heuristic, per-dimension standardisation fitted on training data),
 //!   cosine and linear kernels, unit-diagonal normalisation;
 //! - [`tck`]: the Time Series Cluster Kernel for series with missing values;
-//! - [`images`]: pixel features for the image RBF;
+//! - [`images`]: pixel features for the image RBF, optionally through a pretrained encoder
+//!   read from a local safetensors file;
 //! - [`metrics`]: linear CKA, k-NN overlap, GW between kernels, the trace term.
 //!
 //! ```
@@ -25,6 +26,7 @@ pub mod tck;
 pub mod vector;
 
 pub use error::{KernelError, Result};
+pub use images::{pooled_pixels, MlpEncoder};
 pub use metrics::{cka, gw_structure, knn_overlap, trace_term};
 pub use tck::{Tck, TckOptions};
 pub use vector::{
