@@ -75,6 +75,7 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
     let ndim = x.ndim();
     let input = a.input.display().to_string();
     let start = Instant::now();
+    let mut described = String::from("series");
     let k = if a.kind == KindArg::Tck {
         let x = x.into_dimensionality::<Ix3>().map_err(|_| {
             CliError::Usage(format!(
@@ -134,6 +135,19 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
                 "--model, --fit-out and --against apply to --kind tck".into(),
             ));
         }
+        described = match (ndim, &a.encoder) {
+            (2, None) => "features".into(),
+            (2, Some(p)) => format!("features through encoder {}", p.display()),
+            (_, None) => format!("pixels pooled {0}x{0}", a.pool),
+            (_, Some(p)) => format!(
+                "pixels pooled {0}x{0} through encoder {1}",
+                a.pool,
+                p.display()
+            ),
+        };
+        if !a.raw && a.kind == KindArg::Rbf {
+            described.push_str(", standardised");
+        }
         let x = features(x, a.pool, &input)?;
         let x = match &a.encoder {
             Some(path) => {
@@ -165,7 +179,7 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
     write_array(&a.out, &k)?;
     println!(
         "{}",
-        json!({"kind": format!("{:?}", a.kind).to_lowercase(), "n": k.nrows(), "m": k.ncols(), "seconds": start.elapsed().as_secs_f64(), "out": a.out.display().to_string()})
+        json!({"kind": format!("{:?}", a.kind).to_lowercase(), "input": described, "n": k.nrows(), "m": k.ncols(), "seconds": start.elapsed().as_secs_f64(), "out": a.out.display().to_string()})
     );
     Ok(())
 }

@@ -75,7 +75,11 @@ fn neighbours(kmat: ArrayView2<'_, f64>, k: usize) -> Vec<Vec<usize>> {
         .collect()
 }
 
-/// Mean fraction of shared `k` nearest neighbours (by largest similarity) between two kernels.
+/// The k of [`knn_overlap`] used by evaluation unless set.
+pub const DEFAULT_KNN: usize = 10;
+
+/// Mean fraction of shared `k` nearest neighbours (by largest similarity) between two kernels
+/// ([`DEFAULT_KNN`] is the usual `k`).
 pub fn knn_overlap(k1: ArrayView2<'_, f64>, k2: ArrayView2<'_, f64>, k: usize) -> Result<f64> {
     let n = same_size(k1, k2)?;
     if k == 0 || k >= n {
