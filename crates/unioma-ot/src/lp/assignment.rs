@@ -1,7 +1,9 @@
-//! Dense linear assignment by the Jonker–Volgenant method (1987): column reduction, two
-//! rounds of augmenting row reduction, then shortest augmenting paths with the bucketed
-//! Dijkstra that only re-prices the columns it settled. Warm-startable from the column duals
-//! of a previous solve, which is what Frank–Wolfe needs when the cost moves a little.
+//! Dense linear assignment by the Jonker–Volgenant method (1987): column reduction (or, from
+//! [`AUCTION_MIN`] rows on, an epsilon-scaling auction), two rounds of augmenting row
+//! reduction, then shortest augmenting paths with the bucketed Dijkstra that only re-prices
+//! the columns it settled. Warm-startable from the duals and assignment of a previous solve,
+//! which is what Frank–Wolfe needs when the cost moves a little. The result is exact: the
+//! final duals certify optimality (`u_i + v_j <= c_ij`, equality on the assignment).
 //!
 //! Used as the LP of Frank–Wolfe when both sides have `n` points of mass `1/n`: the optimal
 //! vertex of the transport polytope is then a permutation.

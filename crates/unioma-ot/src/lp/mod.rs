@@ -22,8 +22,6 @@ pub struct SparsePlan {
     pub n2: usize,
     /// Non-zero cells.
     pub cells: Vec<(usize, usize, f64)>,
-    /// `Some(sigma)` when the plan is a permutation matrix scaled by `1/n`.
-    pub permutation: Option<Vec<usize>>,
 }
 
 impl SparsePlan {
@@ -35,7 +33,6 @@ impl SparsePlan {
             n1: n,
             n2: n,
             cells: sigma.iter().enumerate().map(|(i, &j)| (i, j, m)).collect(),
-            permutation: Some(sigma.to_vec()),
         }
     }
 
@@ -118,12 +115,7 @@ impl CouplingLp {
                 cells.push((i, j, f));
             }
         });
-        SparsePlan {
-            n1,
-            n2,
-            cells,
-            permutation: None,
-        }
+        SparsePlan { n1, n2, cells }
     }
 }
 
