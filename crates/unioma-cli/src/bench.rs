@@ -129,38 +129,51 @@ impl Drop for Scratch {
 }
 
 /// Runs the POT helper on `job`, single-threaded, and returns its `result`.
-fn run_pot(python: &Path, dir: &Path, job: &Value) -> Result<(Value, String), CliError> {
-    let script = dir.join("pot_gw.py");
-    std::fs::write(&script, POT_HELPER).map_err(|e| CliError::Io {
+/// Writes a shipped Python helper into `dir`, runs it with `args` and parses the one JSON
+/// object it prints. `single_thread` pins BLAS and OpenMP to one thread.
+fn run_helper(
+    python: &Path,
+    dir: &Path,
+    (name, text): (&str, &str),
+    args: &[&Path],
+    single_thread: bool,
+) -> Result<Value, CliError> {
+    let script = dir.join(name);
+    std::fs::write(&script, text).map_err(|e| CliError::Io {
         path: script.clone(),
         action: "write",
         source: e,
     })?;
-    let job_path = dir.join("job.json");
-    write_atomic(&job_path, |w| {
-        serde_json::to_writer(w, job).map_err(std::io::Error::other)
+    let mut cmd = Command::new(python);
+    cmd.arg(&script).args(args);
+    if single_thread {
+        for var in ["OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"] {
+            cmd.env(var, "1");
+        }
+    }
+    let out = cmd.output().map_err(|e| CliError::Io {
+        path: python.to_path_buf(),
+        action: "run",
+        source: e,
     })?;
-    let out = Command::new(python)
-        .arg(&script)
-        .arg(&job_path)
-        .env("OMP_NUM_THREADS", "1")
-        .env("OPENBLAS_NUM_THREADS", "1")
-        .env("MKL_NUM_THREADS", "1")
-        .output()
-        .map_err(|e| CliError::Io {
-            path: python.to_path_buf(),
-            action: "run",
-            source: e,
-        })?;
     if !out.status.success() {
         return Err(CliError::Usage(format!(
-            "POT helper failed under {}: {}",
+            "{name} failed under {}: {}",
             python.display(),
             String::from_utf8_lossy(&out.stderr)
         )));
     }
-    let v: Value = serde_json::from_slice(&out.stdout)
-        .map_err(|e| CliError::Usage(format!("POT helper printed no JSON: {e}")))?;
+    serde_json::from_slice(&out.stdout)
+        .map_err(|e| CliError::Usage(format!("{name} printed no JSON: {e}")))
+}
+
+/// Runs the POT helper on `job`, single-threaded, and returns its `result` and POT's version.
+fn run_pot(python: &Path, dir: &Path, job: &Value) -> Result<(Value, String), CliError> {
+    let job_path = dir.join("job.json");
+    write_atomic(&job_path, |w| {
+        serde_json::to_writer(w, job).map_err(std::io::Error::other)
+    })?;
+    let v = run_helper(python, dir, ("pot_gw.py", POT_HELPER), &[&job_path], true)?;
     let version = format!(
         "POT {} (numpy {})",
         v["pot_version"].as_str().unwrap_or("?"),
@@ -441,31 +454,14 @@ fn bench_tck(a: TckBench) -> Result<(), CliError> {
         let scratch = Scratch::new()?;
         let xp = scratch.0.join("x.npy");
         let kp = scratch.0.join("k.npy");
-        let script = scratch.0.join("tck_ref.py");
         write_array(&xp, &complete)?;
-        std::fs::write(&script, TCK_HELPER).map_err(|e| CliError::Io {
-            path: script.clone(),
-            action: "write",
-            source: e,
-        })?;
-        let out = Command::new(py)
-            .arg(&script)
-            .arg(&xp)
-            .arg(&kp)
-            .output()
-            .map_err(|e| CliError::Io {
-                path: py.clone(),
-                action: "run",
-                source: e,
-            })?;
-        if !out.status.success() {
-            return Err(CliError::Usage(format!(
-                "reference TCK failed: {}",
-                String::from_utf8_lossy(&out.stderr)
-            )));
-        }
-        let v: Value = serde_json::from_slice(&out.stdout)
-            .map_err(|e| CliError::Usage(format!("reference printed no JSON: {e}")))?;
+        let v = run_helper(
+            py,
+            &scratch.0,
+            ("tck_ref.py", TCK_HELPER),
+            &[&xp, &kp],
+            false,
+        )?;
         let ref_s = v["fit_seconds"].as_f64().unwrap_or(f64::NAN)
             + v["kernel_seconds"].as_f64().unwrap_or(f64::NAN);
         let k_ref = crate::arrays::read_matrix(&kp)?;
