@@ -27,6 +27,9 @@ pub enum CliError {
         context: String,
         source: unioma_kernels::KernelError,
     },
+    /// The data layer refused its input.
+    #[error(transparent)]
+    Data(#[from] unioma_data::DataError),
     /// Arguments that parse but do not fit together.
     #[error("{0}")]
     Usage(String),

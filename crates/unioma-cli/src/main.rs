@@ -2,6 +2,7 @@
 
 mod arrays;
 mod bench;
+mod data;
 mod error;
 mod examples;
 mod kernel;
@@ -25,6 +26,11 @@ enum Command {
     Gw(solve::GwArgs),
     /// Weighted GW barycenter of several structure matrices.
     Barycenter(solve::BarycenterArgs),
+    /// Datasets: generate, inspect.
+    Data {
+        #[command(subcommand)]
+        which: data::DataCommand,
+    },
     /// Input-space kernel (RBF, cosine, linear, TCK) of features or series.
     Kernel(kernel::KernelArgs),
     /// Demonstration on built-in example data: GW and a barycenter of three point clouds.
@@ -42,6 +48,7 @@ fn main() -> ExitCode {
         Command::Gw(a) => solve::gw(a),
         Command::Barycenter(a) => solve::barycenter(a),
         Command::Kernel(a) => kernel::kernel(a),
+        Command::Data { which } => data::run(which),
         Command::Demo(a) => solve::demo(a),
         Command::Bench { which } => bench::run(which),
     };

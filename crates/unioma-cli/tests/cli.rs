@@ -522,3 +522,58 @@ fn kernel_command_errors() {
         "bad.json",
     );
 }
+
+#[test]
+fn data_generate_and_inspect() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("push");
+    let gen = unioma(&[
+        "data",
+        "generate",
+        "push-builtin",
+        "--samples",
+        "300",
+        "--seed",
+        "2",
+        "--out",
+        s(&out),
+    ]);
+    assert!(
+        gen.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gen.stderr)
+    );
+    let ins = unioma(&["data", "inspect", s(&out)]);
+    assert!(
+        ins.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ins.stderr)
+    );
+    let text = String::from_utf8_lossy(&ins.stdout);
+    for needle in [
+        "image",
+        "force",
+        "proprio",
+        "object_next",
+        "contact_next",
+        "trajectory",
+        "seed 2",
+        "statistics on 'train'",
+    ] {
+        assert!(
+            text.contains(needle),
+            "inspect output lacks {needle}: {text}"
+        );
+    }
+    let bad = unioma(&["data", "generate", "vfd", "--out", s(&out)]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("push-builtin"));
+    std::fs::write(
+        out.join("manifest.json"),
+        "{\"format\": \"unioma-dataset/1\"}",
+    )
+    .unwrap();
+    let broken = unioma(&["data", "inspect", s(&out)]);
+    assert_eq!(broken.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&broken.stderr).contains("manifest.json"));
+}

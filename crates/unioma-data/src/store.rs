@@ -1,0 +1,443 @@
+//! Writing and reading datasets: one safetensors file per split, validated against the
+//! manifest on open (shapes, dtypes, NaN policy, split disjointness by group).
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array1, ArrayD, Axis, IxDyn};
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+
+use crate::error::{DataError, Result};
+use crate::manifest::{Manifest, TargetKind, FORMAT};
+
+/// Values of one target over a split.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TargetData {
+    /// Regression values `(N, D...)`.
+    Values(ArrayD<f32>),
+    /// Class or group labels `(N,)`.
+    Labels(Array1<i64>),
+}
+
+impl TargetData {
+    fn len(&self) -> usize {
+        match self {
+            TargetData::Values(v) => v.shape()[0],
+            TargetData::Labels(l) => l.len(),
+        }
+    }
+
+    /// The rows `idx`, in that order.
+    pub fn select(&self, idx: &[usize]) -> TargetData {
+        match self {
+            TargetData::Values(v) => TargetData::Values(v.select(Axis(0), idx)),
+            TargetData::Labels(l) => TargetData::Labels(l.select(Axis(0), idx)),
+        }
+    }
+}
+
+/// One split in memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Split {
+    /// Samples.
+    pub n: usize,
+    /// Modality tensors `(N, shape...)`.
+    pub modalities: BTreeMap<String, ArrayD<f32>>,
+    /// Target tensors.
+    pub targets: BTreeMap<String, TargetData>,
+}
+
+fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -> DataError + 'a {
+    move |source| DataError::Io {
+        path: path.to_path_buf(),
+        action,
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so an interrupted write
+/// never leaves a half-written file where a good one was.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let tmp = dir.join(format!(
+        ".{}.tmp{}",
+        path.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        std::process::id()
+    ));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(path, "write")(e));
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(path, "rename into")(e)
+    })
+}
+
+/// Checks a split against the manifest; `path` names it in errors.
+fn check_split(m: &Manifest, name: &str, split: &Split, path: &Path) -> Result<()> {
+    let field = |f: &str, reason: String| DataError::Field {
+        path: path.to_path_buf(),
+        field: f.to_string(),
+        reason,
+    };
+    let n = m
+        .splits
+        .get(name)
+        .copied()
+        .ok_or_else(|| DataError::Unknown {
+            what: "split",
+            name: name.to_string(),
+            known: m.splits.keys().cloned().collect::<Vec<_>>().join(", "),
+        })?;
+    if split.n != n {
+        return Err(field(
+            "(split)",
+            format!("holds {} samples, manifest says {n}", split.n),
+        ));
+    }
+    for spec in &m.modalities {
+        let t = split
+            .modalities
+            .get(&spec.name)
+            .ok_or_else(|| field(&spec.name, "missing tensor".into()))?;
+        let mut want = vec![n];
+        want.extend(&spec.shape);
+        if t.shape() != want.as_slice() {
+            return Err(field(
+                &spec.name,
+                format!("shape {:?}, manifest says {want:?}", t.shape()),
+            ));
+        }
+        if let Some(k) = t
+            .iter()
+            .position(|v| v.is_infinite() || (!spec.missing && v.is_nan()))
+        {
+            return Err(field(
+                &spec.name,
+                format!(
+                    "value {} at flat index {k}, but the manifest allows {}",
+                    t.as_slice().map_or(f32::NAN, |s| s[k]),
+                    if spec.missing {
+                        "NaN, not inf"
+                    } else {
+                        "no NaN or inf"
+                    }
+                ),
+            ));
+        }
+    }
+    for spec in &m.targets {
+        let t = split
+            .targets
+            .get(&spec.name)
+            .ok_or_else(|| field(&spec.name, "missing tensor".into()))?;
+        if t.len() != n {
+            return Err(field(
+                &spec.name,
+                format!("{} rows, manifest says {n}", t.len()),
+            ));
+        }
+        match (spec.kind, t) {
+            (TargetKind::Regression, TargetData::Values(v)) => {
+                let mut want = vec![n];
+                want.extend(&spec.shape);
+                if v.shape() != want.as_slice() {
+                    return Err(field(
+                        &spec.name,
+                        format!("shape {:?}, manifest says {want:?}", v.shape()),
+                    ));
+                }
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Err(field(&spec.name, "non-finite regression target".into()));
+                }
+            }
+            (TargetKind::Class, TargetData::Labels(l)) => {
+                let classes = spec
+                    .classes
+                    .ok_or_else(|| field(&spec.name, "class target without 'classes'".into()))?;
+                if let Some(bad) = l.iter().find(|&&c| c < 0 || c as usize >= classes) {
+                    return Err(field(
+                        &spec.name,
+                        format!("label {bad} outside 0..{classes}"),
+                    ));
+                }
+            }
+            (TargetKind::Group, TargetData::Labels(_)) => {}
+            (kind, _) => {
+                return Err(field(
+                    &spec.name,
+                    format!("wrong dtype for a {kind:?} target"),
+                ))
+            }
+        }
+    }
+    for name in split.modalities.keys().chain(split.targets.keys()) {
+        if m.modality(name).is_none() && m.target(name).is_none() {
+            return Err(field(name, "tensor the manifest does not list".into()));
+        }
+    }
+    Ok(())
+}
+
+/// No group id may occur in two splits.
+fn check_groups(m: &Manifest, splits: &[(String, BTreeMap<String, Array1<i64>>)]) -> Result<()> {
+    for spec in m.targets.iter().filter(|t| t.kind == TargetKind::Group) {
+        let mut seen: HashMap<i64, &str> = HashMap::new();
+        for (split, groups) in splits {
+            if let Some(labels) = groups.get(&spec.name) {
+                for &g in labels.iter() {
+                    if let Some(other) = seen.insert(g, split) {
+                        if other != split {
+                            return Err(DataError::GroupLeak {
+                                target: spec.name.clone(),
+                                group: g,
+                                a: other.to_string(),
+                                b: split.clone(),
+                            });
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn split_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.safetensors"))
+}
+
+/// Writes a dataset: every split is validated against the manifest (and groups across
+/// splits) before anything is written; files are written atomically, the manifest last.
+pub fn write_dataset(
+    dir: &Path,
+    manifest: &Manifest,
+    splits: &BTreeMap<String, Split>,
+) -> Result<()> {
+    if manifest.format != FORMAT {
+        return Err(DataError::Manifest {
+            path: dir.join("manifest.json"),
+            reason: format!("format '{}', expected '{FORMAT}'", manifest.format),
+        });
+    }
+    for (name, split) in splits {
+        check_split(manifest, name, split, &split_path(dir, name))?;
+    }
+    for name in manifest.splits.keys() {
+        if !splits.contains_key(name) {
+            return Err(DataError::Unknown {
+                what: "split data for",
+                name: name.clone(),
+                known: splits.keys().cloned().collect::<Vec<_>>().join(", "),
+            });
+        }
+    }
+    let groups: Vec<(String, BTreeMap<String, Array1<i64>>)> = splits
+        .iter()
+        .map(|(name, s)| {
+            let g = s
+                .targets
+                .iter()
+                .filter_map(|(k, v)| match v {
+                    TargetData::Labels(l) => Some((k.clone(), l.clone())),
+                    TargetData::Values(_) => None,
+                })
+                .collect();
+            (name.clone(), g)
+        })
+        .collect();
+    check_groups(manifest, &groups)?;
+    std::fs::create_dir_all(dir).map_err(io(dir, "create"))?;
+    for (name, split) in splits {
+        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (k, t) in &split.modalities {
+            owned.push((
+                k.clone(),
+                Dtype::F32,
+                t.shape().to_vec(),
+                t.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ));
+        }
+        for (k, t) in &split.targets {
+            match t {
+                TargetData::Values(v) => owned.push((
+                    k.clone(),
+                    Dtype::F32,
+                    v.shape().to_vec(),
+                    v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                )),
+                TargetData::Labels(l) => owned.push((
+                    k.clone(),
+                    Dtype::I64,
+                    vec![l.len()],
+                    l.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                )),
+            }
+        }
+        let views: Vec<(String, TensorView)> = owned
+            .iter()
+            .map(|(k, d, s, b)| {
+                (
+                    k.clone(),
+                    TensorView::new(*d, s.clone(), b).expect("sizes match by construction"),
+                )
+            })
+            .collect();
+        let bytes = safetensors::serialize(views, None).map_err(|e| DataError::Field {
+            path: split_path(dir, name),
+            field: "(file)".into(),
+            reason: e.to_string(),
+        })?;
+        write_atomic(&split_path(dir, name), &bytes)?;
+    }
+    let json = serde_json::to_vec_pretty(manifest).expect("manifest serialises");
+    write_atomic(&dir.join("manifest.json"), &json)
+}
+
+/// A dataset folder, validated on open; splits are read on demand.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Its manifest.
+    pub manifest: Manifest,
+}
+
+impl Dataset {
+    /// Opens and validates every split (shapes, dtypes, NaN policy, group disjointness).
+    pub fn open(dir: &Path) -> Result<Dataset> {
+        let mpath = dir.join("manifest.json");
+        let text = std::fs::read_to_string(&mpath).map_err(io(&mpath, "read"))?;
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| DataError::Manifest {
+            path: mpath.clone(),
+            reason: e.to_string(),
+        })?;
+        if manifest.format != FORMAT {
+            return Err(DataError::Manifest {
+                path: mpath,
+                reason: format!("format '{}', expected '{FORMAT}'", manifest.format),
+            });
+        }
+        let ds = Dataset {
+            dir: dir.to_path_buf(),
+            manifest,
+        };
+        let mut groups = Vec::new();
+        for name in ds.manifest.splits.keys() {
+            let split = ds.load(name)?;
+            let g = split
+                .targets
+                .into_iter()
+                .filter_map(|(k, v)| match v {
+                    TargetData::Labels(l) => Some((k, l)),
+                    TargetData::Values(_) => None,
+                })
+                .collect();
+            groups.push((name.clone(), g));
+        }
+        check_groups(&ds.manifest, &groups)?;
+        Ok(ds)
+    }
+
+    /// Reads and checks one split.
+    pub fn load(&self, name: &str) -> Result<Split> {
+        if !self.manifest.splits.contains_key(name) {
+            return Err(DataError::Unknown {
+                what: "split",
+                name: name.to_string(),
+                known: self
+                    .manifest
+                    .splits
+                    .keys()
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            });
+        }
+        let path = split_path(&self.dir, name);
+        let bytes = std::fs::read(&path).map_err(io(&path, "read"))?;
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| DataError::Corrupt {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        let n = self.manifest.splits[name];
+        let field = |f: &str, reason: String| DataError::Field {
+            path: path.clone(),
+            field: f.to_string(),
+            reason,
+        };
+        let mut split = Split {
+            n,
+            modalities: BTreeMap::new(),
+            targets: BTreeMap::new(),
+        };
+        for (tname, view) in st.tensors() {
+            let shape = view.shape().to_vec();
+            let data = view.data();
+            let floats = || -> Result<ArrayD<f32>> {
+                let v: Vec<f32> = match view.dtype() {
+                    Dtype::F32 => data
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                        .collect(),
+                    Dtype::F64 => data
+                        .chunks_exact(8)
+                        .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")) as f32)
+                        .collect(),
+                    d => return Err(field(&tname, format!("dtype {d:?}, expected F32 or F64"))),
+                };
+                Ok(ArrayD::from_shape_vec(IxDyn(&shape), v).expect("safetensors checked the size"))
+            };
+            if self.manifest.modality(&tname).is_some() {
+                split.modalities.insert(tname.clone(), floats()?);
+            } else if let Some(spec) = self.manifest.target(&tname) {
+                let t = match spec.kind {
+                    TargetKind::Regression => TargetData::Values(floats()?),
+                    TargetKind::Class | TargetKind::Group => {
+                        let v: Vec<i64> = match view.dtype() {
+                            Dtype::I64 => data
+                                .chunks_exact(8)
+                                .map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes")))
+                                .collect(),
+                            Dtype::I32 => data
+                                .chunks_exact(4)
+                                .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as i64)
+                                .collect(),
+                            d => {
+                                return Err(field(
+                                    &tname,
+                                    format!("dtype {d:?}, expected I64 or I32 labels"),
+                                ))
+                            }
+                        };
+                        if shape.len() != 1 {
+                            return Err(field(
+                                &tname,
+                                format!("labels must be 1-D, got shape {shape:?}"),
+                            ));
+                        }
+                        TargetData::Labels(Array1::from_vec(v))
+                    }
+                };
+                split.targets.insert(tname.clone(), t);
+            } else {
+                return Err(field(&tname, "tensor the manifest does not list".into()));
+            }
+        }
+        check_split(&self.manifest, name, &split, &path)?;
+        Ok(split)
+    }
+}
