@@ -4,8 +4,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
+use unioma_data::import::{ImportSpec, Source};
 use unioma_data::push::{generate, PushConfig};
-use unioma_data::{write_dataset, Dataset, TargetData};
+use unioma_data::{write_dataset, Dataset, ModalityKind, TargetData, TargetKind};
 
 use crate::error::CliError;
 
@@ -14,6 +15,8 @@ use crate::error::CliError;
 pub enum DataCommand {
     /// Generate a dataset in the project's format.
     Generate(GenerateArgs),
+    /// Import data in another layout: `arrays` (per-modality .npy/.csv files).
+    Import(ImportArgs),
     /// Print a dataset's modalities, targets, splits, statistics and provenance.
     Inspect {
         /// The dataset folder.
@@ -35,6 +38,127 @@ pub struct GenerateArgs {
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+}
+
+/// Arguments of `unioma data import`.
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// Layout: `arrays` (the HDF5 readers `vision-touch` and `push` are not built yet).
+    layout: String,
+    /// A modality: NAME=PATH[:image|series|vector] (.npy or .csv); kind inferred from rank.
+    #[arg(long = "modality", required = true)]
+    modalities: Vec<String>,
+    /// A target: NAME=PATH:regression|class|group.
+    #[arg(long = "target")]
+    targets: Vec<String>,
+    /// Group ids per sample (trajectory, object); splits never share a group.
+    #[arg(long)]
+    group: Option<PathBuf>,
+    /// Fractions of groups for train, val and test.
+    #[arg(long, value_delimiter = ',', default_value = "0.7,0.15,0.15")]
+    split_by_group: Vec<f64>,
+    /// Seed of the split.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Dataset name.
+    #[arg(long, default_value = "imported")]
+    name: String,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn parse_source<K>(
+    arg: &str,
+    what: &str,
+    kind: impl Fn(Option<&str>) -> Result<K, String>,
+) -> Result<Source<K>, CliError> {
+    let (name, rest) = arg
+        .split_once('=')
+        .ok_or_else(|| CliError::Usage(format!("--{what} '{arg}': expected NAME=PATH[:kind]")))?;
+    let (path, k) = match rest.rsplit_once(':') {
+        Some((p, k)) if !k.contains('/') => (p, Some(k)),
+        _ => (rest, None),
+    };
+    if name.is_empty() || path.is_empty() {
+        return Err(CliError::Usage(format!(
+            "--{what} '{arg}': expected NAME=PATH[:kind]"
+        )));
+    }
+    Ok(Source {
+        name: name.to_string(),
+        path: PathBuf::from(path),
+        kind: kind(k).map_err(|e| CliError::Usage(format!("--{what} '{arg}': {e}")))?,
+    })
+}
+
+fn import(a: ImportArgs) -> Result<(), CliError> {
+    if a.layout != "arrays" {
+        return Err(CliError::Usage(format!(
+            "unknown layout '{}': available is arrays (the HDF5 readers vision-touch and push are not built yet)",
+            a.layout
+        )));
+    }
+    let modalities = a
+        .modalities
+        .iter()
+        .map(|m| {
+            parse_source(m, "modality", |k| match k {
+                None => Ok(None),
+                Some("image") => Ok(Some(ModalityKind::Image)),
+                Some("series") => Ok(Some(ModalityKind::Series)),
+                Some("vector") => Ok(Some(ModalityKind::Vector)),
+                Some(o) => Err(format!(
+                    "unknown modality kind '{o}' (image, series or vector)"
+                )),
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let targets = a
+        .targets
+        .iter()
+        .map(|t| {
+            parse_source(t, "target", |k| match k {
+                Some("regression") => Ok(TargetKind::Regression),
+                Some("class") => Ok(TargetKind::Class),
+                Some("group") => Ok(TargetKind::Group),
+                Some(o) => Err(format!(
+                    "unknown target kind '{o}' (regression, class or group)"
+                )),
+                None => Err("a target needs its kind: NAME=PATH:regression|class|group".into()),
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let split = match a.split_by_group.as_slice() {
+        [tr, va, te] => (*tr, *va, *te),
+        other => {
+            return Err(CliError::Usage(format!(
+                "--split-by-group needs three fractions, got {}",
+                other.len()
+            )))
+        }
+    };
+    let (manifest, splits) = unioma_data::import::import(&ImportSpec {
+        name: a.name,
+        modalities,
+        targets,
+        group: a.group,
+        split,
+        seed: a.seed,
+    })?;
+    write_dataset(&a.out, &manifest, &splits)?;
+    let sizes: Vec<String> = manifest
+        .splits
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    println!(
+        "wrote {} ({}) to {}",
+        manifest.name,
+        sizes.join(", "),
+        a.out.display()
+    );
+    Ok(())
 }
 
 /// Runs a data command.
@@ -70,6 +194,7 @@ pub fn run(which: DataCommand) -> Result<(), CliError> {
             );
             Ok(())
         }
+        DataCommand::Import(a) => import(a),
         DataCommand::Inspect { dir } => inspect(&dir),
     }
 }

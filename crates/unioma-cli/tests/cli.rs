@@ -577,3 +577,105 @@ fn data_generate_and_inspect() {
     assert_eq!(broken.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&broken.stderr).contains("manifest.json"));
 }
+
+#[test]
+fn data_import_arrays_from_npy_and_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    let n = 40;
+    let series = ndarray::Array3::from_shape_fn((n, 12, 2), |(i, t, v)| {
+        if (i + t) % 7 == 0 {
+            f64::NAN
+        } else {
+            (i + t + v) as f64
+        }
+    });
+    ndarray_npy::write_npy(d("imu.npy"), &series).unwrap();
+    let mut csv = String::from("a,b,c\n");
+    for i in 0..n {
+        csv.push_str(&format!("{},{},{}\n", i, i * 2, i % 3));
+    }
+    std::fs::write(d("joints.csv"), csv).unwrap();
+    ndarray_npy::write_npy(
+        d("y.npy"),
+        &ndarray::Array1::from_shape_fn(n, |i| i as f64 * 0.5),
+    )
+    .unwrap();
+    ndarray_npy::write_npy(
+        d("cls.npy"),
+        &ndarray::Array1::from_shape_fn(n, |i| (i % 2) as i64),
+    )
+    .unwrap();
+    ndarray_npy::write_npy(
+        d("traj.npy"),
+        &ndarray::Array1::from_shape_fn(n, |i| (i / 4) as i64),
+    )
+    .unwrap();
+    let out = d("ds");
+    let imu = format!("imu={}", s(&d("imu.npy")));
+    let joints = format!("joints={}:vector", s(&d("joints.csv")));
+    let y = format!("y={}:regression", s(&d("y.npy")));
+    let cls = format!("moving={}:class", s(&d("cls.npy")));
+    let r = unioma(&[
+        "data",
+        "import",
+        "arrays",
+        "--modality",
+        &imu,
+        "--modality",
+        &joints,
+        "--target",
+        &y,
+        "--target",
+        &cls,
+        "--group",
+        s(&d("traj.npy")),
+        "--out",
+        s(&out),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let ins = unioma(&["data", "inspect", s(&out)]);
+    let text = String::from_utf8_lossy(&ins.stdout);
+    assert!(
+        text.contains("imu") && text.contains("series") && text.contains("joints"),
+        "{text}"
+    );
+    // Series keep their NaN (missing); the split is by trajectory.
+    let manifest: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["modalities"][0]["missing"], true);
+    let total: u64 = manifest["splits"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, n as u64);
+    // Mismatched sample counts are refused, naming the file.
+    ndarray_npy::write_npy(d("short.npy"), &ndarray::Array1::<f64>::zeros(5)).unwrap();
+    let short = format!("y={}:regression", s(&d("short.npy")));
+    let bad = unioma(&[
+        "data",
+        "import",
+        "arrays",
+        "--modality",
+        &imu,
+        "--target",
+        &short,
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("short.npy"));
+    let kind = format!("imu={}:audio", s(&d("imu.npy")));
+    let bad = unioma(&[
+        "data",
+        "import",
+        "arrays",
+        "--modality",
+        &kind,
+        "--out",
+        s(&out),
+    ]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown modality kind 'audio'"));
+}

@@ -20,6 +20,7 @@
 
 pub mod batch;
 pub mod error;
+pub mod import;
 pub mod manifest;
 pub mod push;
 pub mod store;
