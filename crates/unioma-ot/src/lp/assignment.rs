@@ -215,6 +215,17 @@ impl Assignment {
             self.has_duals = true;
             return &self.x;
         }
+        if warm {
+            // Re-price each column so its previous row stays exactly as tight as it was:
+            // v_j = c_new[i, j] - u_i for i the row it had. The cost change then only moves
+            // rows whose other columns got relatively cheaper.
+            for j in 0..n {
+                let i = self.y[j];
+                if i != NONE {
+                    self.v[j] = cost[i * n + j] - self.u[i];
+                }
+            }
+        }
         let mut free: Vec<usize> = if n >= AUCTION_MIN {
             self.auction(cost, n, warm);
             self.keep_tight_rows(cost, n)
