@@ -12,7 +12,7 @@ use ndarray::{Array2, ArrayView1, ArrayView2};
 use crate::error::{OtError, Result};
 use crate::linalg::{dot, gemm, gemm_bt, is_symmetric, matvec, matvec_t, transpose};
 use crate::loss::Loss;
-use crate::lp::{CouplingLp, SparsePlan};
+use crate::lp::{CouplingLp, SparsePlan, Start};
 use crate::validate;
 
 /// Whether the structure matrices are symmetric (which halves the work).
@@ -373,7 +373,17 @@ impl GwSolver {
                             *c = -(a + ap);
                         }
                     }
-                    self.lp.solve(&s.p, &s.q, &self.cost, it > 1 || warm_first)
+                    // Within one FW sequence the cost moves by a step: re-price. The first LP
+                    // of a warm-started solve (a barycenter's next outer iteration) has a
+                    // different structure matrix: keep the duals as they are.
+                    let start = if it > 1 {
+                        Start::Repriced
+                    } else if warm_first {
+                        Start::Duals
+                    } else {
+                        Start::Cold
+                    };
+                    self.lp.solve(&s.p, &s.q, &self.cost, start)
                 }
             };
             self.vertex_cross(s, &g);

@@ -10,6 +10,19 @@
 
 const NONE: usize = usize::MAX;
 
+/// How a solve starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start {
+    /// From scratch.
+    Cold,
+    /// From the previous solve's column duals and assignment, as they are.
+    Duals,
+    /// From the previous assignment, with each column re-priced so that its previous row is
+    /// exactly as tight as it was: best when the cost changed by a step of the same
+    /// Frank–Wolfe sequence.
+    Repriced,
+}
+
 /// Above this size a solve starts with an auction instead of column reduction.
 pub const AUCTION_MIN: usize = 32;
 
@@ -187,13 +200,14 @@ impl Assignment {
     }
 
     /// Minimises `sum_i cost[i, sigma(i)]` over permutations of a row-major `n×n` cost of
-    /// finite values. With `warm`, starts from the duals and assignment of the previous solve
-    /// of the same size. Returns `sigma` (row -> column).
+    /// finite values, started as `start` says (a warm start needs a previous solve of the same
+    /// size, else it is cold). Returns `sigma` (row -> column).
     ///
     /// From [`AUCTION_MIN`] rows on, an epsilon-scaling auction first finds near-equilibrium
     /// duals (these structured costs make plain column reduction leave most rows free); the
     /// exact Jonker–Volgenant phases then make the solution optimal.
-    pub fn solve(&mut self, cost: &[f64], n: usize, warm: bool) -> &[usize] {
+    pub fn solve(&mut self, cost: &[f64], n: usize, start: Start) -> &[usize] {
+        let warm = start != Start::Cold;
         assert_eq!(cost.len(), n * n, "assignment cost must be n×n");
         let warm = warm && self.has_duals && self.n == n;
         self.n = n;
@@ -215,7 +229,7 @@ impl Assignment {
             self.has_duals = true;
             return &self.x;
         }
-        if warm {
+        if warm && start == Start::Repriced {
             // Re-price each column so its previous row stays exactly as tight as it was:
             // v_j = c_new[i, j] - u_i for i the row it had. The cost change then only moves
             // rows whose other columns got relatively cheaper.
@@ -519,7 +533,8 @@ mod tests {
                             _ => -a[k / n] * b[k % n] - 0.05 * (step as f64) * rnd(),
                         })
                         .collect();
-                    let sigma = solver.solve(&cost, n, step > 0).to_vec();
+                    let start = [Start::Cold, Start::Duals, Start::Repriced][step % 3];
+                    let sigma = solver.solve(&cost, n, start).to_vec();
                     let ours: f64 = (0..n).map(|i| cost[i * n + sigma[i]]).sum::<f64>() / n as f64;
                     simplex.reset();
                     let exact = simplex.solve(&mass, &mass, &cost);
@@ -552,7 +567,8 @@ mod tests {
         for n in 1..=7 {
             for round in 0..20 {
                 let cost: Vec<f64> = (0..n * n).map(|_| (rnd() * 10.0).floor() - 3.0).collect();
-                let sigma = solver.solve(&cost, n, round % 2 == 1).to_vec();
+                let start = [Start::Cold, Start::Duals, Start::Repriced][round % 3];
+                let sigma = solver.solve(&cost, n, start).to_vec();
                 let mut seen = vec![false; n];
                 sigma.iter().for_each(|&j| seen[j] = true);
                 assert!(seen.iter().all(|&s| s));

@@ -5,7 +5,7 @@
 mod assignment;
 mod network_simplex;
 
-pub use assignment::Assignment;
+pub use assignment::{Assignment, Start};
 pub use network_simplex::NetworkSimplex;
 
 use ndarray::{Array2, ArrayView1, ArrayView2};
@@ -69,11 +69,13 @@ pub(crate) struct CouplingLp {
 }
 
 impl CouplingLp {
-    /// Minimises `<cost, G>` over couplings of `a` and `b`.
-    pub(crate) fn solve(&mut self, a: &[f64], b: &[f64], cost: &[f64], warm: bool) -> SparsePlan {
+    /// Minimises `<cost, G>` over couplings of `a` and `b`, warm as `start` says (the network
+    /// simplex reuses its basis for any warm start).
+    pub(crate) fn solve(&mut self, a: &[f64], b: &[f64], cost: &[f64], start: Start) -> SparsePlan {
+        let warm = start != Start::Cold;
         let (n1, n2) = (a.len(), b.len());
         if n1 == n2 && is_uniform(a) && is_uniform(b) {
-            let sigma = self.assignment.solve(cost, n1, warm);
+            let sigma = self.assignment.solve(cost, n1, start);
             return SparsePlan::from_permutation(sigma);
         }
         if !warm {
@@ -142,7 +144,7 @@ pub fn exact_ot(
     let a = validate::marginal("a", a, n1, "rows of M")?;
     let b = validate::marginal("b", b, n2, "columns of M")?;
     let mut lp = CouplingLp::default();
-    let plan = lp.solve(&a, &b, &m, false);
+    let plan = lp.solve(&a, &b, &m, Start::Cold);
     let value = plan.inner(&m);
     let dense = Array2::from_shape_vec((n1, n2), plan.to_dense()).expect("shape n1×n2");
     Ok((dense, value))
