@@ -1,5 +1,5 @@
 //! Dense linear assignment by the Jonker–Volgenant method (1987): column reduction (or, from
-//! [`AUCTION_MIN`] rows on, an epsilon-scaling auction), two rounds of augmenting row
+//! `AUCTION_MIN` (32) rows on, an epsilon-scaling auction), two rounds of augmenting row
 //! reduction, then shortest augmenting paths with the bucketed Dijkstra that only re-prices
 //! the columns it settled. Warm-startable from the duals and assignment of a previous solve,
 //! which is what Frank–Wolfe needs when the cost moves a little. The result is exact: the
@@ -203,9 +203,13 @@ impl Assignment {
     /// finite values, started as `start` says (a warm start needs a previous solve of the same
     /// size, else it is cold). Returns `sigma` (row -> column).
     ///
-    /// From [`AUCTION_MIN`] rows on, an epsilon-scaling auction first finds near-equilibrium
+    /// From `AUCTION_MIN` (32) rows on, an epsilon-scaling auction first finds near-equilibrium
     /// duals (these structured costs make plain column reduction leave most rows free); the
     /// exact Jonker–Volgenant phases then make the solution optimal.
+    ///
+    /// # Panics
+    /// If `cost.len() != n * n`. This is the raw building block: [`crate::lp::exact_ot`] and
+    /// the GW solvers validate their inputs and never reach that.
     pub fn solve(&mut self, cost: &[f64], n: usize, start: Start) -> &[usize] {
         let warm = start != Start::Cold;
         assert_eq!(cost.len(), n * n, "assignment cost must be n×n");

@@ -1,6 +1,6 @@
 //! Exact linear programs over couplings: the network simplex for general marginals and an
 //! assignment solver for `n` against `n` uniform points. Frank–Wolfe calls these once per
-//! iteration through [`CouplingLp`], which keeps both warm.
+//! iteration through a `CouplingLp`, which keeps both warm.
 
 mod assignment;
 mod network_simplex;

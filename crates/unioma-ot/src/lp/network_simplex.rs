@@ -156,6 +156,10 @@ impl NetworkSimplex {
 
     /// Solves for a row-major `n1×n2` cost. Starts from the kept basis when it is for the same
     /// marginals, else from the north-west corner in index order. Returns the optimal cost.
+    ///
+    /// # Panics
+    /// If `cost.len() != a.len() * b.len()`; the marginals must be positive with equal sums
+    /// (the raw building block: [`crate::lp::exact_ot`] validates its inputs).
     pub fn solve(&mut self, a: &[f64], b: &[f64], cost: &[f64]) -> f64 {
         let (n1, n2) = (a.len(), b.len());
         assert_eq!(cost.len(), n1 * n2, "cost must be n1×n2");
