@@ -17,6 +17,8 @@ pub enum DataCommand {
     Generate(GenerateArgs),
     /// Import data in another layout: `arrays` (per-modality .npy/.csv files).
     Import(ImportArgs),
+    /// A PNG strip of sample frames: one row per image or series modality.
+    Preview(PreviewArgs),
     /// Print a dataset's modalities, targets, splits, statistics and provenance.
     Inspect {
         /// The dataset folder.
@@ -38,6 +40,114 @@ pub struct GenerateArgs {
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+}
+
+/// Arguments of `unioma data preview`.
+#[derive(Debug, Args)]
+pub struct PreviewArgs {
+    /// The dataset folder.
+    dir: PathBuf,
+    /// Split to draw from.
+    #[arg(long, default_value = "train")]
+    split: String,
+    /// Consecutive samples to show.
+    #[arg(long, default_value_t = 8)]
+    samples: usize,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Grayscale tiles, one row per image or series modality: images as they are (first channel,
+/// or the mean of three), series as heat maps (time down, variables across), each tile
+/// min-max scaled over the row and enlarged to 64 pixels.
+fn preview(a: PreviewArgs) -> Result<(), CliError> {
+    const TILE: usize = 64;
+    const GAP: usize = 4;
+    let ds = Dataset::open(&a.dir)?;
+    let split = ds.load(&a.split)?;
+    let k = a.samples.min(split.n);
+    if k == 0 {
+        return Err(CliError::Usage(
+            "nothing to preview: --samples 0 or an empty split".into(),
+        ));
+    }
+    let mut rows: Vec<(String, Vec<Vec<f32>>, usize, usize)> = Vec::new();
+    for spec in &ds.manifest.modalities {
+        let t = &split.modalities[&spec.name];
+        let (h, w) = match spec.kind {
+            ModalityKind::Image => (spec.shape[1], spec.shape[2]),
+            ModalityKind::Series => (spec.shape[0], spec.shape[1]),
+            ModalityKind::Vector => continue,
+        };
+        let per = t.len() / split.n;
+        let channels = per / (h * w);
+        let tiles = (0..k)
+            .map(|i| {
+                let s = &t.as_slice().expect("standard layout")[i * per..(i + 1) * per];
+                (0..h * w)
+                    .map(|p| {
+                        let c = if spec.kind == ModalityKind::Image && channels == 3 {
+                            3
+                        } else {
+                            1
+                        };
+                        (0..c).map(|ch| s[ch * h * w + p]).sum::<f32>() / c as f32
+                    })
+                    .collect()
+            })
+            .collect();
+        rows.push((spec.name.clone(), tiles, h, w));
+    }
+    if rows.is_empty() {
+        return Err(CliError::Usage(
+            "the dataset has no image or series modality to draw".into(),
+        ));
+    }
+    let width = k * (TILE + GAP) + GAP;
+    let height = rows.len() * (TILE + GAP) + GAP;
+    let mut px = vec![255u8; width * height];
+    for (r, (_, tiles, h, w)) in rows.iter().enumerate() {
+        let vals = tiles.iter().flatten().filter(|v| v.is_finite());
+        let (lo, hi) = vals.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        for (c, tile) in tiles.iter().enumerate() {
+            for y in 0..TILE {
+                for x in 0..TILE {
+                    let v = tile[(y * h / TILE) * w + x * w / TILE];
+                    let g = if v.is_finite() {
+                        (255.0 * (v - lo) / span).round() as u8
+                    } else {
+                        128
+                    };
+                    px[(GAP + r * (TILE + GAP) + y) * width + GAP + c * (TILE + GAP) + x] = g;
+                }
+            }
+        }
+    }
+    let mut bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut bytes, width as u32, height as u32);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc
+            .write_header()
+            .map_err(|e| CliError::Usage(format!("PNG encoding failed: {e}")))?;
+        w.write_image_data(&px)
+            .map_err(|e| CliError::Usage(format!("PNG encoding failed: {e}")))?;
+    }
+    crate::arrays::write_atomic(&a.out, |f| std::io::Write::write_all(f, &bytes))?;
+    let names: Vec<&str> = rows.iter().map(|r| r.0.as_str()).collect();
+    println!(
+        "wrote {} ({} samples of '{}'; rows: {})",
+        a.out.display(),
+        k,
+        a.split,
+        names.join(", ")
+    );
+    Ok(())
 }
 
 /// Arguments of `unioma data import`.
@@ -195,6 +305,7 @@ pub fn run(which: DataCommand) -> Result<(), CliError> {
             Ok(())
         }
         DataCommand::Import(a) => import(a),
+        DataCommand::Preview(a) => preview(a),
         DataCommand::Inspect { dir } => inspect(&dir),
     }
 }

@@ -565,6 +565,30 @@ fn data_generate_and_inspect() {
             "inspect output lacks {needle}: {text}"
         );
     }
+    let png_path = dir.path().join("strip.png");
+    let pv = unioma(&[
+        "data",
+        "preview",
+        s(&out),
+        "--samples",
+        "5",
+        "--out",
+        s(&png_path),
+    ]);
+    assert!(
+        pv.status.success(),
+        "{}",
+        String::from_utf8_lossy(&pv.stderr)
+    );
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(&png_path).unwrap(),
+    ));
+    let reader = decoder.read_info().unwrap();
+    // Two drawable modalities (image, force) of 5 tiles of 64 px with 4 px gaps.
+    assert_eq!(
+        (reader.info().width, reader.info().height),
+        (5 * 68 + 4, 2 * 68 + 4)
+    );
     let bad = unioma(&["data", "generate", "vfd", "--out", s(&out)]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("push-builtin"));
