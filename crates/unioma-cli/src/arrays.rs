@@ -1,8 +1,8 @@
 //! Reading and writing `.npy` arrays with errors that name the file, and atomic writes.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::io::{BufReader, BufWriter};
+use std::path::Path;
 
 use ndarray::{Array, Array1, Array2, Dimension};
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
@@ -48,40 +48,13 @@ pub fn read_vector(path: &Path) -> Result<Array1<f64>, CliError> {
     read(path, "1-D array")
 }
 
-/// Writes through a temporary file in the same folder and renames it into place, so a failed
-/// write never leaves a truncated file where a good one was.
+/// Writes through a temporary file and a rename (see `unioma_data::store::write_atomic_with`),
+/// so a failed write never destroys the previous result.
 pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<(), CliError> {
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp: PathBuf = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let io = |e, action| CliError::Io {
-        path: path.to_path_buf(),
-        action,
-        source: e,
-    };
-    let result = (|| {
-        let mut w = BufWriter::new(File::create(&tmp)?);
-        write(&mut w)?;
-        w.flush()?;
-        w.get_ref().sync_all()
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(e, "write"));
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e, "rename into")
-    })
+    Ok(unioma_data::store::write_atomic_with(path, write)?)
 }
 
 /// Writes an array as `.npy`, atomically.
