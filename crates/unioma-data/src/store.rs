@@ -97,6 +97,47 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
+/// Checks the manifest itself: per-sample ranks by kind (image (C, H, W), series (T, V),
+/// vector (D,)), unique names, classes for class targets.
+fn check_manifest(m: &Manifest, path: &Path) -> Result<()> {
+    let bad = |reason: String| DataError::Manifest {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if m.format != FORMAT {
+        return Err(bad(format!("format '{}', expected '{FORMAT}'", m.format)));
+    }
+    let mut names = std::collections::HashSet::new();
+    for spec in &m.modalities {
+        let rank = match spec.kind {
+            crate::manifest::ModalityKind::Image => 3,
+            crate::manifest::ModalityKind::Series => 2,
+            crate::manifest::ModalityKind::Vector => 1,
+        };
+        if spec.shape.len() != rank || spec.shape.contains(&0) {
+            return Err(bad(format!(
+                "modality '{}' ({:?}) needs a per-sample shape of rank {rank} with no zero, got {:?}",
+                spec.name, spec.kind, spec.shape
+            )));
+        }
+        if !names.insert(spec.name.as_str()) {
+            return Err(bad(format!("name '{}' is used twice", spec.name)));
+        }
+    }
+    for spec in &m.targets {
+        if !names.insert(spec.name.as_str()) {
+            return Err(bad(format!("name '{}' is used twice", spec.name)));
+        }
+        if spec.kind == TargetKind::Class && spec.classes.is_none_or(|c| c < 2) {
+            return Err(bad(format!(
+                "class target '{}' needs 'classes' >= 2",
+                spec.name
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Checks a split against the manifest; `path` names it in errors.
 fn check_split(m: &Manifest, name: &str, split: &Split, path: &Path) -> Result<()> {
     let field = |f: &str, reason: String| DataError::Field {
@@ -238,12 +279,7 @@ pub fn write_dataset(
     manifest: &Manifest,
     splits: &BTreeMap<String, Split>,
 ) -> Result<()> {
-    if manifest.format != FORMAT {
-        return Err(DataError::Manifest {
-            path: dir.join("manifest.json"),
-            reason: format!("format '{}', expected '{FORMAT}'", manifest.format),
-        });
-    }
+    check_manifest(manifest, &dir.join("manifest.json"))?;
     for (name, split) in splits {
         check_split(manifest, name, split, &split_path(dir, name))?;
     }
@@ -336,12 +372,7 @@ impl Dataset {
             path: mpath.clone(),
             reason: e.to_string(),
         })?;
-        if manifest.format != FORMAT {
-            return Err(DataError::Manifest {
-                path: mpath,
-                reason: format!("format '{}', expected '{FORMAT}'", manifest.format),
-            });
-        }
+        check_manifest(&manifest, &mpath)?;
         let ds = Dataset {
             dir: dir.to_path_buf(),
             manifest,

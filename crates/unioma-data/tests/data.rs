@@ -104,6 +104,15 @@ fn refuses_bad_datasets_naming_file_and_field() {
     )
     .unwrap();
     expect_refusal(dir.path(), "nmae");
+    // A per-sample shape of the wrong rank for its kind.
+    let mut wrong = m.clone();
+    wrong.modalities[0].shape = vec![32, 32];
+    std::fs::write(
+        dir.path().join("manifest.json"),
+        serde_json::to_vec(&wrong).unwrap(),
+    )
+    .unwrap();
+    expect_refusal(dir.path(), "rank 3");
     // A group in two splits: refused on write and on open.
     let mut leaky = splits.clone();
     let test_group = labels(&leaky["test"], "trajectory")[0];
