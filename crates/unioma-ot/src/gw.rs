@@ -356,6 +356,13 @@ impl GwSolver {
             }
         }
         let mut value = s.c0 - dot(&t, &self.a);
+        // While T is an LP vertex (every full step), it is kept as its cells and the dense `t`
+        // is stale: inner products with T are then O(cells) instead of O(n1 n2).
+        let mut t_vertex: Option<Vec<(usize, usize, f64)>> = None;
+        let inner = |t: &[f64], vertex: &Option<Vec<(usize, usize, f64)>>, x: &[f64]| match vertex {
+            Some(cells) => cells.iter().map(|&(i, j, f)| f * x[i * n2 + j]).sum(),
+            None => dot(t, x),
+        };
         let mut converged = false;
         let mut it = 0;
         let warm_first = init.is_some();
@@ -387,8 +394,8 @@ impl GwSolver {
                 }
             };
             self.vertex_cross(s, &g);
-            let ta = dot(&t, &self.a);
-            let tb = dot(&t, &self.b);
+            let ta = inner(&t, &t_vertex, &self.a);
+            let tb = inner(&t, &t_vertex, &self.b);
             let ga = g.inner(&self.a);
             let gb = g.inner(&self.b);
             // cross(tau) = <T + tau D, A + tau (B - A)>, D = G - T.
@@ -396,15 +403,15 @@ impl GwSolver {
             let lin = (ga - ta) + (tb - ta);
             let tau = line_search_quad(-quad, -lin);
             if tau == 1.0 {
-                t.iter_mut().for_each(|v| *v = 0.0);
-                for &(i, j, f) in &g.cells {
-                    t[i * n2 + j] = f;
-                }
+                t_vertex = Some(g.cells.clone());
                 self.a.copy_from_slice(&self.b);
                 if !s.symmetric {
                     self.ap.copy_from_slice(&self.bp);
                 }
             } else if tau > 0.0 {
+                if let Some(cells) = t_vertex.take() {
+                    scatter(&cells, n2, &mut t);
+                }
                 let keep = 1.0 - tau;
                 t.iter_mut().for_each(|v| *v *= keep);
                 for &(i, j, f) in &g.cells {
@@ -427,6 +434,9 @@ impl GwSolver {
                 converged = true;
                 break;
             }
+        }
+        if let Some(cells) = t_vertex.take() {
+            scatter(&cells, n2, &mut t);
         }
         // Tracked cross terms carry round-off from blends and rank updates: report the plan's
         // exact value (O(n²) for a permutation).
@@ -538,6 +548,14 @@ fn changed_rows(a: &[(usize, usize, f64)], b: &[(usize, usize, f64)], n1: usize)
         }
     }
     rows
+}
+
+/// `t = G` (dense, row-major with `n2` columns) for a vertex given by its cells.
+fn scatter(cells: &[(usize, usize, f64)], n2: usize, t: &mut [f64]) {
+    t.iter_mut().for_each(|v| *v = 0.0);
+    for &(i, j, f) in cells {
+        t[i * n2 + j] = f;
+    }
 }
 
 /// `out = G · m` for sparse `G` (n1×n2) given by its cells and row-major `m` (n2×n2).
