@@ -190,12 +190,9 @@ fn features(x: ArrayD<f64>, pool: usize, input: &str) -> Result<Array2<f64>, Cli
     match x.ndim() {
         2 => Ok(x.into_dimensionality::<Ix2>().expect("rank 2")),
         3 | 4 => {
-            let x = if x.ndim() == 3 {
-                let (n, h, w) = (x.shape()[0], x.shape()[1], x.shape()[2]);
-                x.into_shape_with_order((n, 1, h, w)).expect("same size").into_dimensionality::<Ix4>().expect("rank 4")
-            } else {
-                x.into_dimensionality::<Ix4>().expect("rank 4")
-            };
+            // (N, H, W) gets a channel axis; insert_axis works for any memory order.
+            let x = if x.ndim() == 3 { x.insert_axis(ndarray::Axis(1)) } else { x };
+            let x = x.into_dimensionality::<Ix4>().expect("rank 4");
             pooled_pixels(x.view(), pool).map_err(CliError::kernel(input.to_string()))
         }
         r => Err(CliError::Usage(format!(

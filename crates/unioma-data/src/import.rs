@@ -44,76 +44,161 @@ pub struct ImportSpec {
     pub seed: u64,
 }
 
-fn read_array(path: &Path) -> Result<ArrayD<f64>> {
-    let io = |e: std::io::Error| DataError::Io {
-        path: path.to_path_buf(),
-        action: "read",
-        source: e,
+/// An array read from `.npy` or CSV: floats, or integers kept exact (label files).
+enum Loaded {
+    Float(ArrayD<f64>),
+    Int(ArrayD<i64>),
+}
+
+impl Loaded {
+    fn shape(&self) -> &[usize] {
+        match self {
+            Loaded::Float(a) => a.shape(),
+            Loaded::Int(a) => a.shape(),
+        }
+    }
+
+    fn floats(self) -> ArrayD<f64> {
+        match self {
+            Loaded::Float(a) => a,
+            Loaded::Int(a) => a.mapv(|v| v as f64),
+        }
+    }
+}
+
+fn read_npy(path: &Path) -> Result<Loaded> {
+    use ndarray_npy::ReadNpyError;
+    let open = || {
+        std::fs::File::open(path)
+            .map(std::io::BufReader::new)
+            .map_err(|e| DataError::Io {
+                path: path.to_path_buf(),
+                action: "read",
+                source: e,
+            })
     };
+    let bad = |e: ReadNpyError| DataError::Field {
+        path: path.to_path_buf(),
+        field: "(file)".into(),
+        reason: format!("not a readable .npy array ({e})"),
+    };
+    // Try the element types in turn; only a descriptor mismatch moves on to the next one, so a
+    // truncated or corrupt file reports its own error.
+    match ArrayD::<f64>::read_npy(open()?) {
+        Ok(a) => return Ok(Loaded::Float(a)),
+        Err(ReadNpyError::WrongDescriptor(_)) => {}
+        Err(e) => return Err(bad(e)),
+    }
+    match ArrayD::<f32>::read_npy(open()?) {
+        Ok(a) => return Ok(Loaded::Float(a.mapv(f64::from))),
+        Err(ReadNpyError::WrongDescriptor(_)) => {}
+        Err(e) => return Err(bad(e)),
+    }
+    match ArrayD::<i64>::read_npy(open()?) {
+        Ok(a) => return Ok(Loaded::Int(a)),
+        Err(ReadNpyError::WrongDescriptor(_)) => {}
+        Err(e) => return Err(bad(e)),
+    }
+    ArrayD::<i32>::read_npy(open()?)
+        .map(|a| Loaded::Int(a.mapv(i64::from)))
+        .map_err(|e| DataError::Field {
+            path: path.to_path_buf(),
+            field: "(file)".into(),
+            reason: format!("not a float64/float32/int64/int32 .npy array ({e})"),
+        })
+}
+
+fn read_csv(path: &Path) -> Result<Loaded> {
     let bad = |reason: String| DataError::Field {
         path: path.to_path_buf(),
         field: "(file)".into(),
         reason,
     };
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| bad(e.to_string()))?;
+    let mut rows: Vec<Vec<f64>> = Vec::new();
+    for (r, rec) in rdr.records().enumerate() {
+        let rec = rec.map_err(|e| bad(e.to_string()))?;
+        let cells: Vec<&str> = rec.iter().collect();
+        // The first line is a header only when none of its cells is a number.
+        if r == 0
+            && cells
+                .iter()
+                .all(|c| !c.is_empty() && c.parse::<f64>().is_err())
+        {
+            continue;
+        }
+        let mut row = Vec::with_capacity(cells.len());
+        for (k, c) in cells.iter().enumerate() {
+            if c.is_empty() {
+                row.push(f64::NAN);
+            } else {
+                row.push(
+                    c.parse::<f64>()
+                        .map_err(|e| bad(format!("row {}, column {}: '{c}': {e}", r + 1, k + 1)))?,
+                );
+            }
+        }
+        rows.push(row);
+    }
+    let width = rows.first().map_or(0, |r| r.len());
+    if let Some(k) = rows.iter().position(|r| r.len() != width) {
+        return Err(bad(format!(
+            "row {} has {} columns, the first has {width}",
+            k + 1,
+            rows[k].len()
+        )));
+    }
+    let n = rows.len();
+    ArrayD::from_shape_vec(IxDyn(&[n, width]), rows.into_iter().flatten().collect())
+        .map(Loaded::Float)
+        .map_err(|e| bad(e.to_string()))
+}
+
+fn read_array(path: &Path) -> Result<Loaded> {
     match path.extension().and_then(|e| e.to_str()) {
-        Some("npy") => {
-            let open = || {
-                std::fs::File::open(path)
-                    .map(std::io::BufReader::new)
-                    .map_err(io)
-            };
-            if let Ok(a) = ArrayD::<f64>::read_npy(open()?) {
-                return Ok(a);
-            }
-            if let Ok(a) = ArrayD::<f32>::read_npy(open()?) {
-                return Ok(a.mapv(f64::from));
-            }
-            if let Ok(a) = ArrayD::<i64>::read_npy(open()?) {
-                return Ok(a.mapv(|v| v as f64));
-            }
-            ArrayD::<i32>::read_npy(open()?)
-                .map(|a| a.mapv(f64::from))
-                .map_err(|e| bad(format!("not a float or integer .npy array ({e})")))
-        }
-        Some("csv") => {
-            let mut rdr = csv::ReaderBuilder::new()
-                .has_headers(false)
-                .trim(csv::Trim::All)
-                .from_path(path)
-                .map_err(|e| bad(e.to_string()))?;
-            let mut rows: Vec<Vec<f64>> = Vec::new();
-            for (r, rec) in rdr.records().enumerate() {
-                let rec = rec.map_err(|e| bad(e.to_string()))?;
-                let row: std::result::Result<Vec<f64>, _> = rec
-                    .iter()
-                    .map(|c| {
-                        if c.is_empty() {
-                            Ok(f64::NAN)
-                        } else {
-                            c.parse::<f64>()
-                        }
-                    })
-                    .collect();
-                match row {
-                    Ok(v) => rows.push(v),
-                    // A first line that is not numeric is a header.
-                    Err(_) if r == 0 => continue,
-                    Err(e) => return Err(bad(format!("row {}: {e}", r + 1))),
+        Some("npy") => read_npy(path),
+        Some("csv") => read_csv(path),
+        _ => Err(DataError::Field {
+            path: path.to_path_buf(),
+            field: "(file)".into(),
+            reason: "expected a .npy or .csv file".into(),
+        }),
+    }
+}
+
+/// Integer labels, one per sample: integer arrays as they are; floats only when integral and
+/// exactly representable (|v| <= 2^53).
+fn read_labels(path: &Path, name: &str) -> Result<Array1<i64>> {
+    let loaded = read_array(path)?;
+    let field = |reason: String| DataError::Field {
+        path: path.to_path_buf(),
+        field: name.to_string(),
+        reason,
+    };
+    let shape = loaded.shape().to_vec();
+    if shape.is_empty() || shape.len() > 2 || (shape.len() == 2 && shape[1] != 1) {
+        return Err(field(format!(
+            "labels must be one per sample, got shape {shape:?}"
+        )));
+    }
+    match loaded {
+        Loaded::Int(a) => Ok(Array1::from_iter(a.iter().copied())),
+        Loaded::Float(a) => a
+            .iter()
+            .map(|&v| {
+                if v.is_finite() && v.fract() == 0.0 && v.abs() <= 9_007_199_254_740_992.0 {
+                    Ok(v as i64)
+                } else {
+                    Err(field(format!(
+                        "label {v} is not an exactly representable integer"
+                    )))
                 }
-            }
-            let width = rows.first().map_or(0, |r| r.len());
-            if let Some(k) = rows.iter().position(|r| r.len() != width) {
-                return Err(bad(format!(
-                    "row {} has {} columns, the first has {width}",
-                    k + 1,
-                    rows[k].len()
-                )));
-            }
-            let n = rows.len();
-            ArrayD::from_shape_vec(IxDyn(&[n, width]), rows.into_iter().flatten().collect())
-                .map_err(|e| bad(e.to_string()))
-        }
-        _ => Err(bad("expected a .npy or .csv file".into())),
+            })
+            .collect(),
     }
 }
 
@@ -152,7 +237,7 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
     let mut modalities = Vec::new();
     let mut mod_data = BTreeMap::new();
     for src in &spec.modalities {
-        let mut a = read_array(&src.path)?;
+        let mut a = read_array(&src.path)?.floats();
         let field = |reason: String| DataError::Field {
             path: src.path.clone(),
             field: src.name.clone(),
@@ -174,17 +259,12 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
             ModalityKind::Series => 3,
             ModalityKind::Image => 4,
         };
-        if kind == ModalityKind::Image && a.ndim() == 3 {
-            let s = a.shape().to_vec();
-            a = a
-                .into_shape_with_order(IxDyn(&[s[0], 1, s[1], s[2]]))
-                .expect("same size");
-        }
-        if kind == ModalityKind::Vector && a.ndim() == 1 {
-            let len = a.len();
-            a = a
-                .into_shape_with_order(IxDyn(&[len, 1]))
-                .expect("same size");
+        // (N, H, W) images get a channel axis, (N,) vectors a feature axis; insert_axis works
+        // for any memory order (Fortran-order files included).
+        if (kind == ModalityKind::Image && a.ndim() == 3)
+            || (kind == ModalityKind::Vector && a.ndim() == 1)
+        {
+            a = a.insert_axis(Axis(1));
         }
         if a.ndim() != want {
             return Err(field(format!(
@@ -209,55 +289,49 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
     }
     let mut targets = Vec::new();
     let mut tgt_data = BTreeMap::new();
-    let labels_of = |a: &ArrayD<f64>, src: &Path, name: &str| -> Result<Array1<i64>> {
-        let flat: Vec<f64> = a.iter().copied().collect();
-        if a.ndim() > 2 || (a.ndim() == 2 && a.shape()[1] != 1) {
-            return Err(DataError::Field {
-                path: src.to_path_buf(),
-                field: name.to_string(),
-                reason: format!("labels must be one per sample, got shape {:?}", a.shape()),
-            });
-        }
-        if let Some(v) = flat.iter().find(|v| !v.is_finite() || v.fract() != 0.0) {
-            return Err(DataError::Field {
-                path: src.to_path_buf(),
-                field: name.to_string(),
-                reason: format!("label {v} is not an integer"),
-            });
-        }
-        Ok(Array1::from_iter(flat.into_iter().map(|v| v as i64)))
-    };
     for src in &spec.targets {
-        let a = read_array(&src.path)?;
-        check_rows(&mut n, a.shape().first().copied().unwrap_or(0), &src.path)?;
+        let field = |reason: String| DataError::Field {
+            path: src.path.clone(),
+            field: src.name.clone(),
+            reason,
+        };
         let (t, shape, classes) = match src.kind {
             TargetKind::Regression => {
+                let a = read_array(&src.path)?.floats();
+                if a.ndim() == 0 {
+                    return Err(field(
+                        "a regression target needs one row per sample, got a scalar".into(),
+                    ));
+                }
                 let a = if a.ndim() == 1 {
                     a.insert_axis(Axis(1))
                 } else {
                     a
                 };
+                check_rows(&mut n, a.shape()[0], &src.path)?;
                 if a.iter().any(|v| !v.is_finite()) {
-                    return Err(DataError::Field {
-                        path: src.path.clone(),
-                        field: src.name.clone(),
-                        reason: "non-finite regression target".into(),
-                    });
+                    return Err(field("non-finite regression target".into()));
                 }
                 let shape = a.shape()[1..].to_vec();
                 (TargetData::Values(a.mapv(|v| v as f32)), shape, None)
             }
             TargetKind::Class | TargetKind::Group => {
-                let l = labels_of(&a, &src.path, &src.name)?;
-                if src.kind == TargetKind::Class && l.iter().any(|&v| v < 0) {
-                    return Err(DataError::Field {
-                        path: src.path.clone(),
-                        field: src.name.clone(),
-                        reason: "class labels must be >= 0".into(),
-                    });
-                }
-                let classes = (src.kind == TargetKind::Class)
-                    .then(|| l.iter().max().map_or(0, |&m| m as usize + 1));
+                let l = read_labels(&src.path, &src.name)?;
+                check_rows(&mut n, l.len(), &src.path)?;
+                let classes = if src.kind == TargetKind::Class {
+                    if l.iter().any(|&v| v < 0) {
+                        return Err(field("class labels must be >= 0".into()));
+                    }
+                    let c = l.iter().max().map_or(0, |&m| m as usize + 1);
+                    if c < 2 {
+                        return Err(field(
+                            "only one class present; a class target needs at least two".into(),
+                        ));
+                    }
+                    Some(c)
+                } else {
+                    None
+                };
                 (TargetData::Labels(l), vec![], classes)
             }
         };
@@ -270,13 +344,34 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
         tgt_data.insert(src.name.clone(), t);
     }
     let total = n.as_ref().map_or(0, |x| x.0);
-    let groups: Array1<i64> = match &spec.group {
-        Some(path) => {
-            let a = read_array(path)?;
-            check_rows(&mut n, a.shape().first().copied().unwrap_or(0), path)?;
-            labels_of(&a, path, "group")?
+    // Split by --group; without it by the one group target given; every sample its own group
+    // when there is none. Several group targets need --group to choose (a leak across splits
+    // is then still refused on write).
+    let group_targets: Vec<&Source<TargetKind>> = spec
+        .targets
+        .iter()
+        .filter(|t| t.kind == TargetKind::Group)
+        .collect();
+    let groups: Array1<i64> = match (&spec.group, group_targets.as_slice()) {
+        (Some(path), _) => {
+            let l = read_labels(path, "group")?;
+            check_rows(&mut n, l.len(), path)?;
+            l
         }
-        None => Array1::from_iter(0..total as i64),
+        (None, [one]) => match &tgt_data[&one.name] {
+            TargetData::Labels(l) => l.clone(),
+            TargetData::Values(_) => unreachable!("group targets are read as labels"),
+        },
+        (None, []) => Array1::from_iter(0..total as i64),
+        (None, _) => {
+            return Err(DataError::InvalidOption {
+                name: "group",
+                reason: format!(
+                    "{} group targets given; pass --group to say which one the splits follow",
+                    group_targets.len()
+                ),
+            })
+        }
     };
     if total < 3 {
         return Err(DataError::InvalidOption {
@@ -284,7 +379,7 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
             reason: format!("{total} samples cannot fill three splits"),
         });
     }
-    if !tgt_data.contains_key("group") {
+    if (spec.group.is_some() || group_targets.is_empty()) && !tgt_data.contains_key("group") {
         targets.push(TargetSpec {
             name: "group".into(),
             kind: TargetKind::Group,

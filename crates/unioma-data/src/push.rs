@@ -140,7 +140,8 @@ pub fn generate(config: &PushConfig) -> Result<(Manifest, BTreeMap<String, Split
             reason: format!("train {tr} and val {va} must be > 0, >= 0 and leave room for test"),
         });
     }
-    let warm = FORCE_WINDOW / SUBSTEPS;
+    // The first sample is the step whose readings complete the force window.
+    let warm = FORCE_WINDOW / SUBSTEPS - 1;
     let per_traj = config.steps - warm - 1;
     let trajectories = config.samples.div_ceil(per_traj).max(3);
     let mut samples = Vec::with_capacity(trajectories * per_traj);
@@ -153,7 +154,11 @@ pub fn generate(config: &PushConfig) -> Result<(Manifest, BTreeMap<String, Split
     let mut ids: Vec<usize> = (0..trajectories).collect();
     ids.shuffle(&mut ChaCha8Rng::seed_from_u64(config.seed ^ 0x5_9117));
     let n_tr = ((tr * trajectories as f64).round() as usize).clamp(1, trajectories - 2);
-    let n_va = ((va * trajectories as f64).round() as usize).clamp(1, trajectories - n_tr - 1);
+    let n_va = if va > 0.0 {
+        ((va * trajectories as f64).round() as usize).clamp(1, trajectories - n_tr - 1)
+    } else {
+        0
+    };
     let mut which = vec![""; trajectories];
     for (r, &id) in ids.iter().enumerate() {
         which[id] = if r < n_tr {
@@ -170,6 +175,9 @@ pub fn generate(config: &PushConfig) -> Result<(Manifest, BTreeMap<String, Split
             .iter()
             .filter(|s| which[s.trajectory as usize] == name)
             .collect();
+        if rows.is_empty() && name == "val" {
+            continue;
+        }
         splits.insert(name.to_string(), assemble(&rows));
     }
     let sizes = splits

@@ -120,6 +120,12 @@ fn check_manifest(m: &Manifest, path: &Path) -> Result<()> {
                 spec.name, spec.kind, spec.shape
             )));
         }
+        if spec.missing && spec.kind != crate::manifest::ModalityKind::Series {
+            return Err(bad(format!(
+                "modality '{}' ({:?}) is marked missing: only series may hold NaN",
+                spec.name, spec.kind
+            )));
+        }
         if !names.insert(spec.name.as_str()) {
             return Err(bad(format!("name '{}' is used twice", spec.name)));
         }

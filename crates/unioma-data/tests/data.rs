@@ -307,3 +307,141 @@ fn next_object_position_is_predictable() {
     eprintln!("ridge test MSE / mean-predictor MSE = {ratio:.4}");
     assert!(ratio < 0.3, "ridge probe ratio {ratio}");
 }
+
+mod import_cases {
+    use super::*;
+    use ndarray::{Array1, Array2, Array3, ShapeBuilder};
+    use unioma_data::import::{import, ImportSpec, Source};
+
+    fn spec(
+        modalities: Vec<Source<Option<ModalityKind>>>,
+        targets: Vec<Source<TargetKind>>,
+    ) -> ImportSpec {
+        ImportSpec {
+            name: "t".into(),
+            modalities,
+            targets,
+            group: None,
+            split: (0.6, 0.2, 0.2),
+            seed: 1,
+        }
+    }
+
+    fn src<K>(name: &str, path: &Path, kind: K) -> Source<K> {
+        Source {
+            name: name.into(),
+            path: path.to_path_buf(),
+            kind,
+        }
+    }
+
+    #[test]
+    fn fortran_order_images_integer_groups_and_group_targets() {
+        let dir = tempfile::tempdir().unwrap();
+        let n = 30;
+        // A Fortran-order (N, H, W) array, as numpy writes after a transpose.
+        let mut img = Array3::<f64>::zeros((n, 4, 5).f());
+        img.indexed_iter_mut()
+            .for_each(|((i, y, x), v)| *v = (i * 20 + y * 5 + x) as f64);
+        ndarray_npy::write_npy(dir.path().join("img.npy"), &img).unwrap();
+        // Group ids beyond 2^53 stay distinct.
+        let big: Array1<i64> = Array1::from_iter((0..n as i64).map(|i| (1i64 << 53) + i / 3));
+        ndarray_npy::write_npy(dir.path().join("traj.npy"), &big).unwrap();
+        let s = spec(
+            vec![src(
+                "img",
+                &dir.path().join("img.npy"),
+                Some(ModalityKind::Image),
+            )],
+            vec![src("traj", &dir.path().join("traj.npy"), TargetKind::Group)],
+        );
+        let (m, splits) = import(&s).unwrap();
+        assert_eq!(m.modalities[0].shape, vec![1, 4, 5]);
+        // Every imported image keeps its element order: pixel (y, x) = base + 5 y + x.
+        let image = &splits["train"].modalities["img"];
+        for i in 0..image.shape()[0] {
+            let base = image[[i, 0, 0, 0]];
+            for y in 0..4 {
+                for x in 0..5 {
+                    assert_eq!(image[[i, 0, y, x]], base + (y * 5 + x) as f32);
+                }
+            }
+        }
+        // Split by the single group target: no id in two splits (write_dataset checks).
+        write_dataset(&dir.path().join("ds"), &m, &splits).unwrap();
+        let mut all: Vec<i64> = splits
+            .values()
+            .flat_map(|s| match &s.targets["traj"] {
+                TargetData::Labels(l) => l.to_vec(),
+                _ => vec![],
+            })
+            .collect();
+        all.sort_unstable();
+        all.dedup();
+        assert_eq!(all.len(), 10, "ids 2^53 + 0..10 must stay distinct");
+        assert_eq!(image.shape()[1..], [1, 4, 5]);
+    }
+
+    #[test]
+    fn importer_refusals_name_the_source_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = |n: &str| dir.path().join(n);
+        ndarray_npy::write_npy(d("x.npy"), &Array2::<f64>::from_elem((10, 2), 1.5)).unwrap();
+        std::fs::write(d("typo.csv"), "1.0,2x\n3,4\n").unwrap();
+        let e = import(&spec(vec![src("x", &d("typo.csv"), None)], vec![]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("typo.csv") && e.contains("row 1"), "{e}");
+        std::fs::write(d("hdr.csv"), "a,b\n1,2\n3,4\n5,6\n").unwrap();
+        let (m, _) = import(&spec(vec![src("x", &d("hdr.csv"), None)], vec![])).unwrap();
+        assert_eq!(
+            m.splits.values().sum::<usize>(),
+            3,
+            "a non-numeric first line is a header"
+        );
+        ndarray_npy::write_npy(d("one.npy"), &Array1::<i64>::zeros(10)).unwrap();
+        let e = import(&spec(
+            vec![src("x", &d("x.npy"), None)],
+            vec![src("y", &d("one.npy"), TargetKind::Class)],
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("one.npy") && e.contains("one class"), "{e}");
+        ndarray_npy::write_npy(d("scalar.npy"), &ndarray::arr0(1.0f64)).unwrap();
+        let e = import(&spec(
+            vec![src("x", &d("x.npy"), None)],
+            vec![src("y", &d("scalar.npy"), TargetKind::Regression)],
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("scalar.npy"), "{e}");
+        let bytes = std::fs::read(d("x.npy")).unwrap();
+        std::fs::write(d("cut.npy"), &bytes[..bytes.len() - 16]).unwrap();
+        let e = import(&spec(vec![src("x", &d("cut.npy"), None)], vec![]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("cut.npy") && !e.contains("descriptor"), "{e}");
+    }
+}
+
+#[test]
+fn manifest_rules_and_no_val_split() {
+    let (m, splits) = small(4);
+    let dir = tempfile::tempdir().unwrap();
+    let mut wrong = m.clone();
+    wrong.modalities[0].missing = true;
+    let e = write_dataset(dir.path(), &wrong, &splits)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("only series may hold NaN"), "{e}");
+    let (m0, s0) = generate(&PushConfig {
+        samples: 600,
+        seed: 4,
+        split: (0.8, 0.0),
+        ..Default::default()
+    })
+    .unwrap();
+    assert!(!m0.splits.contains_key("val") && !s0.contains_key("val"));
+    write_dataset(dir.path(), &m0, &s0).unwrap();
+    assert!(Dataset::open(dir.path()).is_ok());
+}

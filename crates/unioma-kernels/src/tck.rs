@@ -178,6 +178,8 @@ pub struct Tck {
 }
 
 const FORMAT: &str = "unioma-tck/1";
+/// Upper bound on the ensemble size G (C - 1) (the reference's largest default is 1170).
+pub const MAX_MIXTURES: usize = 1_000_000;
 
 fn validate(x: &ArrayView3<'_, f64>) -> Result<(Vec<f64>, usize, usize, usize)> {
     let (n, t, v) = x.dim();
@@ -234,8 +236,16 @@ impl Tck {
             .max_t
             .unwrap_or(((0.8 * t as f64).floor() as usize).min(25))
             .clamp(min_t, t);
+        let mixtures = opts
+            .randomisations
+            .checked_mul(c_max - 1)
+            .filter(|&m| m <= MAX_MIXTURES)
+            .ok_or_else(|| KernelError::InvalidOption {
+                name: "randomisations/components",
+                reason: format!("G (C - 1) must be at most {MAX_MIXTURES} mixtures"),
+            })?;
         let series = Series { data: &data, t, v };
-        let jobs: Vec<usize> = (0..opts.randomisations * (c_max - 1)).collect();
+        let jobs: Vec<usize> = (0..mixtures).collect();
         let gmms: Vec<Gmm> = jobs
             .par_iter()
             .map(|&q| {
@@ -331,16 +341,28 @@ impl Tck {
                 m.format
             )));
         }
+        if m.gmms.is_empty() {
+            return Err(KernelError::Model("the ensemble has no mixtures".into()));
+        }
         for (k, g) in m.gmms.iter().enumerate() {
             let (sv, st, c) = (g.vars.len(), g.t_len, g.components);
+            // Checked arithmetic: a hostile file must not wrap a size check.
+            let sizes = c
+                .checked_mul(st)
+                .and_then(|x| x.checked_mul(sv))
+                .zip(c.checked_mul(sv));
+            let theta_sum: f64 = g.theta.iter().sum();
             let ok = c >= 1
-                && g.mu.len() == c * st * sv
-                && g.s2.len() == c * sv
+                && st >= 1
+                && sv >= 1
+                && sizes.is_some_and(|(mu, s2)| g.mu.len() == mu && g.s2.len() == s2)
                 && g.theta.len() == c
                 && g.vars.iter().all(|&var| var < m.v)
-                && g.t_start + st <= m.t
+                && g.t_start.checked_add(st).is_some_and(|end| end <= m.t)
                 && g.s2.iter().all(|s| *s > 0.0 && s.is_finite())
-                && g.mu.iter().all(|x| x.is_finite());
+                && g.mu.iter().all(|x| x.is_finite())
+                && g.theta.iter().all(|p| p.is_finite() && *p >= 0.0)
+                && theta_sum > 0.0;
             if !ok {
                 return Err(KernelError::Model(format!(
                     "mixture {k} is inconsistent with the model's shape"

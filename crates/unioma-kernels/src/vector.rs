@@ -29,8 +29,10 @@ impl Standardizer {
                     .map(|v| (v - mean[d]).powi(2))
                     .sum::<f64>()
                     / (n - 1.0).max(1.0);
-                if var > 0.0 {
-                    var.sqrt()
+                // A constant column (up to round-off of its mean) is left unscaled.
+                let sd = var.sqrt();
+                if sd > 1e-12 * mean[d].abs().max(1.0) {
+                    sd
                 } else {
                     1.0
                 }
@@ -69,9 +71,15 @@ fn check_features(name: &'static str, x: ArrayView2<'_, f64>) -> Result<()> {
     check_finite(name, x.iter().copied(), x.shape())
 }
 
-/// Squared Euclidean distances between the rows of `x`.
+/// Squared Euclidean distances between the rows of `x`. Columns are centred first: distances
+/// do not change, and the Gram-matrix form no longer cancels catastrophically on features with
+/// a large offset.
 pub fn squared_distances(x: ArrayView2<'_, f64>) -> Array2<f64> {
-    let g = x.dot(&x.t());
+    let mean = x
+        .mean_axis(Axis(0))
+        .unwrap_or_else(|| Array1::zeros(x.ncols()));
+    let xc = &x - &mean;
+    let g = xc.dot(&xc.t());
     let n = x.nrows();
     Array2::from_shape_fn((n, n), |(i, j)| {
         if i == j {

@@ -388,3 +388,56 @@ fn errors_name_the_input() {
         Err(KernelError::InvalidOption { name: "k", .. })
     ));
 }
+
+#[test]
+fn robust_to_offsets_constant_columns_and_hostile_models() {
+    // Features near 1e8 with unit spread: the centred distances are exact.
+    let x = array![[1e8, 0.0], [1e8 + 1.0, 0.0], [1e8 + 0.5, 0.5]];
+    let d2 = unioma_kernels::vector::squared_distances(x.view());
+    assert!(
+        close(d2[[0, 1]], 1.0, 1e-6) && close(d2[[0, 2]], 0.5, 1e-6),
+        "{d2}"
+    );
+    // A constant column is left unscaled instead of being divided by round-off.
+    let c = array![[0.1, 1.0], [0.1, 2.0], [0.1, 3.0]];
+    let s = Standardizer::fit(c.view()).unwrap();
+    assert_eq!(s.std[0], 1.0);
+    let z = s.transform(array![[0.2, 2.0]].view()).unwrap();
+    assert!(z[[0, 0]].abs() < 1.0);
+    // Hostile or broken model files are refused, not used.
+    let (good, _) = processes(4, 12, 0.0, false, 1);
+    let (model, _) = Tck::fit(
+        good.view(),
+        &TckOptions {
+            randomisations: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut m = model.clone();
+    m.gmms[0].t_start = usize::MAX;
+    assert!(matches!(
+        Tck::from_json(&m.to_json()),
+        Err(KernelError::Model(_))
+    ));
+    let mut m = model.clone();
+    m.gmms[0].theta[0] = -1.0;
+    assert!(matches!(
+        Tck::from_json(&m.to_json()),
+        Err(KernelError::Model(_))
+    ));
+    let mut m = model.clone();
+    m.gmms.clear();
+    assert!(matches!(
+        Tck::from_json(&m.to_json()),
+        Err(KernelError::Model(_))
+    ));
+    let huge = TckOptions {
+        randomisations: usize::MAX,
+        ..Default::default()
+    };
+    assert!(matches!(
+        Tck::fit(good.view(), &huge),
+        Err(KernelError::InvalidOption { .. })
+    ));
+}
