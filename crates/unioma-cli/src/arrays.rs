@@ -21,15 +21,19 @@ fn open(path: &Path) -> Result<BufReader<File>, CliError> {
 
 /// Reads an array of float64 (or float32, widened) with dimension `D`.
 fn read<D: Dimension>(path: &Path, what: &str) -> Result<Array<f64, D>, CliError> {
+    use ndarray_npy::ReadNpyError;
+    let fail = |e: ReadNpyError| CliError::Npy {
+        path: path.to_path_buf(),
+        reason: format!("not a {what} of float64/float32 ({e})"),
+    };
+    // Only a wrong element type moves on to float32: a truncated or corrupt file reports its
+    // own error.
     match Array::<f64, D>::read_npy(open(path)?) {
         Ok(a) => Ok(a),
-        Err(first) => match Array::<f32, D>::read_npy(open(path)?) {
-            Ok(a) => Ok(a.mapv(f64::from)),
-            Err(_) => Err(CliError::Npy {
-                path: path.to_path_buf(),
-                reason: format!("not a {what} of float64/float32 ({first})"),
-            }),
-        },
+        Err(ReadNpyError::WrongDescriptor(_)) => Array::<f32, D>::read_npy(open(path)?)
+            .map(|a| a.mapv(f64::from))
+            .map_err(fail),
+        Err(e) => Err(fail(e)),
     }
 }
 
