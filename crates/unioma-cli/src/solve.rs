@@ -8,7 +8,7 @@ use ndarray::{Array1, Array2};
 use serde_json::json;
 use unioma_ot::{
     entropic_gromov_wasserstein, gw_barycenter, BarycenterInput, BarycenterOptions, CouplingStart,
-    EntropicOptions, EntropicScheme, GwOptions, GwSolver, Loss, Symmetry,
+    EntropicOptions, EntropicScheme, GwOptions, GwSolver, Loss, OtError, Symmetry,
 };
 
 use crate::arrays::{read_matrix, read_vector, write_array, write_atomic};
@@ -332,10 +332,14 @@ pub fn barycenter(a: BarycenterArgs) -> Result<(), CliError> {
             &opts,
         )
     })?
-    .map_err(CliError::solver(format!(
-        "barycenter of {}",
-        names.join(", ")
-    )))?;
+    .map_err(|e| match e {
+        // Name the file of the input at fault.
+        OtError::BarycenterInput { index, source } => CliError::Solver {
+            context: format!("barycenter input {}", names[index]),
+            source: *source,
+        },
+        other => CliError::solver(format!("barycenter of {}", names.join(", ")))(other),
+    })?;
     let seconds = start.elapsed().as_secs_f64();
     write_array(&a.out, &r.c)?;
     if a.json {

@@ -51,7 +51,8 @@ pub struct BarycenterOptions {
     pub gw: GwOptions,
     /// Solve the couplings of the inputs on rayon's threads.
     pub parallel: bool,
-    /// Re-solve each final GW from `p qᵀ` too and report the lower value.
+    /// With [`CouplingStart::Warm`]: re-solve each final GW from `p qᵀ` too and report the
+    /// lower value (the other modes already solve from `p qᵀ` in every iteration).
     pub final_cold_restart: bool,
     /// Start of the coupling solves in each outer iteration.
     pub start: CouplingStart,
@@ -85,7 +86,8 @@ pub struct BarycenterResult {
     pub values: Vec<f64>,
     /// Couplings `T_s` (`size×n_s`) achieving `values`.
     pub couplings: Vec<Array2<f64>>,
-    /// Outer iterations run.
+    /// Rounds of coupling solves run: outer iterations, the evaluation of the final `C` and any
+    /// polishing passes.
     pub iterations: usize,
     /// Whether the objective stopped decreasing before the cap.
     pub converged: bool,
@@ -132,6 +134,12 @@ pub fn gw_barycenter(
             reason: "must be at least 1".into(),
         });
     }
+    if !(opts.tol_rel.is_finite() && opts.tol_rel >= 0.0) {
+        return Err(OtError::InvalidOption {
+            name: "tol_rel",
+            reason: format!("must be finite and >= 0, got {}", opts.tol_rel),
+        });
+    }
     check_weights(weights, inputs.len())?;
     let gw_opts = GwOptions {
         loss: opts.loss,
@@ -139,11 +147,18 @@ pub fn gw_barycenter(
     };
     gw_opts.check()?;
     let mut data = Vec::with_capacity(inputs.len());
-    for inp in inputs {
-        let (c, n) = validate::square_matrix("input structure", inp.c)?;
-        let p = validate::marginal("input marginal", inp.p, n, "its structure")?;
-        opts.loss.check_domain(&[], 0, &c, n)?;
-        data.push(Input { c, n, p });
+    for (index, inp) in inputs.iter().enumerate() {
+        let checked = (|| {
+            let (c, n) = validate::square_matrix("input structure", inp.c)?;
+            let p = validate::marginal("input marginal", inp.p, n, "its structure")?;
+            // Inputs are the second argument of GW(C, C_s).
+            opts.loss.check_domain(&[], 0, &c, n)?;
+            Ok(Input { c, n, p })
+        })();
+        data.push(checked.map_err(|source| OtError::BarycenterInput {
+            index,
+            source: Box::new(source),
+        })?);
     }
     let pb = vec![1.0 / size as f64; size];
     let mut c = match init {
@@ -157,13 +172,25 @@ pub fn gw_barycenter(
                     against: "size",
                 });
             }
+            if opts.loss == Loss::Kl {
+                if let Some(k) = c0.iter().position(|&v| v < 0.0) {
+                    return Err(OtError::KlDomain {
+                        name: "init",
+                        requirement: "non-negative",
+                        index: (k / size, k % size),
+                        value: c0[k],
+                    });
+                }
+            }
             c0
         }
         None => default_init(&data, weights, &pb, opts.loss),
     };
-    let symmetry = if data
-        .iter()
-        .all(|d| crate::linalg::is_symmetric(&d.c, d.n, 1e-10))
+    // The barycenter stays symmetric when its start and all inputs are.
+    let symmetry = if crate::linalg::is_symmetric_rel(&c, size)
+        && data
+            .iter()
+            .all(|d| crate::linalg::is_symmetric_rel(&d.c, d.n))
     {
         Symmetry::Symmetric
     } else {
@@ -223,8 +250,10 @@ pub fn gw_barycenter(
     }
     let (mut best_obj, mut c, mut results) = best.expect("at least one outer iteration");
     if opts.start == CouplingStart::Cold {
-        // Warm block-coordinate descent from the best iterate: monotone, so it only helps.
-        loop {
+        // Warm block-coordinate descent from the best iterate: monotone, so it only helps;
+        // at most max_iter passes, counted in the iterations.
+        for _ in 0..opts.max_iter {
+            it += 1;
             let warm: Vec<Option<Vec<f64>>> =
                 results.iter().map(|r| Some(r.plan.clone())).collect();
             let c_next = update(&data, weights, &warm, size, &pb, opts.loss);
@@ -252,7 +281,7 @@ pub fn gw_barycenter(
         objective,
         values,
         couplings,
-        iterations: it.min(opts.max_iter),
+        iterations: it,
         converged,
     })
 }

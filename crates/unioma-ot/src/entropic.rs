@@ -180,11 +180,16 @@ pub fn entropic_gromov_wasserstein(
             reason: format!("must be finite and > 0, got {}", opts.epsilon),
         });
     }
-    if opts.max_iter == 0 || opts.sinkhorn_max_iter == 0 {
-        return Err(OtError::InvalidOption {
-            name: "max_iter",
-            reason: "must be at least 1".into(),
-        });
+    for (name, v) in [
+        ("max_iter", opts.max_iter),
+        ("sinkhorn_max_iter", opts.sinkhorn_max_iter),
+    ] {
+        if v == 0 {
+            return Err(OtError::InvalidOption {
+                name,
+                reason: "must be at least 1".into(),
+            });
+        }
     }
     let s = Structures::from_views(c1, c2, p, q, opts.loss, opts.symmetry)?;
     let (n1, n2) = (s.n1, s.n2);

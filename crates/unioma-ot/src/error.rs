@@ -59,6 +59,9 @@ pub enum OtError {
         error: f64,
         tol: f64,
     },
+    /// An input of a barycenter is invalid (`index` counts from 0).
+    #[error("barycenter input {index}: {source}")]
+    BarycenterInput { index: usize, source: Box<OtError> },
     /// An invalid option value.
     #[error("invalid option {name}: {reason}")]
     InvalidOption { name: &'static str, reason: String },

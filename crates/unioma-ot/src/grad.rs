@@ -79,11 +79,12 @@ pub fn fixed_plan_gradients(
     let (c1, n1) = validate::square_matrix("C1", c1)?;
     let (c2, n2) = validate::square_matrix("C2", c2)?;
     if plan.dim() != (n1, n2) {
-        return Err(OtError::ShapeMismatch {
+        return Err(OtError::InvalidOption {
             name: "plan",
-            got: plan.nrows() * plan.ncols(),
-            expected: n1 * n2,
-            against: "C1 rows × C2 rows",
+            reason: format!(
+                "plan has shape {:?}, expected ({n1}, {n2}) (C1 rows × C2 rows)",
+                plan.dim()
+            ),
         });
     }
     let t = validate::finite_matrix("plan", plan)?;

@@ -10,7 +10,7 @@
 use ndarray::{Array2, ArrayView1, ArrayView2};
 
 use crate::error::{OtError, Result};
-use crate::linalg::{dot, gemm, gemm_bt, is_symmetric, matvec, matvec_t, transpose};
+use crate::linalg::{dot, gemm, gemm_bt, is_symmetric_rel, matvec, matvec_t, transpose};
 use crate::loss::Loss;
 use crate::lp::{CouplingLp, SparsePlan, Start};
 use crate::validate;
@@ -151,14 +151,32 @@ impl Structures {
     ) -> Result<Self> {
         loss.check_domain(&c1, n1, &c2, n2)?;
         let symmetric = match symmetry {
-            Symmetry::Symmetric => true,
+            // The tracked products use H1 = H1ᵀ and H2 = H2ᵀ: asserting symmetry of asymmetric
+            // data would make them inconsistent, so it is checked.
+            Symmetry::Symmetric => {
+                for (name, c, n) in [("C1", &c1, n1), ("C2", &c2, n2)] {
+                    if !is_symmetric_rel(c, n) {
+                        return Err(OtError::InvalidOption {
+                            name: "symmetric",
+                            reason: format!("{name} is not symmetric; use auto or no"),
+                        });
+                    }
+                }
+                true
+            }
             Symmetry::Asymmetric => false,
-            Symmetry::Auto => is_symmetric(&c1, n1, 1e-10) && is_symmetric(&c2, n2, 1e-10),
+            Symmetry::Auto => is_symmetric_rel(&c1, n1) && is_symmetric_rel(&c2, n2),
         };
         let h2: Vec<f64> = c2.iter().map(|&b| loss.h2(b)).collect();
         let f1: Vec<f64> = c1.iter().map(|&a| loss.f1(a)).collect();
         let f2: Vec<f64> = c2.iter().map(|&b| loss.f2(b)).collect();
         let c0 = dot(&p, &matvec(&f1, n1, n1, &p)) + dot(&q, &matvec(&f2, n2, n2, &q));
+        if !c0.is_finite() {
+            return Err(OtError::Numerical {
+                stage: "GW set-up",
+                reason: "the loss of the entries overflows f64; rescale C1 and C2 (the square-loss GW scales with the square of the entries)".into(),
+            });
+        }
         let (c1t, h2t) = if symmetric {
             (Vec::new(), Vec::new())
         } else {
@@ -182,11 +200,14 @@ impl Structures {
     /// marginals `p` and `q` to 1e-8.
     pub(crate) fn check_plan(&self, t0: ArrayView2<'_, f64>) -> Result<Vec<f64>> {
         if t0.dim() != (self.n1, self.n2) {
-            return Err(OtError::ShapeMismatch {
+            return Err(OtError::InvalidOption {
                 name: "init",
-                got: t0.nrows() * t0.ncols(),
-                expected: self.n1 * self.n2,
-                against: "C1 rows × C2 rows",
+                reason: format!(
+                    "plan has shape {:?}, expected ({}, {}) (C1 rows × C2 rows)",
+                    t0.dim(),
+                    self.n1,
+                    self.n2
+                ),
             });
         }
         let t0: Vec<f64> = t0.iter().copied().collect();
@@ -297,6 +318,12 @@ impl GwSolver {
         let s = Structures::from_views(c1, c2, p, q, opts.loss, opts.symmetry)?;
         let init = init.map(|t0| s.check_plan(t0)).transpose()?;
         let r = self.solve_prepared(&s, init.as_deref(), opts);
+        if !r.value.is_finite() {
+            return Err(OtError::Numerical {
+                stage: "GW",
+                reason: format!("the value is {}; rescale C1 and C2", r.value),
+            });
+        }
         Ok(GwResult {
             value: r.value,
             plan: Array2::from_shape_vec((s.n1, s.n2), r.plan).expect("n1×n2 plan"),

@@ -114,3 +114,10 @@ pub(crate) fn matvec_t(m: &[f64], rows: usize, cols: usize, y: &[f64]) -> Vec<f6
 pub(crate) fn is_symmetric(a: &[f64], n: usize, atol: f64) -> bool {
     (0..n).all(|i| (i + 1..n).all(|j| (a[i * n + j] - a[j * n + i]).abs() <= atol))
 }
+
+/// Whether a square matrix is symmetric to `1e-10` relative to its largest entry (an absolute
+/// tolerance would call any matrix of tiny entries symmetric).
+pub(crate) fn is_symmetric_rel(a: &[f64], n: usize) -> bool {
+    let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    is_symmetric(a, n, 1e-10 * scale)
+}

@@ -135,7 +135,7 @@ fn init_and_option_errors() {
             Some(wrong.view()),
             &GwOptions::default()
         ),
-        Err(OtError::ShapeMismatch { name: "init", .. })
+        Err(OtError::InvalidOption { name: "init", .. })
     ));
     let opts = GwOptions {
         max_iter: 0,
@@ -214,7 +214,7 @@ fn gradient_errors() {
     let t = Array2::from_elem((3, 2), 1.0 / 6.0);
     assert!(matches!(
         fixed_plan_gradients(c3().view(), c3().view(), t.view(), Loss::Square),
-        Err(OtError::ShapeMismatch { name: "plan", .. })
+        Err(OtError::InvalidOption { name: "plan", .. })
     ));
 }
 
@@ -231,4 +231,102 @@ fn batch_reports_each_problem() {
     );
     assert!(out[0].is_ok());
     assert!(matches!(out[1], Err(OtError::NotSquare { .. })));
+}
+
+#[test]
+fn review_cases_symmetry_scale_overflow_and_barycenter_inputs() {
+    // Asserting symmetry of asymmetric data is refused, not silently mis-solved.
+    let a = array![[0.0, 1.0, 5.0], [2.0, 0.0, 1.0], [0.5, 3.0, 0.0]];
+    let opts = GwOptions {
+        symmetry: Symmetry::Symmetric,
+        ..Default::default()
+    };
+    assert!(matches!(
+        gromov_wasserstein(a.view(), a.view(), None, None, &opts),
+        Err(OtError::InvalidOption {
+            name: "symmetric",
+            ..
+        })
+    ));
+    // Tiny asymmetric entries are still detected as asymmetric (relative tolerance).
+    let tiny = &a * 1e-11;
+    let auto =
+        gromov_wasserstein(tiny.view(), c3().view(), None, None, &GwOptions::default()).unwrap();
+    let asym = gromov_wasserstein(
+        tiny.view(),
+        c3().view(),
+        None,
+        None,
+        &GwOptions {
+            symmetry: Symmetry::Asymmetric,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(auto.value, asym.value);
+    // Entries whose squares overflow give an error, not a null value.
+    let huge = c3() * 1.2e154;
+    assert!(matches!(
+        gromov_wasserstein(huge.view(), huge.view(), None, None, &GwOptions::default()),
+        Err(OtError::Numerical { .. })
+    ));
+    // Barycenter input errors say which input.
+    let zero_diag = c3();
+    let positive = c3() + 0.5;
+    let inputs = [
+        BarycenterInput {
+            c: positive.view(),
+            p: None,
+        },
+        BarycenterInput {
+            c: zero_diag.view(),
+            p: None,
+        },
+    ];
+    let o = BarycenterOptions {
+        loss: Loss::Kl,
+        ..Default::default()
+    };
+    let e = gw_barycenter(&inputs, &[0.5, 0.5], 3, None, &o).unwrap_err();
+    assert!(
+        matches!(e, OtError::BarycenterInput { index: 1, .. }),
+        "{e}"
+    );
+    let neg = c3() - 1.0;
+    let ok_inputs = [
+        BarycenterInput {
+            c: positive.view(),
+            p: None,
+        },
+        BarycenterInput {
+            c: positive.view(),
+            p: None,
+        },
+    ];
+    assert!(matches!(
+        gw_barycenter(&ok_inputs, &[0.5, 0.5], 3, Some(neg.view()), &o),
+        Err(OtError::KlDomain { name: "init", .. })
+    ));
+    let bad_tol = BarycenterOptions {
+        tol_rel: f64::NAN,
+        ..Default::default()
+    };
+    assert!(matches!(
+        gw_barycenter(&ok_inputs, &[0.5, 0.5], 3, None, &bad_tol),
+        Err(OtError::InvalidOption {
+            name: "tol_rel",
+            ..
+        })
+    ));
+    let eopts = EntropicOptions {
+        sinkhorn_max_iter: 0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        entropic_gromov_wasserstein(c3().view(), c3().view(), None, None, None, &eopts),
+        Err(OtError::InvalidOption {
+            name: "sinkhorn_max_iter",
+            ..
+        })
+    ));
 }
