@@ -101,36 +101,16 @@ impl Gmm {
     /// Posterior responsibilities `(N, components)` of series (validated by the caller).
     fn posteriors_of(&self, x: &Series<'_>, n: usize) -> Vec<f64> {
         let c = self.components;
+        let all: Vec<usize> = (0..n).collect();
+        let sub = SubSeries::extract(x, &all, &self.vars, self.t_start, self.t_len);
         let mut q = vec![0.0; n * c];
         let mut ll = vec![0.0; c];
         let consts = log_constants(self);
         for i in 0..n {
-            self.log_joint(&consts, x, i, &mut ll);
+            sub.log_joint(self, &consts, i, &mut ll);
             softmax_into(&ll, &mut q[i * c..(i + 1) * c]);
         }
         q
-    }
-
-    /// `ln theta_c + sum over observed (t, v) of max(ln N(x; mu, s2), floor)` for series `i`.
-    fn log_joint(&self, consts: &LogConstants, x: &Series<'_>, i: usize, out: &mut [f64]) {
-        let sv = self.vars.len();
-        let st = self.t_len;
-        for (c, o) in out.iter_mut().enumerate() {
-            let mut s = consts.log_theta[c];
-            for (k, &var) in self.vars.iter().enumerate() {
-                let (norm, inv2) = consts.gauss[c * sv + k];
-                let mu = &self.mu[(c * sv + k) * st..(c * sv + k + 1) * st];
-                for (t, &m) in mu.iter().enumerate() {
-                    let val = x.at(i, self.t_start + t, var);
-                    if val.is_nan() {
-                        continue;
-                    }
-                    let d = val - m;
-                    s += (norm - d * d * inv2).max(LOG_DENSITY_FLOOR);
-                }
-            }
-            *o = s;
-        }
     }
 }
 
@@ -427,20 +407,9 @@ fn fit_gmm(
     let st = t2 - t1;
 
     // Subset values `[n][v][t]` (time contiguous), mask, empirical prior moments.
+    let subset = SubSeries::extract(x, &sub, &vars, t1, st);
+    let (sx, r) = (&subset.sx, &subset.r);
     let idx = |a: usize, k: usize, tt: usize| (a * sv + k) * st + tt;
-    let mut sx = vec![0.0; sn * sv * st];
-    let mut r = vec![0.0; sn * sv * st];
-    for (a, &i) in sub.iter().enumerate() {
-        for (k, &var) in vars.iter().enumerate() {
-            for tt in 0..st {
-                let val = x.at(i, t1 + tt, var);
-                if !val.is_nan() {
-                    sx[idx(a, k, tt)] = val;
-                    r[idx(a, k, tt)] = 1.0;
-                }
-            }
-        }
-    }
     let mut mu0 = vec![0.0; sv * st];
     let mut s2_0 = vec![1.0; sv];
     for k in 0..sv {
@@ -516,12 +485,6 @@ fn fit_gmm(
     let obs: Vec<f64> = (0..sn * sv)
         .map(|ak| r[ak * st..(ak + 1) * st].iter().sum())
         .collect();
-    let sub_series = SubSeries {
-        sx: &sx,
-        r: &r,
-        st,
-        sv,
-    };
     let (mut var1, mut var2) = (vec![0.0; sv], vec![0.0; sv]);
     let (mut diag, mut rhs) = (vec![0.0; sv * st], vec![0.0; sv * st]);
     let mut a_mat = DMatrix::zeros(st, st);
@@ -534,7 +497,7 @@ fn fit_gmm(
         } else {
             let consts = log_constants(&gmm);
             for a in 0..sn {
-                sub_series.log_joint(&gmm, &consts, a, &mut ll);
+                subset.log_joint(&gmm, &consts, a, &mut ll);
                 softmax_into(&ll, &mut q[a * comps..(a + 1) * comps]);
             }
         }
@@ -597,15 +560,34 @@ fn fit_gmm(
     gmm
 }
 
-/// The subset a mixture is fitted on, with its mask.
-struct SubSeries<'a> {
-    sx: &'a [f64],
-    r: &'a [f64],
+/// Rows, variables and a window of series in `[n][v][t]` layout (time contiguous), with the
+/// observation mask `r` (1 observed, 0 missing; missing values are stored as 0).
+struct SubSeries {
+    sx: Vec<f64>,
+    r: Vec<f64>,
     st: usize,
     sv: usize,
 }
 
-impl SubSeries<'_> {
+impl SubSeries {
+    fn extract(x: &Series<'_>, rows: &[usize], vars: &[usize], t1: usize, st: usize) -> SubSeries {
+        let sv = vars.len();
+        let mut sx = vec![0.0; rows.len() * sv * st];
+        let mut r = vec![0.0; rows.len() * sv * st];
+        for (a, &i) in rows.iter().enumerate() {
+            for (k, &var) in vars.iter().enumerate() {
+                for tt in 0..st {
+                    let val = x.at(i, t1 + tt, var);
+                    if !val.is_nan() {
+                        sx[(a * sv + k) * st + tt] = val;
+                        r[(a * sv + k) * st + tt] = 1.0;
+                    }
+                }
+            }
+        }
+        SubSeries { sx, r, st, sv }
+    }
+
     fn log_joint(&self, g: &Gmm, consts: &LogConstants, a: usize, out: &mut [f64]) {
         let (st, sv) = (self.st, self.sv);
         for (c, o) in out.iter_mut().enumerate() {
