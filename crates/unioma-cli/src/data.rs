@@ -257,18 +257,22 @@ fn import(a: ImportArgs) -> Result<(), CliError> {
         seed: a.seed,
     })?;
     write_dataset(&a.out, &manifest, &splits)?;
-    let sizes: Vec<String> = manifest
-        .splits
-        .iter()
-        .map(|(k, v)| format!("{k} {v}"))
-        .collect();
     println!(
         "wrote {} ({}) to {}",
         manifest.name,
-        sizes.join(", "),
+        split_sizes(&manifest),
         a.out.display()
     );
     Ok(())
+}
+
+/// `train 700, val 150, test 150`-style summary of a manifest's splits.
+fn split_sizes(m: &unioma_data::Manifest) -> String {
+    m.splits
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Runs a data command.
@@ -289,15 +293,10 @@ pub fn run(which: DataCommand) -> Result<(), CliError> {
             })?;
             let gen_s = t.elapsed().as_secs_f64();
             write_dataset(&a.out, &manifest, &splits)?;
-            let sizes: Vec<String> = manifest
-                .splits
-                .iter()
-                .map(|(k, v)| format!("{k} {v}"))
-                .collect();
             println!(
                 "wrote {} ({}) to {} in {:.3} s (generation {:.3} s)",
                 manifest.name,
-                sizes.join(", "),
+                split_sizes(&manifest),
                 a.out.display(),
                 t.elapsed().as_secs_f64(),
                 gen_s
@@ -318,8 +317,7 @@ fn inspect(dir: &std::path::Path) -> Result<(), CliError> {
         "provenance: {} v{}, seed {}, parameters {}",
         m.provenance.generator, m.provenance.version, m.provenance.seed, m.provenance.parameters
     );
-    let sizes: Vec<String> = m.splits.iter().map(|(k, v)| format!("{k} {v}")).collect();
-    println!("splits: {}", sizes.join(", "));
+    println!("splits: {}", split_sizes(m));
     let first = if m.splits.contains_key("train") {
         "train".to_string()
     } else {

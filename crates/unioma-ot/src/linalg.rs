@@ -1,5 +1,50 @@
 //! Dense row-major kernels: GEMM through `matrixmultiply`, plus the small loops the solvers share.
 
+/// `c = alpha * a(m×k) · B + beta * c` with `a`, `c` row-major and contiguous and `B` (k×n)
+/// read from `b` with strides `(row, col)`.
+#[allow(clippy::too_many_arguments)]
+fn gemm_strided(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    b: &[f64],
+    (rs, cs): (usize, usize),
+    beta: f64,
+    c: &mut [f64],
+) {
+    // Checked in release too: the unsafe call below relies on these sizes.
+    assert!(a.len() >= m * k && c.len() >= m * n, "GEMM operand sizes");
+    assert!(
+        k == 0 || n == 0 || b.len() > (k - 1) * rs + (n - 1) * cs,
+        "GEMM operand sizes"
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the asserts keep every address the strides reach inside the slices, and `c`
+    // is a unique borrow, so it aliases neither `a` nor `b`.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            rs as isize,
+            cs as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
 /// `c = alpha * a(m×k) · b(k×n) + beta * c`, all row-major and contiguous.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gemm(
@@ -12,30 +57,7 @@ pub(crate) fn gemm(
     beta: f64,
     c: &mut [f64],
 ) {
-    debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
-    if m == 0 || n == 0 {
-        return;
-    }
-    // SAFETY: slices are at least the sizes the strides address, and c does not alias a or b
-    // (guaranteed by the borrow checker: c is a unique borrow).
-    unsafe {
-        matrixmultiply::dgemm(
-            m,
-            k,
-            n,
-            alpha,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            n as isize,
-            1,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
+    gemm_strided(m, k, n, alpha, a, b, (n, 1), beta, c);
 }
 
 /// `c = alpha * a(m×k) · bᵀ + beta * c` where `b` is (n×k) row-major.
@@ -50,29 +72,7 @@ pub(crate) fn gemm_bt(
     beta: f64,
     c: &mut [f64],
 ) {
-    debug_assert!(a.len() >= m * k && b.len() >= n * k && c.len() >= m * n);
-    if m == 0 || n == 0 {
-        return;
-    }
-    // SAFETY: as in `gemm`; b is read through transposed strides inside its n×k extent.
-    unsafe {
-        matrixmultiply::dgemm(
-            m,
-            k,
-            n,
-            alpha,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            1,
-            k as isize,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
+    gemm_strided(m, k, n, alpha, a, b, (1, k), beta, c);
 }
 
 /// `aᵀ` of a row-major (rows×cols) matrix.
