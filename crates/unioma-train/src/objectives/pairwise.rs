@@ -1,0 +1,84 @@
+//! Pairwise (CMC, full graph): `sum over a < b of [CE(s z^a z^bᵀ) + CE(s z^b z^aᵀ)] / 2`.
+
+use burn::tensor::Tensor;
+
+use super::cross_entropy_diag;
+
+/// How the pair losses are combined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reduction {
+    /// Sum over pairs (the seed paper's "Pairwise", Symile's CLIP baseline).
+    Sum,
+    /// Mean over pairs (CoMM's CMC).
+    Mean,
+}
+
+/// Symmetric CLIP loss of one pair: `[CE(s a bᵀ) + CE(s b aᵀ)] / 2`, `scale` as `[1, 1]`.
+pub fn clip(a: Tensor<2>, b: Tensor<2>, scale: Tensor<2>) -> Tensor<1> {
+    let logits = a.matmul(b.transpose()) * scale;
+    (cross_entropy_diag(logits.clone(), 0.0) + cross_entropy_diag(logits.transpose(), 0.0)) / 2.0
+}
+
+/// The full-graph loss over the pairs `pairs` of modality indices, each pair given as the
+/// embeddings of its common rows.
+pub fn pairwise(
+    pairs: Vec<(Tensor<2>, Tensor<2>)>,
+    scale: Tensor<2>,
+    reduction: Reduction,
+) -> Tensor<1> {
+    let count = pairs.len().max(1) as f64;
+    let total = pairs
+        .into_iter()
+        .map(|(a, b)| clip(a, b, scale.clone()))
+        .reduce(|x, y| x + y)
+        .expect("at least one pair");
+    match reduction {
+        Reduction::Sum => total,
+        Reduction::Mean => total / count,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::objectives::constant;
+    use crate::objectives::fixtures::{abc, close, scalar};
+
+    #[test]
+    fn reference_values() {
+        let [a, b, c] = abc();
+        let s = constant(vec![1.0 / 0.07], [1, 1], &a);
+        close(
+            scalar(clip(a.clone(), b.clone(), s.clone())),
+            2.51151e-4,
+            1e-5,
+        );
+        close(
+            scalar(clip(b.clone(), c.clone(), s.clone())),
+            2.60774e-3,
+            1e-5,
+        );
+        close(
+            scalar(clip(a.clone(), c.clone(), s.clone())),
+            9.56142e-3,
+            1e-5,
+        );
+        let pairs = || {
+            vec![
+                (a.clone(), b.clone()),
+                (a.clone(), c.clone()),
+                (b.clone(), c.clone()),
+            ]
+        };
+        close(
+            scalar(pairwise(pairs(), s.clone(), Reduction::Sum)),
+            0.0124203,
+            1e-5,
+        );
+        close(
+            scalar(pairwise(pairs(), s, Reduction::Mean)),
+            0.00414010,
+            1e-5,
+        );
+    }
+}
