@@ -30,6 +30,9 @@ pub enum CliError {
     /// The data layer refused its input.
     #[error(transparent)]
     Data(#[from] unioma_data::DataError),
+    /// Training failed or its config was refused.
+    #[error(transparent)]
+    Train(#[from] unioma_train::TrainError),
     /// Arguments that parse but do not fit together.
     #[error("{0}")]
     Usage(String),

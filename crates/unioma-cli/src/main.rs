@@ -7,6 +7,7 @@ mod error;
 mod examples;
 mod kernel;
 mod solve;
+mod train;
 
 use std::process::ExitCode;
 
@@ -35,6 +36,9 @@ enum Command {
     Kernel(kernel::KernelArgs),
     /// Demonstration on built-in example data: GW and a barycenter of three point clouds.
     Demo(solve::DemoArgs),
+    /// Train encoders with a contrastive objective and, optionally, the GW structural term.
+    /// With no config: UniOMA (Pairwise+GW) on the built-in pushing data, a short schedule.
+    Train(train::TrainArgs),
     /// Benchmarks, with ratios against POT when a Python with POT is given.
     Bench {
         #[command(subcommand)]
@@ -51,6 +55,7 @@ fn main() -> ExitCode {
         Command::Data { which } => data::run(which),
         Command::Demo(a) => solve::demo(a),
         Command::Bench { which } => bench::run(which),
+        Command::Train(a) => train::train(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Result, TrainError};
 
 /// Every hyperparameter of a run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
     /// Seed of every random choice (weights, batches, augmentations, TCK).
@@ -119,6 +119,8 @@ pub struct StructureConfig {
     /// Embedding kernel: `rbf` (median heuristic on normalised embeddings) or `cosine`
     /// ((1 + cos) / 2).
     pub embedding_kernel: String,
+    /// Cap on the embedding RBF's median-heuristic gamma (see `structure::embedding_kernel`).
+    pub embedding_gamma_max: f64,
     /// Outer iterations of the barycenter (paper: 5).
     pub barycenter_iters: usize,
     /// Frank–Wolfe iteration cap of every GW solve.
@@ -155,20 +157,6 @@ pub struct LogConfig {
     pub checkpoint_every: usize,
     /// Show a progress bar.
     pub progress: bool,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            seed: 0,
-            data: DataConfig::default(),
-            model: ModelConfig::default(),
-            objective: ObjectiveConfig::default(),
-            structure: StructureConfig::default(),
-            optim: OptimConfig::default(),
-            log: LogConfig::default(),
-        }
-    }
 }
 
 impl Default for DataConfig {
@@ -223,6 +211,7 @@ impl Default for StructureConfig {
             tck_randomisations: 10,
             tck_components: 0,
             embedding_kernel: "rbf".into(),
+            embedding_gamma_max: 16.0,
             barycenter_iters: 5,
             gw_max_iter: 1000,
         }
@@ -377,7 +366,7 @@ impl TrainConfig {
                 "must be at least 4",
             ));
         }
-        if self.model.comm_width % 8 != 0 {
+        if !self.model.comm_width.is_multiple_of(8) {
             return Err(TrainError::invalid(
                 "model.comm_width",
                 "must be a multiple of 8 (the fusion transformer has 8 heads)",
@@ -389,6 +378,10 @@ impl TrainConfig {
             ("objective.max_logit_scale", self.objective.max_logit_scale),
             ("objective.ot_epsilon", self.objective.ot_epsilon),
             ("objective.gram_eps", self.objective.gram_eps),
+            (
+                "structure.embedding_gamma_max",
+                self.structure.embedding_gamma_max,
+            ),
         ];
         for (key, v) in finite_pos {
             if !(v.is_finite() && v > 0.0) {

@@ -4,10 +4,14 @@
 //! Built on burn (`flex` CPU backend by default; `tch` and `wgpu` as build features), the GW
 //! core (`unioma-ot`), the kernels (`unioma-kernels`) and the data layer (`unioma-data`).
 
+pub mod augment;
 pub mod config;
 pub mod encoders;
 pub mod error;
+pub mod model;
 pub mod objectives;
+pub mod structure;
+pub mod trainer;
 
 pub use config::TrainConfig;
 pub use error::{Result, TrainError};

@@ -33,10 +33,12 @@ pub fn volumes(anchor: &Tensor<2>, others: &[Tensor<2>], eps: f64) -> Tensor<2> 
     let mut det: Option<Tensor<2>> = None;
     for p in 0..k {
         let pivot = grid[p][p].clone().clamp_min(1e-12);
-        for r in p + 1..k {
-            let f = grid[r][p].clone() / pivot.clone();
-            for c in p + 1..k {
-                grid[r][c] = grid[r][c].clone() - f.clone() * grid[p][c].clone();
+        let (upper, lower) = grid.split_at_mut(p + 1);
+        let pivot_row = &upper[p];
+        for row in lower.iter_mut() {
+            let f = row[p].clone() / pivot.clone();
+            for (c, entry) in row.iter_mut().enumerate().skip(p + 1) {
+                *entry = entry.clone() - f.clone() * pivot_row[c].clone();
             }
         }
         det = Some(match det {
@@ -91,7 +93,7 @@ mod tests {
         // Diagonal: three copies of one vector span nothing; (0, 1): e0, e1, e1 likewise.
         assert!(v[0] < 1e-5 && v[1] < 1e-5);
         // Entry (0, 1) with different others: check on a 2-vector case.
-        let v2 = volumes(&e, &[e.clone()], 0.0);
+        let v2 = volumes(&e, std::slice::from_ref(&e), 0.0);
         let v2 = crate::objectives::values(v2);
         close(v2[1], 1.0, 1e-9); // e0 ⟂ e1: unit square
     }

@@ -1,0 +1,72 @@
+//! `unioma train`: one run of the trainer into a run folder.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use unioma_train::{trainer, TrainConfig};
+
+use crate::error::CliError;
+
+/// Arguments of `unioma train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// TOML config (every key optional; unknown keys are errors). Without it: the defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one config key, e.g. `--set optim.lr=3e-4 --set objective.name=symile+gw`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Run folder (config, log.jsonl, checkpoint.bin, summary.json).
+    #[arg(long, default_value = "runs/unioma-default")]
+    out: PathBuf,
+    /// Continue the run in `--out` from its checkpoint (same config required).
+    #[arg(long)]
+    resume: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `unioma train`.
+pub fn train(a: TrainArgs) -> Result<(), CliError> {
+    let cfg = TrainConfig::load(a.config.as_deref(), &a.sets)?;
+    let (kind, gw) = cfg.objective.method()?;
+    eprintln!(
+        "training {} ({kind:?}{}) on {} for {} epochs, batch {}, into {}",
+        cfg.objective.name,
+        if gw { " + GW" } else { "" },
+        cfg.data.source,
+        cfg.optim.epochs,
+        cfg.optim.batch_size,
+        a.out.display()
+    );
+    let summary = trainer::train(cfg, &a.out, a.resume)?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string(&summary).expect("summary serialises")
+        );
+        return Ok(());
+    }
+    for e in &summary.epochs {
+        let lam: Vec<String> = e.lambda.iter().map(|l| format!("{l:.3}")).collect();
+        let gw: Vec<String> = e.val_gw.iter().map(|g| format!("{g:.4}")).collect();
+        println!(
+            "epoch {:>3}  train loss {:.4}  val contrastive {:.4}  val GW [{}]  lambda [{}]  {:.1} s ({:.0} samples/s)",
+            e.epoch, e.train_loss, e.val_contrastive, gw.join(" "), lam.join(" "), e.seconds, e.samples_per_second
+        );
+    }
+    let lam: Vec<String> = summary
+        .modalities
+        .iter()
+        .zip(&summary.lambda)
+        .map(|(m, l)| format!("{m} {l:.3}"))
+        .collect();
+    println!("modality weights (sensor importance): {}", lam.join(", "));
+    println!(
+        "run written to {} ({} steps)",
+        summary.out.display(),
+        summary.steps
+    );
+    Ok(())
+}

@@ -1,0 +1,30 @@
+//! Evaluation of frozen representations (benchmarks.md, evaluation protocol): a ridge probe
+//! for regression targets with the penalty chosen on validation, and cross-modal retrieval mAP.
+//! Pure numerics on `ndarray`; no deep-learning dependency.
+
+pub mod probe;
+pub mod retrieval;
+
+/// Errors of the probes and metrics.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// Inputs of inconsistent shapes.
+    #[error("{what}: {reason}")]
+    Shape {
+        /// Which input.
+        what: &'static str,
+        /// What does not fit.
+        reason: String,
+    },
+    /// NaN or infinite input.
+    #[error("{what} has a non-finite value at row {row}")]
+    NonFinite {
+        /// Which input.
+        what: &'static str,
+        /// First row at fault.
+        row: usize,
+    },
+}
+
+/// Result alias.
+pub type Result<T> = std::result::Result<T, EvalError>;

@@ -1,0 +1,427 @@
+//! The UniOMA structural term (method.md): stage 1 builds each modality's input kernel and
+//! their weighted GW barycenter `C*`; stage 2 builds the embedding kernels `K_z^m` in the graph,
+//! solves `T_m = argmin GW(C*, K_z^m)` on detached copies, and forms
+//! `d_m = sum(C*² p pᵀ) + sum(K_z² q qᵀ) - 2 sum(K_z ⊙ T_mᵀ C* T_m)` with `T_m` held fixed.
+
+use ndarray::{Array2, ArrayD, Axis, Ix4};
+use rayon::prelude::*;
+use unioma_data::{ModalityKind, ModalitySpec};
+use unioma_kernels::{pooled_pixels, rbf_kernel, unit_diagonal, Standardizer, Tck, TckOptions};
+use unioma_ot::{
+    gw_barycenter, BarycenterInput, BarycenterOptions, CouplingStart, GwOptions, GwProblem,
+};
+
+use burn::tensor::Tensor;
+
+use crate::error::{Result, TrainError};
+use crate::objectives::{constant, l2_normalise, values};
+
+/// How a modality's input kernel is computed from its per-sample features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputKernel {
+    /// RBF with the median heuristic on standardised features.
+    Rbf,
+    /// TCK: `F Fᵀ` of normalised posterior features, divided by its diagonal.
+    Tck,
+}
+
+/// Per-sample input features of one modality over one split.
+#[derive(Debug, Clone)]
+pub struct InputFeatures {
+    /// Kernel applied to `features`.
+    pub kernel: InputKernel,
+    /// `(N, F)` features.
+    pub features: Array2<f64>,
+}
+
+impl InputFeatures {
+    /// The input kernel `K_x` of the split rows `rows`: symmetric, in [0, 1], unit diagonal.
+    pub fn kernel_of(&self, rows: &[usize]) -> Result<Array2<f64>> {
+        let f = self.features.select(Axis(0), rows);
+        Ok(match self.kernel {
+            InputKernel::Rbf => rbf_kernel(f.view(), None)?.0,
+            InputKernel::Tck => unit_diagonal(&f.dot(&f.t())),
+        })
+    }
+}
+
+/// Fits the feature maps of one modality on the train split and applies them to every split.
+pub struct FeatureMap {
+    kind: MapKind,
+}
+
+enum MapKind {
+    Standardise { pool: usize, st: Standardizer },
+    Tck(Box<Tck>),
+}
+
+/// Options of the input feature maps.
+#[derive(Debug, Clone)]
+pub struct FeatureOptions {
+    /// Average pooling of images before the RBF.
+    pub image_pool: usize,
+    /// Use TCK for series (else RBF on flattened series).
+    pub series_tck: bool,
+    /// TCK options (seeded).
+    pub tck: TckOptions,
+}
+
+fn to_f64(x: &ArrayD<f32>) -> ArrayD<f64> {
+    x.mapv(f64::from)
+}
+
+fn flat(x: &ArrayD<f64>) -> Array2<f64> {
+    let n = x.shape()[0];
+    let d = x.len() / n.max(1);
+    x.to_shape((n, d)).expect("contiguous rows").to_owned()
+}
+
+fn image4(spec: &ModalitySpec, x: &ArrayD<f64>) -> Result<ndarray::Array4<f64>> {
+    let n = x.shape()[0];
+    let shape = match spec.shape.as_slice() {
+        [c, h, w] => (n, *c, *h, *w),
+        [h, w] => (n, 1, *h, *w),
+        _ => {
+            return Err(TrainError::invalid(
+                "data.modalities",
+                format!("image modality `{}` has shape {:?}", spec.name, spec.shape),
+            ))
+        }
+    };
+    Ok(x.to_shape(shape)
+        .expect("contiguous images")
+        .to_owned()
+        .into_dimensionality::<Ix4>()
+        .expect("rank 4"))
+}
+
+impl FeatureMap {
+    /// Fits on the train tensor of the modality; returns the map and the train features.
+    pub fn fit(
+        spec: &ModalitySpec,
+        train: &ArrayD<f32>,
+        opts: &FeatureOptions,
+    ) -> Result<(Self, InputFeatures)> {
+        let x = to_f64(train);
+        match spec.kind {
+            ModalityKind::Series if opts.series_tck => {
+                let x3 = x
+                    .clone()
+                    .into_dimensionality::<ndarray::Ix3>()
+                    .map_err(|_| {
+                        TrainError::invalid(
+                            "data.modalities",
+                            format!("series `{}` is not (N, T, V)", spec.name),
+                        )
+                    })?;
+                let (tck, features) = Tck::fit(x3.view(), &opts.tck)?;
+                Ok((
+                    FeatureMap {
+                        kind: MapKind::Tck(Box::new(tck)),
+                    },
+                    InputFeatures {
+                        kernel: InputKernel::Tck,
+                        features,
+                    },
+                ))
+            }
+            _ => {
+                let pool = if spec.kind == ModalityKind::Image {
+                    opts.image_pool
+                } else {
+                    1
+                };
+                let raw = Self::raw(spec, &x, pool)?;
+                let st = Standardizer::fit(raw.view())?;
+                let features = st.transform(raw.view())?;
+                Ok((
+                    FeatureMap {
+                        kind: MapKind::Standardise { pool, st },
+                    },
+                    InputFeatures {
+                        kernel: InputKernel::Rbf,
+                        features,
+                    },
+                ))
+            }
+        }
+    }
+
+    /// A map from a saved TCK model (resuming a run skips the fit).
+    pub fn from_tck(tck: Tck) -> Self {
+        FeatureMap {
+            kind: MapKind::Tck(Box::new(tck)),
+        }
+    }
+
+    /// The fitted TCK, if this map is one.
+    pub fn tck(&self) -> Option<&Tck> {
+        match &self.kind {
+            MapKind::Tck(t) => Some(t),
+            MapKind::Standardise { .. } => None,
+        }
+    }
+
+    fn raw(spec: &ModalitySpec, x: &ArrayD<f64>, pool: usize) -> Result<Array2<f64>> {
+        Ok(match spec.kind {
+            ModalityKind::Image => pooled_pixels(image4(spec, x)?.view(), pool)?,
+            _ => flat(x),
+        })
+    }
+
+    /// Features of another split.
+    pub fn apply(&self, spec: &ModalitySpec, x: &ArrayD<f32>) -> Result<InputFeatures> {
+        let x = to_f64(x);
+        Ok(match &self.kind {
+            MapKind::Tck(tck) => {
+                let x3 = x.into_dimensionality::<ndarray::Ix3>().map_err(|_| {
+                    TrainError::invalid(
+                        "data.modalities",
+                        format!("series `{}` is not (N, T, V)", spec.name),
+                    )
+                })?;
+                InputFeatures {
+                    kernel: InputKernel::Tck,
+                    features: tck.features(x3.view())?,
+                }
+            }
+            MapKind::Standardise { pool, st } => InputFeatures {
+                kernel: InputKernel::Rbf,
+                features: st.transform(Self::raw(spec, &x, *pool)?.view())?,
+            },
+        })
+    }
+}
+
+/// Stage 1: the consensus `C*` (`N x N`) of the input kernels with weights `lambda`.
+pub fn consensus(
+    kernels: &[Array2<f64>],
+    lambda: &[f64],
+    size: usize,
+    opts: &StructureOptions,
+) -> Result<Array2<f64>> {
+    let inputs: Vec<BarycenterInput<'_>> = kernels
+        .iter()
+        .map(|k| BarycenterInput {
+            c: k.view(),
+            p: None,
+        })
+        .collect();
+    let bopts = BarycenterOptions {
+        max_iter: opts.barycenter_iters,
+        gw: opts.gw_options(),
+        start: CouplingStart::Warm,
+        final_cold_restart: false,
+        parallel: true,
+        ..BarycenterOptions::default()
+    };
+    let r =
+        gw_barycenter(&inputs, lambda, size, None, &bopts).map_err(|source| TrainError::Ot {
+            stage: "barycenter of the input kernels".into(),
+            source,
+        })?;
+    Ok(r.c)
+}
+
+/// Solver settings of the structural term.
+#[derive(Debug, Clone, Copy)]
+pub struct StructureOptions {
+    /// Outer barycenter iterations.
+    pub barycenter_iters: usize,
+    /// Frank–Wolfe cap of each GW solve.
+    pub gw_max_iter: usize,
+    /// Embedding kernel: RBF (median heuristic) or `(1 + cos) / 2`.
+    pub embedding_rbf: bool,
+    /// Largest gamma of the embedding RBF.
+    pub embedding_gamma_max: f64,
+}
+
+impl StructureOptions {
+    fn gw_options(&self) -> GwOptions {
+        GwOptions {
+            max_iter: self.gw_max_iter,
+            symmetry: unioma_ot::Symmetry::Symmetric,
+            ..GwOptions::default()
+        }
+    }
+}
+
+/// Median of the off-diagonal entries of a square matrix (row-major values).
+fn median_off_diagonal(v: &[f64], n: usize) -> f64 {
+    let mut off: Vec<f64> = (0..n * n)
+        .filter(|k| k / n != k % n)
+        .map(|k| v[k])
+        .collect();
+    if off.is_empty() {
+        return 1.0;
+    }
+    let mid = off.len() / 2;
+    off.select_nth_unstable_by(mid, f64::total_cmp);
+    off[mid]
+}
+
+/// The embedding kernel `K_z` of `(N, d)` embeddings, in the graph: RBF on L2-normalised rows
+/// with `gamma = min(1 / median(d²), gamma_max)` from detached values, or `(1 + cos) / 2`.
+///
+/// Why the cap: freshly initialised encoders map all samples to nearly one direction, so the
+/// median distance is tiny and the median heuristic's gamma huge; the GW term's gradient grows
+/// with gamma and then swamps the contrastive loss, which stalls at ln N (seen on the built-in
+/// data: no decrease in 50 steps uncapped; with a cap of 16 both losses fall).
+pub fn embedding_kernel(z: Tensor<2>, rbf: bool, gamma_max: f64) -> Tensor<2> {
+    let zn = l2_normalise(z);
+    let g = zn.clone().matmul(zn.transpose());
+    if !rbf {
+        return (g + 1.0) / 2.0;
+    }
+    let n = g.dims()[0];
+    let d2 = (g.mul_scalar(-2.0) + 2.0).clamp_min(0.0);
+    let med = median_off_diagonal(&values(d2.clone().detach()), n);
+    let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
+    d2.mul_scalar(-gamma).exp()
+}
+
+/// The GW terms `d_m` (one scalar tensor each) of embedding kernels against `C*`, with the
+/// couplings solved on detached copies in parallel and held fixed. Also returns the solver
+/// values, which equal the graph values at the same plan.
+pub fn gw_terms(
+    cstar: &Array2<f64>,
+    kz: &[Tensor<2>],
+    opts: &StructureOptions,
+) -> Result<(Vec<Tensor<1>>, Vec<f64>)> {
+    let n = cstar.nrows();
+    let detached: Vec<Array2<f64>> = kz
+        .iter()
+        .map(|k| {
+            let m = k.dims()[0];
+            Array2::from_shape_vec((m, m), values(k.clone().detach())).expect("square kernel")
+        })
+        .collect();
+    let problems: Vec<GwProblem<'_>> = detached
+        .iter()
+        .map(|k| GwProblem::new(cstar.view(), k.view()))
+        .collect();
+    let solved = unioma_ot::solve_batch(&problems, &opts.gw_options());
+    let p = 1.0 / n as f64;
+    let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() * p * p;
+    let mut terms = Vec::with_capacity(kz.len());
+    let mut solver_values = Vec::with_capacity(kz.len());
+    for (m, (r, k)) in solved.into_iter().zip(kz).enumerate() {
+        let r = r.map_err(|source| TrainError::Ot {
+            stage: format!("GW coupling of modality {m}"),
+            source,
+        })?;
+        let nm = k.dims()[0];
+        let q = 1.0 / nm as f64;
+        // G = Tᵀ C* T, computed outside the graph.
+        let g = r.plan.t().dot(cstar).dot(&r.plan);
+        let g = constant(g.iter().copied().collect(), [nm, nm], k);
+        let d = k.clone().square().sum().mul_scalar(q * q) - (k.clone() * g).sum().mul_scalar(2.0)
+            + c_term;
+        terms.push(d);
+        solver_values.push(r.value);
+    }
+    Ok((terms, solver_values))
+}
+
+/// Splits the rows of a batch: the positions of each modality's rows in the batch.
+pub fn par_kernels(features: &[&InputFeatures], rows: &[Vec<usize>]) -> Result<Vec<Array2<f64>>> {
+    features
+        .par_iter()
+        .zip(rows.par_iter())
+        .map(|(f, r)| f.kernel_of(r))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{DType, Device, TensorData};
+
+    fn cloud(n: usize, d: usize, seed: u64) -> Array2<f64> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        Array2::from_shape_fn((n, d), |_| rng.random::<f64>() - 0.5)
+    }
+
+    fn opts() -> StructureOptions {
+        StructureOptions {
+            barycenter_iters: 5,
+            gw_max_iter: 1000,
+            embedding_rbf: true,
+            embedding_gamma_max: 1e12,
+        }
+    }
+
+    #[test]
+    fn graph_value_equals_solver_value_and_gradient_matches_finite_differences() {
+        let device = Device::flex().autodiff();
+        let n = 12;
+        let cstar = rbf_kernel(cloud(n, 3, 1).view(), None).unwrap().0;
+        let z0 = cloud(n, 4, 2);
+        let make = |z: &Array2<f64>| {
+            Tensor::<2>::from_data(
+                TensorData::new(z.iter().copied().collect::<Vec<_>>(), [n, 4]),
+                (&device, DType::F64),
+            )
+            .require_grad()
+        };
+        let z = make(&z0);
+        let kz = embedding_kernel(z.clone(), true, 1e12);
+        let (terms, vals) = gw_terms(&cstar, std::slice::from_ref(&kz), &opts()).unwrap();
+        let graph = values(terms[0].clone())[0];
+        assert!((graph - vals[0]).abs() < 1e-10, "{graph} vs {}", vals[0]);
+        let grads = terms[0].backward();
+        let g = values(z.grad(&grads).unwrap());
+
+        // Finite differences of the term with the coupling (and gamma) held fixed.
+        let kz_det = Array2::from_shape_vec((n, n), values(kz.clone().detach())).unwrap();
+        let plan = unioma_ot::gromov_wasserstein(
+            cstar.view(),
+            kz_det.view(),
+            None,
+            None,
+            &opts().gw_options(),
+        )
+        .unwrap()
+        .plan;
+        let d2 = |z: &Array2<f64>| {
+            let zn = z / &z
+                .map_axis(Axis(1), |r| r.dot(&r).sqrt())
+                .insert_axis(Axis(1));
+            zn.dot(&zn.t()).mapv(|g| (2.0 - 2.0 * g).max(0.0))
+        };
+        let base_d2 = d2(&z0);
+        let mut off: Vec<f64> = (0..n * n)
+            .filter(|k| k / n != k % n)
+            .map(|k| base_d2[[k / n, k % n]])
+            .collect();
+        let mid = off.len() / 2;
+        off.select_nth_unstable_by(mid, f64::total_cmp);
+        let gamma = 1.0 / off[mid];
+        let term = |z: &Array2<f64>| {
+            let k = d2(z).mapv(|d| (-gamma * d).exp());
+            unioma_ot::gw_value(cstar.view(), k.view(), plan.view(), unioma_ot::Loss::Square)
+                .unwrap()
+        };
+        let h = 1e-6;
+        for (idx, &(i, j)) in [(0usize, 0usize), (3, 2), (11, 3)].iter().enumerate() {
+            let mut zp = z0.clone();
+            zp[[i, j]] += h;
+            let mut zm = z0.clone();
+            zm[[i, j]] -= h;
+            let fd = (term(&zp) - term(&zm)) / (2.0 * h);
+            let an = g[i * 4 + j];
+            assert!(
+                (fd - an).abs() < 1e-6 * (1.0 + fd.abs()),
+                "entry {idx}: fd {fd} vs autodiff {an}"
+            );
+        }
+    }
+
+    #[test]
+    fn consensus_of_identical_kernels_is_that_kernel() {
+        let k = rbf_kernel(cloud(10, 2, 3).view(), None).unwrap().0;
+        let c = consensus(&[k.clone(), k.clone()], &[0.5, 0.5], 10, &opts()).unwrap();
+        assert!((&c - &k).iter().all(|d| d.abs() < 1e-9));
+    }
+}
