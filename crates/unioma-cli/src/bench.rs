@@ -27,6 +27,39 @@ pub enum BenchCommand {
     Barycenter(BaryBench),
     /// TCK fit + training kernel, against the reference Python package when given.
     Tck(TckBench),
+    /// Training step time per phase over methods and modality counts (built-in data widened
+    /// to M modalities), with each method's ratio to Pairwise at the same M.
+    Train(TrainBench),
+}
+
+/// Arguments of `unioma bench train`.
+#[derive(Debug, Args)]
+pub struct TrainBench {
+    /// Methods (objective names, `+gw` for the GW term).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "pairwise,pairwise+gw,pairwise-ot"
+    )]
+    methods: Vec<String>,
+    /// Modality counts.
+    #[arg(long, value_delimiter = ',', default_value = "3,4,5,6,7")]
+    modalities: Vec<usize>,
+    /// Batch size.
+    #[arg(long, default_value_t = 128)]
+    batch: usize,
+    /// Timed steps per cell (after 2 untimed ones).
+    #[arg(long, default_value_t = 10)]
+    steps: usize,
+    /// Samples of the built-in data.
+    #[arg(long, default_value_t = 1500)]
+    samples: usize,
+    /// Extra config overrides for every cell, e.g. `structure.series_kernel=rbf`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Write the table as JSON here.
+    #[arg(long)]
+    json_out: Option<PathBuf>,
 }
 
 /// Arguments of `unioma bench tck`.
@@ -98,7 +131,89 @@ pub fn run(which: BenchCommand) -> Result<(), CliError> {
         BenchCommand::Gw(a) => bench_gw(a),
         BenchCommand::Barycenter(a) => bench_barycenter(a),
         BenchCommand::Tck(a) => bench_tck(a),
+        BenchCommand::Train(a) => bench_train(a),
     }
+}
+
+fn bench_train(a: TrainBench) -> Result<(), CliError> {
+    use unioma_train::trainer::PhaseTimes;
+    let scratch = std::env::temp_dir().join(format!("unioma-bench-train-{}", std::process::id()));
+    let mut rows = Vec::new();
+    println!(
+        "step time (ms) per phase, batch {}, mean of {} steps; stage 1 (kernels, barycenter) runs beside the forward pass, so only its wait adds to the step",
+        a.batch, a.steps
+    );
+    println!(
+        "{:<14} {:>2} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>9}",
+        "method",
+        "M",
+        "kernels",
+        "bary",
+        "wait",
+        "forward",
+        "coupl",
+        "backward",
+        "optim",
+        "total",
+        "per mod",
+        "/pairwise"
+    );
+    for &m in &a.modalities {
+        let mut pairwise_total = None;
+        for method in &a.methods {
+            let mut sets = vec![
+                format!("objective.name={method}"),
+                format!("optim.batch_size={}", a.batch),
+                "log.progress=false".to_string(),
+            ];
+            sets.extend(a.sets.iter().cloned());
+            let cfg = unioma_train::TrainConfig::from_toml_with_overrides("", "bench", &sets)?;
+            let data = unioma_train::bench::widened_push(m, a.samples, cfg.seed)?;
+            let t: PhaseTimes = unioma_train::bench::time_steps(
+                cfg,
+                data,
+                &scratch.join(format!("{method}-{m}")),
+                2,
+                a.steps,
+            )?;
+            if method == "pairwise" {
+                pairwise_total = Some(t.total);
+            }
+            let ratio = pairwise_total.map(|p| t.total / p);
+            let ms = |x: f64| x * 1e3;
+            println!(
+                "{:<14} {:>2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}  {:>9}",
+                method,
+                m,
+                ms(t.kernels),
+                ms(t.barycenter),
+                ms(t.stage1_wait),
+                ms(t.forward),
+                ms(t.couplings),
+                ms(t.backward),
+                ms(t.optimiser),
+                ms(t.total),
+                ms(t.total) / m as f64,
+                ratio.map_or("-".into(), |r| format!("{r:.2}x"))
+            );
+            let phases: serde_json::Map<String, Value> = PhaseTimes::NAMES
+                .iter()
+                .zip(t.fields())
+                .map(|(n, v)| (n.to_string(), json!(v)))
+                .collect();
+            rows.push(json!({"method": method, "modalities": m, "batch": a.batch, "seconds": phases, "ratio_to_pairwise": ratio}));
+        }
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    if let Some(p) = a.json_out {
+        unioma_data::store::write_atomic(
+            &p,
+            serde_json::to_string_pretty(&rows)
+                .expect("rows serialise")
+                .as_bytes(),
+        )?;
+    }
+    Ok(())
 }
 
 fn mean_std(x: &[f64]) -> (f64, f64) {

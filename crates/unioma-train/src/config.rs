@@ -121,6 +121,9 @@ pub struct StructureConfig {
     pub embedding_kernel: String,
     /// Cap on the embedding RBF's median-heuristic gamma (see `structure::embedding_kernel`).
     pub embedding_gamma_max: f64,
+    /// Start of the alignment couplings: `pairing` (sample i of the batch to row i of the
+    /// modality; the samples are paired) or `product` (`p qᵀ`, POT's start).
+    pub coupling_start: String,
     /// Outer iterations of the barycenter (paper: 5).
     pub barycenter_iters: usize,
     /// Frank–Wolfe iteration cap of every GW solve.
@@ -212,6 +215,7 @@ impl Default for StructureConfig {
             tck_components: 0,
             embedding_kernel: "rbf".into(),
             embedding_gamma_max: 16.0,
+            coupling_start: "pairing".into(),
             barycenter_iters: 5,
             gw_max_iter: 1000,
         }
@@ -411,7 +415,12 @@ impl TrainConfig {
                 "must be in [0, 1)",
             ));
         }
-        let choices: [(&str, &str, &[&str]); 5] = [
+        let choices: [(&str, &str, &[&str]); 6] = [
+            (
+                "structure.coupling_start",
+                &self.structure.coupling_start,
+                &["pairing", "product"],
+            ),
             (
                 "objective.reduction",
                 &self.objective.reduction,

@@ -5,6 +5,7 @@
 //! core (`unioma-ot`), the kernels (`unioma-kernels`) and the data layer (`unioma-data`).
 
 pub mod augment;
+pub mod bench;
 pub mod config;
 pub mod encoders;
 pub mod error;

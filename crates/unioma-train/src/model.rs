@@ -274,7 +274,7 @@ pub fn batch_loss(
     ctx: &LossContext<'_>,
 ) -> Result<LossParts> {
     let fwd = forward(model, batch, ctx);
-    finish_loss(model, fwd, cstar, ctx)
+    finish_loss(model, fwd, &batch.rows, cstar, ctx)
 }
 
 /// Encoders and the contrastive objective of `batch`.
@@ -404,6 +404,7 @@ pub fn forward(model: &Model, batch: &BatchTensors, ctx: &LossContext<'_>) -> Fo
 pub fn finish_loss(
     model: &Model,
     fwd: Forward,
+    batch_rows: &[Vec<usize>],
     cstar: Option<&Array2<f64>>,
     ctx: &LossContext<'_>,
 ) -> Result<LossParts> {
@@ -431,7 +432,7 @@ pub fn finish_loss(
                 })
                 .collect();
             let t0 = std::time::Instant::now();
-            let (terms, _) = gw_terms(cstar, &kz, &ctx.structure)?;
+            let (terms, _) = gw_terms(cstar, &kz, &batch_rows, &ctx.structure)?;
             coupling_seconds = t0.elapsed().as_secs_f64();
             gw = terms
                 .iter()

@@ -32,11 +32,40 @@ pub struct InputFeatures {
     pub kernel: InputKernel,
     /// `(N, F)` features.
     pub features: Array2<f64>,
+    /// The whole split's TCK kernel, when precomputed ([`InputFeatures::precompute`]).
+    pub gram: Option<Array2<f64>>,
 }
 
+/// Largest split whose TCK kernel is precomputed (its `N²` f64 entries: 128 MiB).
+pub const PRECOMPUTE_MAX_ROWS: usize = 4096;
+
 impl InputFeatures {
+    /// Features with the kernel to apply.
+    pub fn new(kernel: InputKernel, features: Array2<f64>) -> Self {
+        InputFeatures {
+            kernel,
+            features,
+            gram: None,
+        }
+    }
+
+    /// For TCK, computes the split's whole kernel once (the posterior features are thousands
+    /// of columns wide, so a batch's `F Fᵀ` dominates stage 1; a lookup costs nothing).
+    /// Splits above [`PRECOMPUTE_MAX_ROWS`] rows stay per batch.
+    pub fn precompute(&mut self) {
+        if self.kernel == InputKernel::Tck && self.features.nrows() <= PRECOMPUTE_MAX_ROWS {
+            let f = &self.features;
+            self.gram = Some(unit_diagonal(&f.dot(&f.t())));
+        }
+    }
+
     /// The input kernel `K_x` of the split rows `rows`: symmetric, in [0, 1], unit diagonal.
     pub fn kernel_of(&self, rows: &[usize]) -> Result<Array2<f64>> {
+        if let Some(g) = &self.gram {
+            return Ok(Array2::from_shape_fn((rows.len(), rows.len()), |(i, j)| {
+                g[[rows[i], rows[j]]]
+            }));
+        }
         let f = self.features.select(Axis(0), rows);
         Ok(match self.kernel {
             InputKernel::Rbf => rbf_kernel(f.view(), None)?.0,
@@ -119,10 +148,7 @@ impl FeatureMap {
                     FeatureMap {
                         kind: MapKind::Tck(Box::new(tck)),
                     },
-                    InputFeatures {
-                        kernel: InputKernel::Tck,
-                        features,
-                    },
+                    InputFeatures::new(InputKernel::Tck, features),
                 ))
             }
             _ => {
@@ -138,10 +164,7 @@ impl FeatureMap {
                     FeatureMap {
                         kind: MapKind::Standardise { pool, st },
                     },
-                    InputFeatures {
-                        kernel: InputKernel::Rbf,
-                        features,
-                    },
+                    InputFeatures::new(InputKernel::Rbf, features),
                 ))
             }
         }
@@ -180,15 +203,12 @@ impl FeatureMap {
                         format!("series `{}` is not (N, T, V)", spec.name),
                     )
                 })?;
-                InputFeatures {
-                    kernel: InputKernel::Tck,
-                    features: tck.features(x3.view())?,
-                }
+                InputFeatures::new(InputKernel::Tck, tck.features(x3.view())?)
             }
-            MapKind::Standardise { pool, st } => InputFeatures {
-                kernel: InputKernel::Rbf,
-                features: st.transform(Self::raw(spec, &x, *pool)?.view())?,
-            },
+            MapKind::Standardise { pool, st } => InputFeatures::new(
+                InputKernel::Rbf,
+                st.transform(Self::raw(spec, &x, *pool)?.view())?,
+            ),
         })
     }
 }
@@ -234,6 +254,8 @@ pub struct StructureOptions {
     pub embedding_rbf: bool,
     /// Largest gamma of the embedding RBF.
     pub embedding_gamma_max: f64,
+    /// Start the alignment couplings from the pairing of samples instead of `p qᵀ`.
+    pub pairing_start: bool,
 }
 
 impl StructureOptions {
@@ -280,12 +302,39 @@ pub fn embedding_kernel(z: Tensor<2>, rbf: bool, gamma_max: f64) -> Tensor<2> {
     d2.mul_scalar(-gamma).exp()
 }
 
+/// The pairing coupling of `n` batch positions with a modality's rows at positions `rows`
+/// (sorted): each position sends its mass `1/n` to the row at or before it (the first row
+/// takes the positions before it). `None` unless every row then receives exactly
+/// `1/rows.len()` (all rows, or every k-th row of a batch of k * rows.len()).
+pub fn pairing_coupling(n: usize, rows: &[usize]) -> Option<Array2<f64>> {
+    let nm = rows.len();
+    if nm == 0 || !n.is_multiple_of(nm) {
+        return None;
+    }
+    let mut t = Array2::zeros((n, nm));
+    let mut col = 0;
+    for p in 0..n {
+        while col + 1 < nm && rows[col + 1] <= p {
+            col += 1;
+        }
+        t[[p, col]] = 1.0 / n as f64;
+    }
+    let want = 1.0 / nm as f64;
+    t.sum_axis(Axis(0))
+        .iter()
+        .all(|c| (c - want).abs() < 1e-12)
+        .then_some(t)
+}
+
 /// The GW terms `d_m` (one scalar tensor each) of embedding kernels against `C*`, with the
-/// couplings solved on detached copies in parallel and held fixed. Also returns the solver
-/// values, which equal the graph values at the same plan.
+/// couplings solved on detached copies in parallel and held fixed. `rows[m]` are the batch
+/// positions of modality m; with [`StructureOptions::pairing_start`] each solve starts from
+/// the pairing of samples (else from `p qᵀ`). Also returns the solver values, which equal the
+/// graph values at the same plan.
 pub fn gw_terms(
     cstar: &Array2<f64>,
     kz: &[Tensor<2>],
+    rows: &[Vec<usize>],
     opts: &StructureOptions,
 ) -> Result<(Vec<Tensor<1>>, Vec<f64>)> {
     let n = cstar.nrows();
@@ -296,9 +345,23 @@ pub fn gw_terms(
             Array2::from_shape_vec((m, m), values(k.clone().detach())).expect("square kernel")
         })
         .collect();
+    let starts: Vec<Option<Array2<f64>>> = rows
+        .iter()
+        .map(|r| {
+            if opts.pairing_start {
+                pairing_coupling(n, r)
+            } else {
+                None
+            }
+        })
+        .collect();
     let problems: Vec<GwProblem<'_>> = detached
         .iter()
-        .map(|k| GwProblem::new(cstar.view(), k.view()))
+        .zip(&starts)
+        .map(|(k, s)| GwProblem {
+            init: s.as_ref().map(|s| s.view()),
+            ..GwProblem::new(cstar.view(), k.view())
+        })
         .collect();
     let solved = unioma_ot::solve_batch(&problems, &opts.gw_options());
     let p = 1.0 / n as f64;
@@ -367,7 +430,8 @@ mod tests {
         };
         let z = make(&z0);
         let kz = embedding_kernel(z.clone(), true, 1e12);
-        let (terms, vals) = gw_terms(&cstar, std::slice::from_ref(&kz), &opts()).unwrap();
+        let all: Vec<usize> = (0..n).collect();
+        let (terms, vals) = gw_terms(&cstar, std::slice::from_ref(&kz), &[all], &opts()).unwrap();
         let graph = values(terms[0].clone())[0];
         assert!((graph - vals[0]).abs() < 1e-10, "{graph} vs {}", vals[0]);
         let grads = terms[0].backward();
@@ -416,6 +480,23 @@ mod tests {
                 "entry {idx}: fd {fd} vs autodiff {an}"
             );
         }
+    }
+
+    #[test]
+    fn pairing_couplings_are_feasible_or_absent() {
+        let t = pairing_coupling(6, &[0, 2, 4]).unwrap();
+        assert_eq!(t[[1, 0]], 1.0 / 6.0);
+        assert_eq!(t[[5, 2]], 1.0 / 6.0);
+        assert!(t
+            .sum_axis(Axis(1))
+            .iter()
+            .all(|r| (r - 1.0 / 6.0).abs() < 1e-15));
+        assert_eq!(
+            pairing_coupling(3, &[0, 1, 2]).unwrap(),
+            Array2::eye(3) / 3.0
+        );
+        assert!(pairing_coupling(5, &[0, 2, 4]).is_none());
+        assert!(pairing_coupling(6, &[0, 1, 4]).is_none());
     }
 
     #[test]

@@ -229,11 +229,12 @@ fn input_features(
             (map, f)
         };
         for (name, split) in &data.splits {
-            let f = if name == "train" {
+            let mut f = if name == "train" {
                 train_features.clone()
             } else {
                 map.apply(spec, &split.modalities[&spec.name])?
             };
+            f.precompute();
             result.entry(name.clone()).or_default().push(f);
         }
     }
@@ -405,6 +406,64 @@ pub struct PhaseTimes {
     pub total: f64,
 }
 
+impl PhaseTimes {
+    /// Adds `o` phase by phase.
+    pub fn add(&mut self, o: &PhaseTimes) {
+        for (a, b) in self.fields_mut().into_iter().zip(o.fields()) {
+            *a += b;
+        }
+    }
+
+    /// Multiplies every phase by `f`.
+    pub fn scale(&mut self, f: f64) {
+        for a in self.fields_mut() {
+            *a *= f;
+        }
+    }
+
+    /// Phase names, in the order of [`PhaseTimes::fields`].
+    pub const NAMES: [&'static str; 9] = [
+        "data",
+        "kernels",
+        "barycenter",
+        "stage1_wait",
+        "forward",
+        "couplings",
+        "backward",
+        "optimiser",
+        "total",
+    ];
+
+    /// The phases in [`PhaseTimes::NAMES`] order.
+    pub fn fields(&self) -> [f64; 9] {
+        [
+            self.data,
+            self.kernels,
+            self.barycenter,
+            self.stage1_wait,
+            self.forward,
+            self.couplings,
+            self.backward,
+            self.optimiser,
+            self.total,
+        ]
+    }
+
+    fn fields_mut(&mut self) -> [&mut f64; 9] {
+        [
+            &mut self.data,
+            &mut self.kernels,
+            &mut self.barycenter,
+            &mut self.stage1_wait,
+            &mut self.forward,
+            &mut self.couplings,
+            &mut self.backward,
+            &mut self.optimiser,
+            &mut self.total,
+        ]
+    }
+}
+
 #[derive(Serialize)]
 struct StepLog<'a> {
     kind: &'static str,
@@ -488,8 +547,14 @@ impl Trainer {
     /// the run's checkpoint. Fails before any training on every config error.
     pub fn new(cfg: TrainConfig, out: &Path, resume: bool) -> Result<Self> {
         cfg.check()?;
-        let (kind, gw) = cfg.objective.method()?;
         let data = load_data(&cfg)?;
+        Self::from_data(cfg, data, out, resume)
+    }
+
+    /// [`Trainer::new`] on data already in memory (`cfg.data.source` is then only a label).
+    pub fn from_data(cfg: TrainConfig, data: RunData, out: &Path, resume: bool) -> Result<Self> {
+        cfg.check()?;
+        let (kind, gw) = cfg.objective.method()?;
         let anchor = check_against_data(&cfg, &data, kind)?;
         std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, "creating", e))?;
         let checkpoint = out.join("checkpoint.bin");
@@ -553,6 +618,7 @@ impl Trainer {
             gw_max_iter: cfg.structure.gw_max_iter,
             embedding_rbf: cfg.structure.embedding_kernel == "rbf",
             embedding_gamma_max: cfg.structure.embedding_gamma_max,
+            pairing_start: cfg.structure.coupling_start == "pairing",
         };
         let scalers = data
             .specs
@@ -576,7 +642,7 @@ impl Trainer {
         })
     }
 
-    fn batches(&self, split: &str, epoch: usize) -> Result<Vec<unioma_data::Batch>> {
+    pub(crate) fn batches(&self, split: &str, epoch: usize) -> Result<Vec<unioma_data::Batch>> {
         let ds =
             (!self.cfg.data.downsample.is_empty()).then_some(self.cfg.data.downsample.as_str());
         let mut b = unioma_data::batches(
@@ -667,7 +733,7 @@ impl Trainer {
     }
 
     /// One optimiser step on `batch`; returns the step log record.
-    fn step(
+    pub(crate) fn step(
         &mut self,
         batch: &unioma_data::Batch,
         lr: f64,
@@ -700,7 +766,13 @@ impl Trainer {
             (fwd, s1, t_wait.elapsed().as_secs_f64())
         });
         let stage1 = stage1.transpose()?;
-        let parts = finish_loss(&self.model, fwd, stage1.as_ref().map(|s| &s.0), &ctx)?;
+        let parts = finish_loss(
+            &self.model,
+            fwd,
+            &bt.rows,
+            stage1.as_ref().map(|s| &s.0),
+            &ctx,
+        )?;
         if let Some((_, k, b)) = stage1 {
             times.kernels = k;
             times.barycenter = b;
@@ -889,7 +961,7 @@ impl Trainer {
             if fwd.embeddings.is_empty() {
                 fwd.embeddings = model.embed(&bt.x, &self.data.specs);
             }
-            let parts = finish_loss(&model, fwd, Some(&cstar), &ctx)?;
+            let parts = finish_loss(&model, fwd, &bt.rows, Some(&cstar), &ctx)?;
             out.contrastive += parts.contrastive;
             for (acc, g) in out.gw.iter_mut().zip(&parts.gw) {
                 *acc += g;
