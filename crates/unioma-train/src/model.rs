@@ -432,7 +432,7 @@ pub fn finish_loss(
                 })
                 .collect();
             let t0 = std::time::Instant::now();
-            let (terms, _) = gw_terms(cstar, &kz, &batch_rows, &ctx.structure)?;
+            let (terms, _) = gw_terms(cstar, &kz, batch_rows, &ctx.structure)?;
             coupling_seconds = t0.elapsed().as_secs_f64();
             gw = terms
                 .iter()

@@ -412,6 +412,7 @@ mod tests {
             gw_max_iter: 1000,
             embedding_rbf: true,
             embedding_gamma_max: 1e12,
+            pairing_start: false,
         }
     }
 
@@ -493,7 +494,7 @@ mod tests {
             .all(|r| (r - 1.0 / 6.0).abs() < 1e-15));
         assert_eq!(
             pairing_coupling(3, &[0, 1, 2]).unwrap(),
-            Array2::eye(3) / 3.0
+            Array2::<f64>::eye(3) / 3.0
         );
         assert!(pairing_coupling(5, &[0, 2, 4]).is_none());
         assert!(pairing_coupling(6, &[0, 1, 4]).is_none());
