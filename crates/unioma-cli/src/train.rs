@@ -25,11 +25,18 @@ pub struct TrainArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// Print the effective config (defaults, file and overrides) as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
 }
 
 /// Runs `unioma train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
     let cfg = TrainConfig::load(a.config.as_deref(), &a.sets)?;
+    if a.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(());
+    }
     let (kind, gw) = cfg.objective.method()?;
     eprintln!(
         "training {} ({kind:?}{}) on {} for {} epochs, batch {}, into {}",

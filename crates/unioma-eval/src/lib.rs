@@ -1,7 +1,9 @@
 //! Evaluation of frozen representations (benchmarks.md, evaluation protocol): a ridge probe
-//! for regression targets with the penalty chosen on validation, and cross-modal retrieval mAP.
+//! for regression targets and a multinomial logistic probe for classes (penalties chosen on
+//! validation), trajectory-pair discrimination, and cross-modal retrieval mAP.
 //! Pure numerics on `ndarray`; no deep-learning dependency.
 
+pub mod logistic;
 pub mod probe;
 pub mod retrieval;
 

@@ -50,8 +50,6 @@ pub struct DataConfig {
     pub modalities: Vec<String>,
     /// A modality kept at every second sample of each batch (asynchronous ablation); empty: none.
     pub downsample: String,
-    /// Regression target of the per-epoch validation probe (empty: the first regression target).
-    pub probe_target: String,
 }
 
 /// Encoder widths.
@@ -169,7 +167,6 @@ impl Default for DataConfig {
             samples: 2000,
             modalities: Vec::new(),
             downsample: String::new(),
-            probe_target: String::new(),
         }
     }
 }
