@@ -33,6 +33,9 @@ pub enum CliError {
     /// Training failed or its config was refused.
     #[error(transparent)]
     Train(#[from] unioma_train::TrainError),
+    /// An experiment, evaluation or report failed.
+    #[error(transparent)]
+    Experiment(#[from] unioma_experiments::ExperimentError),
     /// Arguments that parse but do not fit together.
     #[error("{0}")]
     Usage(String),

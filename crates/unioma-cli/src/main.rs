@@ -5,6 +5,7 @@ mod bench;
 mod data;
 mod error;
 mod examples;
+mod experiment;
 mod kernel;
 mod solve;
 mod train;
@@ -39,6 +40,12 @@ enum Command {
     /// Train encoders with a contrastive objective and, optionally, the GW structural term.
     /// With no config: UniOMA (Pairwise+GW) on the built-in pushing data, a short schedule.
     Train(train::TrainArgs),
+    /// Evaluate a trained run: probes, pair discrimination, retrieval mAP, structure, lambda.
+    Eval(experiment::EvalArgs),
+    /// Run an experiment grid (datasets x methods x seeds), resumably, optionally one shard.
+    Experiment(experiment::ExperimentArgs),
+    /// Tables (Markdown, CSV) and figures (PNG, SVG) from an experiment folder.
+    Report(experiment::ReportArgs),
     /// Benchmarks, with ratios against POT when a Python with POT is given.
     Bench {
         #[command(subcommand)]
@@ -56,6 +63,9 @@ fn main() -> ExitCode {
         Command::Demo(a) => solve::demo(a),
         Command::Bench { which } => bench::run(which),
         Command::Train(a) => train::train(a),
+        Command::Eval(a) => experiment::eval(a),
+        Command::Experiment(a) => experiment::experiment(a),
+        Command::Report(a) => experiment::report_cmd(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

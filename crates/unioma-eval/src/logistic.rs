@@ -46,7 +46,13 @@ fn with_bias(x: &Array2<f64>) -> Array2<f64> {
 impl Logistic {
     /// Fits by full-batch gradient descent with Nesterov momentum on the mean cross-entropy
     /// plus `penalty |W|²` (biases unpenalised). Labels must lie in `0..classes`.
-    pub fn fit(x: ArrayView2<'_, f64>, y: &[usize], classes: usize, penalty: f64, iterations: usize) -> Result<Self> {
+    pub fn fit(
+        x: ArrayView2<'_, f64>,
+        y: &[usize],
+        classes: usize,
+        penalty: f64,
+        iterations: usize,
+    ) -> Result<Self> {
         if x.nrows() != y.len() || x.nrows() == 0 {
             return Err(EvalError::Shape {
                 what: "logistic probe",
@@ -54,10 +60,15 @@ impl Logistic {
             });
         }
         if let Some(&bad) = y.iter().find(|&&c| c >= classes) {
-            return Err(EvalError::Shape { what: "logistic probe", reason: format!("label {bad} >= {classes} classes") });
+            return Err(EvalError::Shape {
+                what: "logistic probe",
+                reason: format!("label {bad} >= {classes} classes"),
+            });
         }
         let mean = x.mean_axis(Axis(0)).expect("rows");
-        let std = x.std_axis(Axis(0), 0.0).mapv(|s| if s > 1e-12 { s } else { 1.0 });
+        let std = x
+            .std_axis(Axis(0), 0.0)
+            .mapv(|s| if s > 1e-12 { s } else { 1.0 });
         let xb = with_bias(&((&x - &mean) / &std));
         let (n, d1) = xb.dim();
         let mut onehot = Array2::zeros((n, classes));
@@ -90,7 +101,15 @@ impl Logistic {
         xb.dot(&self.w)
             .rows()
             .into_iter()
-            .map(|r| r.iter().enumerate().fold((0, f64::NEG_INFINITY), |a, (k, &v)| if v > a.1 { (k, v) } else { a }).0)
+            .map(|r| {
+                r.iter()
+                    .enumerate()
+                    .fold(
+                        (0, f64::NEG_INFINITY),
+                        |a, (k, &v)| if v > a.1 { (k, v) } else { a },
+                    )
+                    .0
+            })
             .collect()
     }
 
@@ -113,7 +132,11 @@ pub fn logistic_probe(
         let m = Logistic::fit(train.0, train.1, classes, penalty, 300)?;
         let v = m.accuracy(val.0, val.1);
         if best.as_ref().is_none_or(|b| v > b.val_accuracy) {
-            best = Some(ClassifierResult { penalty, val_accuracy: v, test_accuracy: m.accuracy(test.0, test.1) });
+            best = Some(ClassifierResult {
+                penalty,
+                val_accuracy: v,
+                test_accuracy: m.accuracy(test.0, test.1),
+            });
         }
     }
     Ok(best.expect("at least one penalty"))
@@ -121,7 +144,11 @@ pub fn logistic_probe(
 
 /// Balanced pairs of rows `(i, j, same)` drawn with a deterministic stream: half with the
 /// same group, half with different groups (`count` pairs in all, fewer if a kind is absent).
-pub fn balanced_pairs(groups: ArrayView1<'_, i64>, count: usize, seed: u64) -> Vec<(usize, usize, bool)> {
+pub fn balanced_pairs(
+    groups: ArrayView1<'_, i64>,
+    count: usize,
+    seed: u64,
+) -> Vec<(usize, usize, bool)> {
     let n = groups.len();
     let mut state = seed ^ 0x9E37_79B9_7F4A_7C15;
     let mut next = move || {
@@ -155,7 +182,10 @@ pub fn balanced_pairs(groups: ArrayView1<'_, i64>, count: usize, seed: u64) -> V
 }
 
 /// Pair features `[|e_i - e_j|, e_i * e_j]`.
-pub fn pair_features(e: ArrayView2<'_, f64>, pairs: &[(usize, usize, bool)]) -> (Array2<f64>, Vec<usize>) {
+pub fn pair_features(
+    e: ArrayView2<'_, f64>,
+    pairs: &[(usize, usize, bool)],
+) -> (Array2<f64>, Vec<usize>) {
     let d = e.ncols();
     let mut x = Array2::zeros((pairs.len(), 2 * d));
     let mut y = Vec::with_capacity(pairs.len());
@@ -181,15 +211,33 @@ mod tests {
             let y: Vec<usize> = (0..n).map(|i| i % 3).collect();
             let x = Array2::from_shape_fn((n, 4), |(i, j)| {
                 let c = y[i] as f64;
-                (if j == 0 { c } else if j == 1 { -c } else { 0.0 }) + 0.2 * (rng.random::<f64>() - 0.5)
+                (if j == 0 {
+                    c
+                } else if j == 1 {
+                    -c
+                } else {
+                    0.0
+                }) + 0.2 * (rng.random::<f64>() - 0.5)
             });
             (x, y)
         };
         let (a, b, c) = (make(150), make(60), make(60));
-        let r = logistic_probe((a.0.view(), &a.1), (b.0.view(), &b.1), (c.0.view(), &c.1), 3).unwrap();
+        let r = logistic_probe(
+            (a.0.view(), &a.1),
+            (b.0.view(), &b.1),
+            (c.0.view(), &c.1),
+            3,
+        )
+        .unwrap();
         assert!(r.test_accuracy > 0.95, "{r:?}");
         let noise = Array2::from_shape_fn((60, 4), |_| rng.random::<f64>());
-        let r = logistic_probe((a.0.view(), &a.1), (b.0.view(), &b.1), (noise.view(), &c.1), 3).unwrap();
+        let r = logistic_probe(
+            (a.0.view(), &a.1),
+            (b.0.view(), &b.1),
+            (noise.view(), &c.1),
+            3,
+        )
+        .unwrap();
         assert!(r.test_accuracy < 0.6, "{r:?}");
     }
 

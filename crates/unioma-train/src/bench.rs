@@ -1,20 +1,14 @@
 //! Step-time benchmark of the objectives over the number of modalities (the scalability study):
-//! the built-in pushing data widened to M modalities, one timed optimiser step at a time.
+//! the built-in pushing data widened to M modalities (`data.widen`), one timed optimiser step
+//! at a time.
 
 use std::path::Path;
-
-use ndarray::ArrayD;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use unioma_data::ModalitySpec;
 
 use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
 use crate::trainer::{load_data, PhaseTimes, RunData, Trainer};
 
-/// The built-in data with `m` modalities: the three native ones (image, force, proprio) and,
-/// beyond, noisy copies cycling through those kinds (`image_2`, `force_2`, ...), so that every
-/// extra modality costs what a real one of its kind costs.
+/// The built-in data with `m` modalities (see `data.widen`).
 pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
     if m < 2 {
         return Err(TrainError::invalid("--modalities", "at least 2"));
@@ -22,23 +16,9 @@ pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
     let mut cfg = TrainConfig::default();
     cfg.data.samples = samples;
     cfg.seed = seed;
+    cfg.data.widen = m.max(3);
     let mut data = load_data(&cfg)?;
-    let base: Vec<ModalitySpec> = data.specs.clone();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xB3AC);
-    let mut specs: Vec<ModalitySpec> = base.iter().take(m).cloned().collect();
-    for k in base.len()..m {
-        let src = &base[k % base.len()];
-        let mut spec = src.clone();
-        spec.name = format!("{}_{}", src.name, k / base.len() + 1);
-        for split in data.splits.values_mut() {
-            let x: &ArrayD<f32> = &split.modalities[&src.name];
-            let scale = x.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-6) * 0.05;
-            let noisy = x.mapv(|v| v + scale * (rng.random::<f32>() - 0.5));
-            split.modalities.insert(spec.name.clone(), noisy);
-        }
-        specs.push(spec);
-    }
-    data.specs = specs;
+    data.specs.truncate(m);
     Ok(data)
 }
 

@@ -46,6 +46,10 @@ pub struct DataConfig {
     pub source: String,
     /// Samples of the built-in generator.
     pub samples: usize,
+    /// With `push-builtin`: widen the data to this many modalities (noisy copies cycling
+    /// through image, force, proprio: `image_2`, `force_2`, ...) for the scalability study;
+    /// 0 keeps the native three.
+    pub widen: usize,
     /// Modalities to train (empty: all of the dataset's).
     pub modalities: Vec<String>,
     /// A modality kept at every second sample of each batch (asynchronous ablation); empty: none.
@@ -165,6 +169,7 @@ impl Default for DataConfig {
         DataConfig {
             source: "push-builtin".into(),
             samples: 2000,
+            widen: 0,
             modalities: Vec::new(),
             downsample: String::new(),
         }

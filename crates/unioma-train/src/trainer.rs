@@ -57,7 +57,7 @@ pub struct RunData {
 
 /// Loads (or generates) the data of `cfg.data` and selects its modalities.
 pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
-    let (manifest, splits) = if cfg.data.source == "push-builtin" {
+    let (mut manifest, mut splits) = if cfg.data.source == "push-builtin" {
         let pc = unioma_data::push::PushConfig {
             samples: cfg.data.samples,
             seed: cfg.seed,
@@ -65,6 +65,21 @@ pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
         };
         unioma_data::push::generate(&pc)?
     } else {
+        if cfg.data.widen > 0 {
+            return Err(TrainError::invalid(
+                "data.widen",
+                "only the built-in data (`push-builtin`) can be widened",
+            ));
+        }
+        if !Path::new(&cfg.data.source).is_dir() {
+            return Err(TrainError::invalid(
+                "data.source",
+                format!(
+                    "`{}` is neither `push-builtin` nor a dataset folder; make one with `unioma data generate` or `unioma data import`",
+                    cfg.data.source
+                ),
+            ));
+        }
         let ds = Dataset::open(Path::new(&cfg.data.source))?;
         let mut splits = BTreeMap::new();
         for name in ds.manifest.splits.keys() {
@@ -72,6 +87,9 @@ pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
         }
         (ds.manifest.clone(), splits)
     };
+    if cfg.data.widen > 0 {
+        widen(&mut manifest, &mut splits, cfg.data.widen, cfg.seed)?;
+    }
     let names: Vec<String> = if cfg.data.modalities.is_empty() {
         manifest.modalities.iter().map(|m| m.name.clone()).collect()
     } else {
@@ -122,6 +140,39 @@ pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
         targets: manifest.targets.clone(),
         splits,
     })
+}
+
+/// Adds noisy copies of the native modalities, cycling through them, until there are `m`
+/// (`image_2`, `force_2`, `proprio_2`, `image_3`, ...; noise 5 % of each tensor's largest
+/// magnitude), so that every extra modality costs what a real one of its kind costs.
+fn widen(
+    manifest: &mut unioma_data::Manifest,
+    splits: &mut BTreeMap<String, Split>,
+    m: usize,
+    seed: u64,
+) -> Result<()> {
+    use rand::Rng;
+    let base = manifest.modalities.clone();
+    if m < base.len() {
+        return Err(TrainError::invalid(
+            "data.widen",
+            format!("must be 0 or at least {} (the native modalities); use data.modalities to drop some", base.len()),
+        ));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xB3AC);
+    for k in base.len()..m {
+        let src = &base[k % base.len()];
+        let mut spec = src.clone();
+        spec.name = format!("{}_{}", src.name, k / base.len() + 1);
+        for split in splits.values_mut() {
+            let x: &ArrayD<f32> = &split.modalities[&src.name];
+            let scale = x.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-6) * 0.05;
+            let noisy = x.mapv(|v| v + scale * (rng.random::<f32>() - 0.5));
+            split.modalities.insert(spec.name.clone(), noisy);
+        }
+        manifest.modalities.push(spec);
+    }
+    Ok(())
 }
 
 /// What the trainer checks before the first step, given the data.
@@ -1032,4 +1083,79 @@ pub fn embed_split(
 /// Trains `cfg` into `out` (or resumes the run there) and returns its summary.
 pub fn train(cfg: TrainConfig, out: &Path, resume: bool) -> Result<TrainSummary> {
     Trainer::new(cfg, out, resume)?.run(None)
+}
+
+/// Structure of one modality's embeddings against its inputs, averaged over a split's batches.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StructureMetrics {
+    /// Modality.
+    pub modality: String,
+    /// Exact square-loss `GW(K_x, K_z)`.
+    pub gw: f64,
+    /// Linear CKA of `K_x` and `K_z`.
+    pub cka: f64,
+    /// Shared fraction of the 10 nearest neighbours.
+    pub knn_overlap: f64,
+}
+
+impl Trainer {
+    /// Opens a run folder (its `config.toml` and `checkpoint.bin`) for evaluation or to go on.
+    pub fn open(dir: &Path) -> Result<Trainer> {
+        let path = dir.join("config.toml");
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| TrainError::io(&path, "reading", e))?;
+        let cfg = TrainConfig::from_toml_with_overrides(&text, &path.display().to_string(), &[])?;
+        Trainer::new(cfg, dir, true)
+    }
+
+    /// Per modality, the mean over the split's batches of `GW(K_x, K_z)`, CKA and the 10-NN
+    /// overlap between the input kernel and the embedding kernel of the frozen encoders.
+    pub fn structure_metrics(&self, split: &str) -> Result<Vec<StructureMetrics>> {
+        let device = self.device.clone().inner();
+        let model = self.model.valid();
+        let batches = self.batches(split, 0)?;
+        let m = self.data.specs.len();
+        let mut acc = vec![[0.0f64; 3]; m];
+        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
+        for batch in &batches {
+            let bt = self.tensors(batch, &mut rng, &device);
+            let rows = split_rows(&self.data.specs, batch);
+            let feats: Vec<&InputFeatures> = self.features[split].iter().collect();
+            let kx = crate::structure::par_kernels(&feats, &rows)?;
+            let z = model.embed(&bt.x, &self.data.specs);
+            for (k, (kx, z)) in kx.iter().zip(z).enumerate() {
+                let n = z.dims()[0];
+                let kz = crate::structure::embedding_kernel(
+                    z,
+                    self.structure.embedding_rbf,
+                    self.structure.embedding_gamma_max,
+                );
+                let kz = Array2::from_shape_vec((n, n), crate::objectives::values(kz))
+                    .expect("square kernel");
+                let gw = unioma_kernels::gw_structure(kx.view(), kz.view())?;
+                let cka = unioma_kernels::cka(kx.view(), kz.view())?;
+                let knn = unioma_kernels::knn_overlap(
+                    kx.view(),
+                    kz.view(),
+                    unioma_kernels::metrics::DEFAULT_KNN.min(n - 1),
+                )?;
+                acc[k][0] += gw;
+                acc[k][1] += cka;
+                acc[k][2] += knn;
+            }
+        }
+        let b = batches.len().max(1) as f64;
+        Ok(self
+            .data
+            .specs
+            .iter()
+            .zip(acc)
+            .map(|(s, a)| StructureMetrics {
+                modality: s.name.clone(),
+                gw: a[0] / b,
+                cka: a[1] / b,
+                knn_overlap: a[2] / b,
+            })
+            .collect())
+    }
 }

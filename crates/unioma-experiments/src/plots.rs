@@ -1,0 +1,291 @@
+//! The report's figures, each as PNG and SVG (plotters, with a bundled DejaVu Sans so text
+//! renders on machines without system fonts).
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::{ExperimentError, Result};
+
+static FONT: Once = Once::new();
+const FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+fn ensure_font() {
+    FONT.call_once(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, FONT_BYTES)
+            .unwrap_or_else(|_| panic!("the bundled DejaVu Sans is a valid font"));
+    });
+}
+
+/// One series of a grouped bar chart: a name and, per group, the mean and the spread
+/// (drawn as an error bar; 0 for none).
+#[derive(Debug, Clone)]
+pub struct BarSeries {
+    /// Legend label.
+    pub name: String,
+    /// `(mean, std)` per group (NaN: missing).
+    pub values: Vec<(f64, f64)>,
+}
+
+/// One series of a line chart.
+#[derive(Debug, Clone)]
+pub struct LineSeries {
+    /// Legend label.
+    pub name: String,
+    /// `(x, mean, std)` points.
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+const SIZE: (u32, u32) = (900, 540);
+
+fn color(k: usize) -> RGBColor {
+    const P: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+    ];
+    P[k % P.len()]
+}
+
+fn err(name: &str) -> impl Fn(String) -> ExperimentError + '_ {
+    move |message| ExperimentError::Plot {
+        name: name.to_string(),
+        message,
+    }
+}
+
+fn bars_on<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    y_label: &str,
+    groups: &[String],
+    series: &[BarSeries],
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let top = series
+        .iter()
+        .flat_map(|s| s.values.iter())
+        .filter(|v| v.0.is_finite())
+        .map(|(m, s)| m + s.max(0.0))
+        .fold(0.0f64, f64::max);
+    let top = if top > 0.0 { top * 1.15 } else { 1.0 };
+    let k = series.len().max(1) as f64;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..groups.len() as f64, 0.0..top)
+        .map_err(|e| e.to_string())?;
+    let names = groups.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(groups.len().max(1) * 2 + 1)
+        .x_label_formatter(&|x| {
+            let i = x.floor() as usize;
+            if (x - x.floor() - 0.5).abs() < 1e-6 && i < names.len() {
+                names[i].clone()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(y_label)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    let width = 0.8 / k;
+    for (si, s) in series.iter().enumerate() {
+        let c = color(si);
+        let rects = s
+            .values
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.0.is_finite())
+            .map(|(g, &(m, _))| {
+                let x0 = g as f64 + 0.1 + si as f64 * width;
+                Rectangle::new([(x0, 0.0), (x0 + width * 0.9, m)], c.filled())
+            });
+        chart
+            .draw_series(rects)
+            .map_err(|e| e.to_string())?
+            .label(s.name.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], c.filled()));
+        let whiskers = s
+            .values
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.0.is_finite() && v.1 > 0.0)
+            .map(|(g, &(m, sd))| {
+                let x = g as f64 + 0.1 + si as f64 * width + width * 0.45;
+                PathElement::new(
+                    vec![(x, (m - sd).max(0.0)), (x, m + sd)],
+                    BLACK.stroke_width(2),
+                )
+            });
+        chart.draw_series(whiskers).map_err(|e| e.to_string())?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+fn lines_on<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[LineSeries],
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let pts = || series.iter().flat_map(|s| s.points.iter());
+    let (x0, x1) = pts().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+        (a.0.min(p.0), a.1.max(p.0))
+    });
+    let y1 = pts().map(|p| p.1 + p.2).fold(0.0f64, f64::max) * 1.15;
+    let (x0, x1) = if x0.is_finite() && x1 > x0 {
+        (x0 - 0.3, x1 + 0.3)
+    } else {
+        (0.0, 1.0)
+    };
+    let y1 = if y1 > 0.0 { y1 } else { 1.0 };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, 0.0..y1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (si, s) in series.iter().enumerate() {
+        let c = color(si);
+        chart
+            .draw_series(LineSeries_::new(
+                s.points.iter().map(|p| (p.0, p.1)),
+                c.stroke_width(3),
+            ))
+            .map_err(|e| e.to_string())?
+            .label(s.name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
+        chart
+            .draw_series(
+                s.points
+                    .iter()
+                    .map(|p| Circle::new((p.0, p.1), 5, c.filled())),
+            )
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(s.points.iter().filter(|p| p.2 > 0.0).map(|p| {
+                PathElement::new(
+                    vec![(p.0, (p.1 - p.2).max(0.0)), (p.0, p.1 + p.2)],
+                    c.stroke_width(2),
+                )
+            }))
+            .map_err(|e| e.to_string())?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+use plotters::series::LineSeries as LineSeries_;
+
+/// Plots are drawn under a temporary name (the extension picks the encoder) and renamed, so a
+/// failed redraw never leaves a broken figure where a good one was.
+fn tmp(dir: &Path, stem: &str, ext: &str) -> std::path::PathBuf {
+    dir.join(format!(".{stem}.tmp.{ext}"))
+}
+
+fn publish(dir: &Path, stem: &str) -> Result<()> {
+    for ext in ["png", "svg"] {
+        let (from, to) = (tmp(dir, stem, ext), dir.join(format!("{stem}.{ext}")));
+        std::fs::rename(&from, &to).map_err(|e| ExperimentError::io(&to, "writing", e))?;
+    }
+    Ok(())
+}
+
+/// Writes a grouped bar chart to `dir/stem.png` and `dir/stem.svg`.
+pub fn grouped_bars(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    y_label: &str,
+    groups: &[String],
+    series: &[BarSeries],
+) -> Result<()> {
+    ensure_font();
+    let (png, svg) = (tmp(dir, stem, "png"), tmp(dir, stem, "svg"));
+    bars_on(
+        BitMapBackend::new(&png, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        groups,
+        series,
+    )
+    .map_err(err(stem))?;
+    bars_on(
+        SVGBackend::new(&svg, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        groups,
+        series,
+    )
+    .map_err(err(stem))?;
+    publish(dir, stem)
+}
+
+/// Writes a line chart to `dir/stem.png` and `dir/stem.svg`.
+pub fn lines(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[LineSeries],
+) -> Result<()> {
+    ensure_font();
+    let (png, svg) = (tmp(dir, stem, "png"), tmp(dir, stem, "svg"));
+    lines_on(
+        BitMapBackend::new(&png, SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    )
+    .map_err(err(stem))?;
+    lines_on(
+        SVGBackend::new(&svg, SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    )
+    .map_err(err(stem))?;
+    publish(dir, stem)
+}

@@ -1,0 +1,127 @@
+//! A tiny experiment end to end: interrupted and resumed grids, shards, report files.
+
+use std::path::Path;
+
+use unioma_experiments::grid::{finished, run_cells, shard, ExperimentSpec};
+use unioma_experiments::report::report;
+
+const SPEC: &str = r#"
+name = "tiny"
+seeds = 2
+methods = ["pairwise", "pairwise+gw"]
+[train]
+optim = { epochs = 1, batch_size = 32 }
+structure = { series_kernel = "rbf" }
+[[datasets]]
+name = "push"
+set = ["data.samples=400"]
+"#;
+
+fn spec(dir: &Path) -> ExperimentSpec {
+    let path = dir.join("tiny.toml");
+    std::fs::write(&path, SPEC).unwrap();
+    ExperimentSpec::load(&path).unwrap()
+}
+
+fn decode_png(path: &Path) -> (u32, u32) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert!(buf.iter().any(|&b| b != 255), "{} is blank", path.display());
+    (info.width, info.height)
+}
+
+#[test]
+fn interrupted_grid_completes_without_redoing_cells_and_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = spec(dir.path());
+    let cells = spec.cells(None, &[]).unwrap();
+    assert_eq!(cells.len(), 4);
+    let out = dir.path().join("out");
+    let quiet = |_: &str| {};
+
+    // "Killed" after one cell, and a second cell left half-done (no eval.json).
+    let first = run_cells(&cells, &out, 1, Some(1), &quiet).unwrap();
+    assert_eq!((first.ran, first.skipped, first.left), (1, 0, 3));
+    let done_dir = cells[0].dir(&out);
+    let done_bytes = std::fs::read(done_dir.join("eval.json")).unwrap();
+    let done_time = std::fs::metadata(done_dir.join("eval.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let broken = cells[1].dir(&out);
+    std::fs::create_dir_all(&broken).unwrap();
+    std::fs::write(broken.join("log.jsonl"), "{\"kind\":\"step\"").unwrap();
+
+    let second = run_cells(&cells, &out, 2, None, &quiet).unwrap();
+    assert_eq!((second.ran, second.skipped, second.left), (3, 1, 0));
+    assert_eq!(
+        std::fs::read(done_dir.join("eval.json")).unwrap(),
+        done_bytes
+    );
+    assert_eq!(
+        std::fs::metadata(done_dir.join("eval.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        done_time
+    );
+    assert!(cells.iter().all(|c| finished(&c.dir(&out)).is_some()));
+    let third = run_cells(&cells, &out, 1, None, &quiet).unwrap();
+    assert_eq!((third.ran, third.skipped), (0, 4));
+
+    let w = report(&out, &out.join("report"), "tiny").unwrap();
+    assert!(w.figures.len() >= 3, "{:?}", w.figures);
+    for f in &w.figures {
+        let (width, height) = decode_png(f);
+        assert_eq!((width, height), (900, 540));
+        assert!(f.with_extension("svg").exists());
+    }
+    let mut rdr = csv::Reader::from_path(&w.csv).unwrap();
+    let mut rows = 0;
+    for rec in rdr.records() {
+        let rec = rec.unwrap();
+        for k in 3..6 {
+            let v: f64 = rec[k]
+                .parse()
+                .unwrap_or_else(|_| panic!("cell {} of {:?} is not a number", k, rec));
+            assert!(v.is_finite(), "{rec:?}");
+        }
+        rows += 1;
+    }
+    assert!(rows >= 2 * 5, "{rows} rows");
+    let md = std::fs::read_to_string(&w.markdown).unwrap();
+    assert!(
+        md.contains("pairwise+gw − pairwise") && md.contains("**"),
+        "{md}"
+    );
+}
+
+#[test]
+fn shards_cover_the_grid_exactly_once_and_typos_fail_early() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = spec(dir.path());
+    let cells = spec.cells(Some(3), &[]).unwrap();
+    assert_eq!(cells.len(), 6);
+    let mut seen: Vec<_> = (0..4)
+        .flat_map(|i| shard(cells.clone(), (i, 4)))
+        .map(|c| c.dir(Path::new("x")))
+        .collect();
+    seen.sort();
+    let mut all: Vec<_> = cells.iter().map(|c| c.dir(Path::new("x"))).collect();
+    all.sort();
+    assert_eq!(seen, all);
+    assert!(unioma_experiments::grid::parse_shard("4/4").is_err());
+    let e = spec
+        .cells(None, &["optim.epoch=2".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("epoch"), "{e}");
+    std::fs::write(
+        dir.path().join("bad.toml"),
+        SPEC.replace("methods", "method"),
+    )
+    .unwrap();
+    assert!(ExperimentSpec::load(&dir.path().join("bad.toml")).is_err());
+}
