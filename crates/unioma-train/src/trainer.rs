@@ -231,10 +231,10 @@ fn check_against_data(cfg: &TrainConfig, data: &RunData, kind: ObjectiveKind) ->
         }
     }
     let train_n = data.splits["train"].n;
-    if train_n < cfg.optim.batch_size.min(4) {
+    if train_n < 4 {
         return Err(TrainError::invalid(
-            "optim.batch_size",
-            format!("the train split has only {train_n} samples"),
+            "data.source",
+            format!("the train split has only {train_n} samples; contrastive batches need at least 4"),
         ));
     }
     Ok(anchor)
