@@ -1,6 +1,6 @@
 //! `unioma data generate` and `unioma data inspect`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
@@ -29,7 +29,8 @@ pub enum DataCommand {
 /// Arguments of `unioma data generate`.
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
-    /// Generator: `push-builtin` (planar pushing, built in; no Python).
+    /// Generator: `push-builtin` (planar pushing, built in; no Python), or a MuJoCo stand-in
+    /// run in Python (`generators/`, its venv set up on first use): `push`, `vfd`, `vip`.
     name: String,
     /// Samples (rounded up to whole trajectories).
     #[arg(long, default_value_t = 2000)]
@@ -40,6 +41,9 @@ pub struct GenerateArgs {
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+    /// `vfd` only: also write the Vision&Touch HDF5 chunk layout into this folder.
+    #[arg(long)]
+    vision_touch: Option<PathBuf>,
 }
 
 /// Arguments of `unioma data preview`.
@@ -153,10 +157,17 @@ fn preview(a: PreviewArgs) -> Result<(), CliError> {
 /// Arguments of `unioma data import`.
 #[derive(Debug, Args)]
 pub struct ImportArgs {
-    /// Layout: `arrays` (the HDF5 readers `vision-touch` and `push` are not built yet).
+    /// Layout: `arrays` (per-modality .npy/CSV files), `vision-touch` (a folder of
+    /// Vision&Touch HDF5 chunks) or `push` (MuJoCo push HDF5 trajectories, a file or folder).
     layout: String,
-    /// A modality: NAME=PATH[:image|series|vector] (.npy or .csv); kind inferred from rank.
-    #[arg(long = "modality", required = true)]
+    /// The HDF5 folder or file (`vision-touch`, `push`).
+    path: Option<PathBuf>,
+    /// `vision-touch`: average-pool images, depth and flow by this factor (128 -> 64 with 2).
+    #[arg(long, default_value_t = 1)]
+    pool: usize,
+    /// A modality (`arrays`): NAME=PATH[:image|series|vector] (.npy or .csv); kind inferred
+    /// from rank.
+    #[arg(long = "modality")]
     modalities: Vec<String>,
     /// A target: NAME=PATH:regression|class|group.
     #[arg(long = "target")]
@@ -202,12 +213,61 @@ fn parse_source<K>(
     })
 }
 
-fn import(a: ImportArgs) -> Result<(), CliError> {
-    if a.layout != "arrays" {
+fn import_published(a: &ImportArgs) -> Result<(), CliError> {
+    let path = a.path.as_ref().ok_or_else(|| {
+        CliError::Usage(format!(
+            "`unioma data import {} PATH --out DIR`: give the HDF5 folder or file",
+            a.layout
+        ))
+    })?;
+    if !a.modalities.is_empty() || !a.targets.is_empty() || a.group.is_some() {
         return Err(CliError::Usage(format!(
-            "unknown layout '{}': available is arrays (the HDF5 readers vision-touch and push are not built yet)",
+            "--modality/--target/--group belong to the `arrays` layout; `{}` defines its own",
             a.layout
         )));
+    }
+    #[cfg(feature = "hdf5")]
+    {
+        let t = Instant::now();
+        let (manifest, splits) = if a.layout == "vision-touch" {
+            unioma_data::published::read_vision_touch(path, a.pool, a.seed)?
+        } else {
+            unioma_data::published::read_push(path, a.seed)?
+        };
+        write_dataset(&a.out, &manifest, &splits)?;
+        println!(
+            "imported {} ({}) from {} to {} in {:.1} s",
+            manifest.name,
+            split_sizes(&manifest),
+            path.display(),
+            a.out.display(),
+            t.elapsed().as_secs_f64()
+        );
+        Ok(())
+    }
+    #[cfg(not(feature = "hdf5"))]
+    {
+        Err(CliError::Usage(format!(
+            "this unioma was built without HDF5 support (feature `hdf5`); cannot read {}",
+            path.display()
+        )))
+    }
+}
+
+fn import(a: ImportArgs) -> Result<(), CliError> {
+    if a.layout == "vision-touch" || a.layout == "push" {
+        return import_published(&a);
+    }
+    if a.layout != "arrays" {
+        return Err(CliError::Usage(format!(
+            "unknown layout '{}': available are arrays, vision-touch and push",
+            a.layout
+        )));
+    }
+    if a.path.is_some() {
+        return Err(CliError::Usage(
+            "the arrays layout takes its files from --modality/--target, not a PATH".into(),
+        ));
     }
     let modalities = a
         .modalities
@@ -275,15 +335,104 @@ fn split_sizes(m: &unioma_data::Manifest) -> String {
         .join(", ")
 }
 
+/// Generators written in Python on MuJoCo (folder `generators/`).
+const MUJOCO_GENERATORS: [&str; 3] = ["push", "vfd", "vip"];
+
+/// The generators folder: `UNIOMA_GENERATORS`, else the source checkout this binary was built in.
+fn generators_dir() -> Result<PathBuf, CliError> {
+    let dir = std::env::var_os("UNIOMA_GENERATORS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../generators"));
+    if dir.join("setup.sh").exists() {
+        Ok(dir)
+    } else {
+        Err(CliError::Usage(format!(
+            "the MuJoCo generators are not at {}; set UNIOMA_GENERATORS to the repository's generators/ folder",
+            dir.display()
+        )))
+    }
+}
+
+fn generate_mujoco(a: &GenerateArgs) -> Result<(), CliError> {
+    use std::process::Command;
+    let dir = generators_dir()?;
+    let setup = dir.join("setup.sh");
+    let out = Command::new("bash")
+        .arg(&setup)
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .map_err(|e| CliError::Io {
+            path: setup.clone(),
+            action: "run",
+            source: e,
+        })?;
+    if !out.status.success() {
+        return Err(CliError::Usage(format!(
+            "{} failed: the generators' Python environment could not be set up",
+            setup.display()
+        )));
+    }
+    let python = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let mut cmd = Command::new(&python);
+    cmd.current_dir(&dir)
+        .env(
+            "MUJOCO_GL",
+            std::env::var("MUJOCO_GL").unwrap_or_else(|_| "egl".into()),
+        )
+        .args([
+            "-m",
+            "unioma_gen",
+            &a.name,
+            "--samples",
+            &a.samples.to_string(),
+            "--seed",
+            &a.seed.to_string(),
+        ])
+        .arg("--out")
+        .arg(std::path::absolute(&a.out).unwrap_or_else(|_| a.out.clone()));
+    if let Some(vt) = &a.vision_touch {
+        cmd.arg("--vision-touch")
+            .arg(std::path::absolute(vt).unwrap_or_else(|_| vt.clone()));
+    }
+    let status = cmd.status().map_err(|e| CliError::Io {
+        path: PathBuf::from(&python),
+        action: "run",
+        source: e,
+    })?;
+    if !status.success() {
+        return Err(CliError::Usage(format!(
+            "the {} generator failed (exit {status})",
+            a.name
+        )));
+    }
+    // The generator's output must pass the same validation as any dataset.
+    let ds = unioma_data::Dataset::open(&a.out)?;
+    println!(
+        "validated {} ({})",
+        a.out.display(),
+        split_sizes(&ds.manifest)
+    );
+    Ok(())
+}
+
 /// Runs a data command.
 pub fn run(which: DataCommand) -> Result<(), CliError> {
     match which {
         DataCommand::Generate(a) => {
+            if MUJOCO_GENERATORS.contains(&a.name.as_str()) {
+                return generate_mujoco(&a);
+            }
             if a.name != "push-builtin" {
                 return Err(CliError::Usage(format!(
-                    "unknown generator '{}': available is push-builtin (the MuJoCo generators push, vfd, vip and vat are not built yet)",
-                    a.name
+                    "unknown generator '{}': available are push-builtin (built in), {} (MuJoCo; the vat generator is not built yet)",
+                    a.name,
+                    MUJOCO_GENERATORS.join(", ")
                 )));
+            }
+            if a.vision_touch.is_some() {
+                return Err(CliError::Usage(
+                    "--vision-touch is an option of the vfd generator".into(),
+                ));
             }
             let t = Instant::now();
             let (manifest, splits) = generate(&PushConfig {

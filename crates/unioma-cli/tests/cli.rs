@@ -589,7 +589,7 @@ fn data_generate_and_inspect() {
         (reader.info().width, reader.info().height),
         (5 * 68 + 4, 2 * 68 + 4)
     );
-    let bad = unioma(&["data", "generate", "vfd", "--out", s(&out)]);
+    let bad = unioma(&["data", "generate", "sonar", "--out", s(&out)]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("push-builtin"));
     std::fs::write(

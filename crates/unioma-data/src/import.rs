@@ -388,6 +388,44 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
         });
         tgt_data.insert("group".into(), TargetData::Labels(groups.clone()));
     }
+    let splits = split_by_groups(&groups, spec.split, spec.seed, &mod_data, &tgt_data)?;
+    let files: Vec<String> = spec
+        .modalities
+        .iter()
+        .map(|s| format!("{}={}", s.name, s.path.display()))
+        .chain(
+            spec.targets
+                .iter()
+                .map(|s| format!("{}={}", s.name, s.path.display())),
+        )
+        .collect();
+    let manifest = Manifest {
+        format: FORMAT.into(),
+        name: spec.name.clone(),
+        modalities,
+        targets,
+        splits: splits.iter().map(|(k, s)| (k.clone(), s.n)).collect(),
+        provenance: Provenance {
+            generator: "unioma-import-arrays".into(),
+            version: "1".into(),
+            seed: spec.seed,
+            parameters: serde_json::json!({"files": files, "group": spec.group.as_ref().map(|p| p.display().to_string()), "split": [tr, va, te]}),
+        },
+    };
+    Ok((manifest, splits))
+}
+
+/// Splits samples by their `groups` (shuffled with `seed`, fractions `split` of the groups for
+/// train, val, test), so that no group is in two splits; an empty val split is left out.
+pub(crate) fn split_by_groups(
+    groups: &Array1<i64>,
+    split: (f64, f64, f64),
+    seed: u64,
+    mod_data: &BTreeMap<String, ndarray::ArrayD<f32>>,
+    tgt_data: &BTreeMap<String, TargetData>,
+) -> Result<BTreeMap<String, Split>> {
+    let (tr, va, _) = split;
+    let total = groups.len();
     let mut distinct: Vec<i64> = groups.to_vec();
     distinct.sort_unstable();
     distinct.dedup();
@@ -400,7 +438,7 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
             ),
         });
     }
-    distinct.shuffle(&mut ChaCha8Rng::seed_from_u64(spec.seed));
+    distinct.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
     let g = distinct.len();
     let n_tr = ((tr * g as f64).round() as usize).clamp(1, g - 2);
     let n_va = if va > 0.0 {
@@ -447,28 +485,5 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
             },
         );
     }
-    let files: Vec<String> = spec
-        .modalities
-        .iter()
-        .map(|s| format!("{}={}", s.name, s.path.display()))
-        .chain(
-            spec.targets
-                .iter()
-                .map(|s| format!("{}={}", s.name, s.path.display())),
-        )
-        .collect();
-    let manifest = Manifest {
-        format: FORMAT.into(),
-        name: spec.name.clone(),
-        modalities,
-        targets,
-        splits: splits.iter().map(|(k, s)| (k.clone(), s.n)).collect(),
-        provenance: Provenance {
-            generator: "unioma-import-arrays".into(),
-            version: "1".into(),
-            seed: spec.seed,
-            parameters: serde_json::json!({"files": files, "group": spec.group.as_ref().map(|p| p.display().to_string()), "split": [tr, va, te]}),
-        },
-    };
-    Ok((manifest, splits))
+    Ok(splits)
 }

@@ -22,6 +22,8 @@ pub mod batch;
 pub mod error;
 pub mod import;
 pub mod manifest;
+#[cfg(feature = "hdf5")]
+pub mod published;
 pub mod push;
 pub mod store;
 

@@ -170,8 +170,18 @@ fn lines_on<DB: DrawingBackend>(
         .y_label_area_size(70)
         .build_cartesian_2d(x0..x1, 0.0..y1)
         .map_err(|e| e.to_string())?;
+    // The x values are counts (modalities): label the integers only.
+    let int_label = |x: &f64| {
+        if (x - x.round()).abs() < 1e-6 {
+            format!("{}", x.round() as i64)
+        } else {
+            String::new()
+        }
+    };
     chart
         .configure_mesh()
+        .x_labels((x1 - x0).round() as usize + 1)
+        .x_label_formatter(&int_label)
         .x_desc(x_label)
         .y_desc(y_label)
         .label_style(("sans-serif", 15))

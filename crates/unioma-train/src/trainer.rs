@@ -234,7 +234,9 @@ fn check_against_data(cfg: &TrainConfig, data: &RunData, kind: ObjectiveKind) ->
     if train_n < 4 {
         return Err(TrainError::invalid(
             "data.source",
-            format!("the train split has only {train_n} samples; contrastive batches need at least 4"),
+            format!(
+                "the train split has only {train_n} samples; contrastive batches need at least 4"
+            ),
         ));
     }
     Ok(anchor)

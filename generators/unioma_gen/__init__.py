@@ -1,0 +1,1 @@
+"""MuJoCo stand-ins of the paper's benchmarks, written in unioma's dataset format."""
