@@ -3,28 +3,9 @@
 //! generator's HDF5 output, and determinism by seed.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn unioma(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_unioma"))
-        .args(args)
-        .output()
-        .expect("run unioma")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+mod support;
+use support::{ok, s, unioma};
 
 #[test]
 fn generators_are_seeded_and_validated() {

@@ -1,23 +1,9 @@
 //! End-to-end runs of `unioma train`, `eval`, `experiment` and `report` on tiny schedules.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn unioma(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_unioma"))
-        .args(args)
-        .output()
-        .expect("run unioma")
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+mod support;
+use support::{ok, unioma};
 
 const TINY: [&str; 10] = [
     "--set",

@@ -3,7 +3,7 @@
 
 use burn::tensor::Tensor;
 
-use super::cross_entropy_diag;
+use super::symmetric_cross_entropy;
 
 /// Row-wise dot products `(1, N)` of two `(N, d)` matrices.
 pub(crate) fn row_dots(a: &Tensor<2>, b: &Tensor<2>) -> Tensor<2> {
@@ -59,9 +59,7 @@ pub fn gram(
 ) -> Tensor<1> {
     let v = volumes(anchor, others, eps);
     let logits = v.neg() * scale;
-    (cross_entropy_diag(logits.clone(), smoothing)
-        + cross_entropy_diag(logits.transpose(), smoothing))
-        / 2.0
+    symmetric_cross_entropy(logits, smoothing)
 }
 
 #[cfg(test)]

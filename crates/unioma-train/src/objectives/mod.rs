@@ -48,6 +48,14 @@ pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
         .expect("float data converts to f64")
 }
 
+/// `[CE(L) + CE(Lᵀ)] / 2`: the symmetric loss of CLIP, GRAM and TRIANGLE (rows as anchors,
+/// then columns).
+pub fn symmetric_cross_entropy(logits: Tensor<2>, smoothing: f64) -> Tensor<1> {
+    (cross_entropy_diag(logits.clone(), smoothing)
+        + cross_entropy_diag(logits.transpose(), smoothing))
+        / 2.0
+}
+
 /// A constant tensor with the device and float type of `like`.
 pub fn constant<const D: usize, const E: usize>(
     values: Vec<f64>,

@@ -2,7 +2,7 @@
 
 use burn::tensor::Tensor;
 
-use super::cross_entropy_diag;
+use super::symmetric_cross_entropy;
 
 /// How the pair losses are combined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -16,7 +16,7 @@ pub enum Reduction {
 /// Symmetric CLIP loss of one pair: `[CE(s a bᵀ) + CE(s b aᵀ)] / 2`, `scale` as `[1, 1]`.
 pub fn clip(a: Tensor<2>, b: Tensor<2>, scale: Tensor<2>) -> Tensor<1> {
     let logits = a.matmul(b.transpose()) * scale;
-    (cross_entropy_diag(logits.clone(), 0.0) + cross_entropy_diag(logits.transpose(), 0.0)) / 2.0
+    symmetric_cross_entropy(logits, 0.0)
 }
 
 /// The full-graph loss over the pairs `pairs` of modality indices, each pair given as the

@@ -3,8 +3,8 @@
 
 use burn::tensor::Tensor;
 
-use super::cross_entropy_diag;
 use super::gram::row_dots;
+use super::symmetric_cross_entropy;
 
 /// `area_ij = (|u|² |w|² - (u·w)²) / 2` with `u = t_i - v_j`, `w = t_i - a_j`, for unit rows,
 /// in the O(N² d) form.
@@ -27,9 +27,7 @@ pub fn triangle(
     smoothing: f64,
 ) -> Tensor<1> {
     let logits = areas(t, v, a).neg() * scale;
-    (cross_entropy_diag(logits.clone(), smoothing)
-        + cross_entropy_diag(logits.transpose(), smoothing))
-        / 2.0
+    symmetric_cross_entropy(logits, smoothing)
 }
 
 #[cfg(test)]

@@ -1,0 +1,29 @@
+//! Helpers shared by the end-to-end tests of the binary.
+#![allow(dead_code)] // each test file uses a subset
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// Runs the `unioma` binary with `args`.
+pub fn unioma(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_unioma"))
+        .args(args)
+        .output()
+        .expect("run unioma")
+}
+
+/// Its stdout, after asserting that it succeeded (stdout and stderr shown otherwise).
+pub fn ok(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A path as an argument.
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
