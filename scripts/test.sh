@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The project's test command: formatting, lints, then every test (optimised build, one tree).
-# The HDF5 readers are an opt-in feature (they need libhdf5-dev); the tests build them.
+# The project's test command: dependencies of the tests, formatting, lints, then every test
+# (optimised build, one tree). The HDF5 readers are an opt-in feature; the tests build them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+./scripts/test_deps.sh
 features="unioma-cli/hdf5"
 cargo fmt --all -- --check
 cargo clippy --all-targets --release --features "$features" -- -D warnings
