@@ -386,7 +386,7 @@ pub fn gw_terms(
     Ok((terms, solver_values))
 }
 
-/// Splits the rows of a batch: the positions of each modality's rows in the batch.
+/// The input kernels of every modality at its split rows, on rayon's threads.
 pub fn par_kernels(features: &[&InputFeatures], rows: &[Vec<usize>]) -> Result<Vec<Array2<f64>>> {
     features
         .par_iter()

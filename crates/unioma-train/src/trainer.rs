@@ -785,7 +785,7 @@ impl Trainer {
         }
     }
 
-    /// One optimiser step on `batch`; returns the step log record.
+    /// One optimiser step on `batch` at learning rate `lr`: the loss, its parts and the phase times.
     pub(crate) fn step(
         &mut self,
         batch: &unioma_data::Batch,

@@ -134,8 +134,7 @@ mod tests {
     }
 
     fn symile_anchor0(zs: &[Tensor<2>], s: Tensor<2>) -> f64 {
-        // The mean over anchors times M minus the other anchors is awkward; recompute the
-        // anchor-0 term directly from the n_squared construction.
+        // The n_squared term of the first entry as the anchor, written out on its own.
         let [n, d] = zs[0].dims();
         let c = (zs[1].clone().reshape([n, 1, d]) * zs[2].clone().reshape([1, n, d]))
             .reshape([n * n, d]);
