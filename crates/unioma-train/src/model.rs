@@ -266,17 +266,6 @@ pub struct Forward {
     pub embeddings: Vec<Tensor<2>>,
 }
 
-/// Builds the loss of `batch`; `cstar` is the consensus of stage 1 (needed with the GW term).
-pub fn batch_loss(
-    model: &Model,
-    batch: &BatchTensors,
-    cstar: Option<&Array2<f64>>,
-    ctx: &LossContext<'_>,
-) -> Result<LossParts> {
-    let fwd = forward(model, batch, ctx);
-    finish_loss(model, fwd, &batch.rows, cstar, ctx)
-}
-
 /// Encoders and the contrastive objective of `batch`.
 pub fn forward(model: &Model, batch: &BatchTensors, ctx: &LossContext<'_>) -> Forward {
     let cfg = ctx.cfg;
