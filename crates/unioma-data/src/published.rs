@@ -21,23 +21,36 @@ fn corrupt(path: &Path, reason: impl Into<String>) -> DataError {
     }
 }
 
-fn read(file: &hdf5::File, path: &Path, key: &str) -> Result<ArrayD<f32>> {
-    let ds = file
+/// The dataset `key` of `group` (a file is its root group) as f32; with `bytes_as_unit`, a
+/// uint8 dataset is scaled to [0, 1] (images). Errors name the file and the group path.
+fn read_in(
+    group: &hdf5::Group,
+    path: &Path,
+    key: &str,
+    bytes_as_unit: bool,
+) -> Result<ArrayD<f32>> {
+    let at = match group.name().as_str() {
+        "/" => format!("`{key}`"),
+        g => format!("`{g}/{key}`"),
+    };
+    let ds = group
         .dataset(key)
-        .map_err(|e| corrupt(path, format!("no dataset `{key}`: {e}")))?;
+        .map_err(|e| corrupt(path, format!("no dataset {at}: {e}")))?;
+    if bytes_as_unit {
+        if let Ok(a) = ds.read_dyn::<u8>() {
+            return Ok(a.mapv(|v| v as f32 / 255.0));
+        }
+    }
     ds.read_dyn::<f32>()
-        .map_err(|e| corrupt(path, format!("dataset `{key}`: {e}")))
+        .map_err(|e| corrupt(path, format!("dataset {at}: {e}")))
+}
+
+fn read(file: &hdf5::File, path: &Path, key: &str) -> Result<ArrayD<f32>> {
+    read_in(file, path, key, false)
 }
 
 fn read_u8_or_f32(file: &hdf5::File, path: &Path, key: &str) -> Result<ArrayD<f32>> {
-    let ds = file
-        .dataset(key)
-        .map_err(|e| corrupt(path, format!("no dataset `{key}`: {e}")))?;
-    if let Ok(a) = ds.read_dyn::<u8>() {
-        return Ok(a.mapv(|v| v as f32 / 255.0));
-    }
-    ds.read_dyn::<f32>()
-        .map_err(|e| corrupt(path, format!("dataset `{key}`: {e}")))
+    read_in(file, path, key, true)
 }
 
 fn expect_shape(
@@ -486,18 +499,7 @@ pub fn read_push(path: &Path, seed: u64) -> Result<(Manifest, BTreeMap<String, S
             ));
         }
         for g in groups {
-            let rd = |key: &str| -> Result<ArrayD<f32>> {
-                let ds = g
-                    .dataset(key)
-                    .map_err(|e| corrupt(&f, format!("{}: no dataset `{key}`: {e}", g.name())))?;
-                if key == "image" {
-                    if let Ok(a) = ds.read_dyn::<u8>() {
-                        return Ok(a.mapv(|v| v as f32 / 255.0));
-                    }
-                }
-                ds.read_dyn::<f32>()
-                    .map_err(|e| corrupt(&f, format!("{}: `{key}`: {e}", g.name())))
-            };
+            let rd = |key: &str| read_in(&g, &f, key, key == "image");
             let (obj, eef, force, contact, image) = (
                 rd("Cylinder0_pos")?,
                 rd("eef_pos")?,

@@ -99,9 +99,7 @@ fn vision_touch_chunks_are_joined_per_trajectory() {
                 .unwrap();
             put3(
                 "ee_forces_continuous",
-                Array3::from_shape_fn((t, 50, 6), |(i, r, _)| {
-                    (offset + i as f32) * 0.01 + r as f32 * 0.0
-                }),
+                Array3::from_shape_fn((t, 50, 6), |(i, _, _)| (offset + i as f32) * 0.01),
             );
             put2(
                 "proprio",

@@ -1010,10 +1010,8 @@ impl Trainer {
                 batch,
                 &lambda,
             )?;
-            let mut fwd = forward(&model, &bt, &ctx);
-            if fwd.embeddings.is_empty() {
-                fwd.embeddings = model.embed(&bt.x, &self.data.specs);
-            }
+            // With `ctx.gw` set, the forward pass returns the embeddings for every objective.
+            let fwd = forward(&model, &bt, &ctx);
             let parts = finish_loss(&model, fwd, &bt.rows, Some(&cstar), &ctx)?;
             out.contrastive += parts.contrastive;
             for (acc, g) in out.gw.iter_mut().zip(&parts.gw) {
