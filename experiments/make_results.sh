@@ -12,7 +12,7 @@ mseeds="${2:-3}"
 cargo build --release -q -p unioma-cli
 bin=./target/release/unioma
 start=$(date +%s)
-for set in push vfd vip; do
+for set in push vfd vip vat; do
   [ -f "data/$set/manifest.json" ] || $bin data generate "$set" --samples 2000 --seed 0 --out "data/$set"
 done
 {
@@ -20,9 +20,9 @@ done
   echo
   echo "Produced by \`bash experiments/make_results.sh $seeds $mseeds\` ($(date -u +%Y-%m-%d), $(nproc) cores, burn flex"
   echo "CPU backend): each experiment below with \`unioma experiment FILE --seeds S\` and \`unioma report\`."
-  echo "Data: the built-in pushing set (Rust) and the MuJoCo stand-ins push, vfd and vip (2000 samples"
-  echo "each, \`unioma data generate\`); the vat object set (issue 5) does not exist yet, so Table I lacks"
-  echo "it, and the scalability study uses the built-in data widened to M modalities. Schedules are"
+  echo "Data: the built-in pushing set (Rust) and the MuJoCo stand-ins push, vfd, vip and vat (2000"
+  echo "samples each, vat = 500 objects; \`unioma data generate\`); the scalability study uses the built-in"
+  echo "data widened to M modalities. Schedules are"
   echo "short (3-5 epochs) to fit two cores. Absolute numbers are not comparable to the paper's;"
   echo "compare orderings and ratios."
   cat experiments/results_reading.md

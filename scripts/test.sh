@@ -4,6 +4,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/test_deps.sh
+# The generators' own physics checks (Python, in their venv).
+(cd generators && MUJOCO_GL=egl .venv/bin/python -m unittest discover -s tests)
 features="unioma-cli/hdf5"
 cargo fmt --all -- --check
 cargo clippy --all-targets --release --features "$features" -- -D warnings

@@ -13,7 +13,7 @@ from . import common  # noqa: E402
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="unioma_gen", description=__doc__)
-    ap.add_argument("name", choices=["push", "vfd", "vip"])
+    ap.add_argument("name", choices=["push", "vfd", "vip", "vat"])
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
@@ -32,8 +32,11 @@ def main(argv=None):
     elif a.name == "vfd":
         from .vfd import generate
         mods, targets, arrays, params = generate(a.samples, a.seed, progress=bar.update, vision_touch=a.vision_touch)
-    else:
+    elif a.name == "vip":
         from .vip import generate
+        mods, targets, arrays, params = generate(a.samples, a.seed, progress=bar.update)
+    else:
+        from .vat import generate
         mods, targets, arrays, params = generate(a.samples, a.seed, progress=bar.update)
     bar.close()
     group = next(t for t, k, _, _ in targets if k == "group")

@@ -19,6 +19,9 @@ pub enum DataCommand {
     Import(ImportArgs),
     /// A PNG strip of sample frames: one row per image or series modality.
     Preview(PreviewArgs),
+    /// Retrieval difficulty before training: mAP of a linear CCA on raw features (fitted on
+    /// train) for each modality pair, against chance.
+    Baseline(BaselineArgs),
     /// Print a dataset's modalities, targets, splits, statistics and provenance.
     Inspect {
         /// The dataset folder.
@@ -30,9 +33,10 @@ pub enum DataCommand {
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
     /// Generator: `push-builtin` (planar pushing, built in; no Python), or a MuJoCo stand-in
-    /// run in Python (`generators/`, its venv set up on first use): `push`, `vfd`, `vip`.
+    /// run in Python (`generators/`, its venv set up on first use): `push`, `vfd`, `vip`,
+    /// `vat` (objects: vision, impact audio, tactile imprints).
     name: String,
-    /// Samples (rounded up to whole trajectories).
+    /// Samples (rounded up to whole trajectories; `vat`: to whole objects of 4 samples).
     #[arg(long, default_value_t = 2000)]
     samples: usize,
     /// Seed.
@@ -44,6 +48,79 @@ pub struct GenerateArgs {
     /// `vfd` only: also write the Vision&Touch HDF5 chunk layout into this folder.
     #[arg(long)]
     vision_touch: Option<PathBuf>,
+}
+
+/// Arguments of `unioma data baseline`.
+#[derive(Debug, Args)]
+pub struct BaselineArgs {
+    /// The dataset folder.
+    dir: PathBuf,
+    /// Directions as QUERY:GALLERY modality names (repeat, or comma-separate); default: all.
+    #[arg(long, value_delimiter = ',')]
+    pairs: Vec<String>,
+    /// Principal components kept per modality.
+    #[arg(long, default_value_t = 64)]
+    pca: usize,
+    /// Canonical directions used for retrieval.
+    #[arg(long, default_value_t = 16)]
+    dims: usize,
+    /// Ridge on each covariance (relative to its mean variance).
+    #[arg(long, default_value_t = 1e-3)]
+    ridge: f64,
+    /// Split to retrieve in.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Print one JSON array instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn baseline(a: BaselineArgs) -> Result<(), CliError> {
+    use unioma_experiments::baseline::{raw_retrieval, RawRetrievalOptions};
+    let pairs = a
+        .pairs
+        .iter()
+        .map(|p| match p.split_once(':') {
+            Some((q, g)) if !q.is_empty() && !g.is_empty() => Ok((q.to_string(), g.to_string())),
+            _ => Err(CliError::Usage(format!(
+                "--pairs '{p}': expected QUERY:GALLERY, e.g. vision:audio"
+            ))),
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let ds = Dataset::open(&a.dir)?;
+    let rows = raw_retrieval(
+        &ds,
+        &RawRetrievalOptions {
+            pairs,
+            pca: a.pca,
+            dims: a.dims,
+            ridge: a.ridge,
+            split: a.split.clone(),
+            seed: 0,
+        },
+    )?;
+    if a.json {
+        println!("{}", serde_json::to_string(&rows).expect("rows serialise"));
+        return Ok(());
+    }
+    println!(
+        "raw-feature CCA retrieval on '{}' ({} PCA dims, {} canonical dims), relevant = same group",
+        a.split, a.pca, a.dims
+    );
+    println!(
+        "{:<24} {:>8} {:>8} {:>10}",
+        "direction", "mAP", "chance", "top corr"
+    );
+    for r in &rows {
+        println!(
+            "{:<24} {:>8.4} {:>8.4} {:>10.3}",
+            format!("{} -> {}", r.from, r.to),
+            r.map,
+            r.chance,
+            r.correlations.first().copied().unwrap_or(0.0)
+        );
+    }
+    Ok(())
 }
 
 /// Arguments of `unioma data preview`.
@@ -336,7 +413,7 @@ fn split_sizes(m: &unioma_data::Manifest) -> String {
 }
 
 /// Generators written in Python on MuJoCo (folder `generators/`).
-const MUJOCO_GENERATORS: [&str; 3] = ["push", "vfd", "vip"];
+const MUJOCO_GENERATORS: [&str; 4] = ["push", "vfd", "vip", "vat"];
 
 /// The generators folder: `UNIOMA_GENERATORS`, else the source checkout this binary was built in.
 fn generators_dir() -> Result<PathBuf, CliError> {
@@ -424,7 +501,7 @@ pub fn run(which: DataCommand) -> Result<(), CliError> {
             }
             if a.name != "push-builtin" {
                 return Err(CliError::Usage(format!(
-                    "unknown generator '{}': available are push-builtin (built in), {} (MuJoCo; the vat generator is not built yet)",
+                    "unknown generator '{}': available are push-builtin (built in), {} (MuJoCo)",
                     a.name,
                     MUJOCO_GENERATORS.join(", ")
                 )));
@@ -454,6 +531,7 @@ pub fn run(which: DataCommand) -> Result<(), CliError> {
         }
         DataCommand::Import(a) => import(a),
         DataCommand::Preview(a) => preview(a),
+        DataCommand::Baseline(a) => baseline(a),
         DataCommand::Inspect { dir } => inspect(&dir),
     }
 }

@@ -128,3 +128,64 @@ fn vfd_writes_seven_modalities_and_the_vision_touch_layout_reads_back() {
     ok(&unioma(&["data", "preview", s(&vfd), "--out", s(&png)]));
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
 }
+
+#[test]
+fn vat_is_seeded_and_raw_retrieval_is_neither_trivial_nor_impossible() {
+    let dir = tempfile::tempdir().unwrap();
+    let gen = |name: &str, samples: &str, seed: &str| {
+        let out = dir.path().join(name);
+        ok(&unioma(&[
+            "data",
+            "generate",
+            "vat",
+            "--samples",
+            samples,
+            "--seed",
+            seed,
+            "--out",
+            s(&out),
+        ]));
+        out
+    };
+    let (a, b, c) = (
+        gen("a", "40", "5"),
+        gen("b", "40", "5"),
+        gen("c", "40", "6"),
+    );
+    let read = |d: &Path| std::fs::read(d.join("train.safetensors")).unwrap();
+    assert_eq!(read(&a), read(&b), "same seed, same bytes");
+    assert_ne!(read(&a), read(&c));
+    let inspect = ok(&unioma(&["data", "inspect", s(&a)]));
+    for want in [
+        "vision     image   shape [3, 64, 64]",
+        "audio      series  shape [32, 32]",
+        "tactile    image   shape [1, 32, 32]",
+        "object",
+        "material",
+    ] {
+        assert!(inspect.contains(want), "{want} missing: {inspect}");
+    }
+    // 300 objects: CCA on raw features retrieves the same object far better than chance,
+    // and far from perfectly.
+    let big = gen("big", "1200", "0");
+    let json = ok(&unioma(&[
+        "data",
+        "baseline",
+        s(&big),
+        "--pairs",
+        "vision:audio,vision:tactile",
+        "--json",
+    ]));
+    let rows: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    for r in rows.as_array().unwrap() {
+        let (map, chance) = (r["map"].as_f64().unwrap(), r["chance"].as_f64().unwrap());
+        assert!(map > 1.5 * chance && map < 0.5, "{r}");
+    }
+    let png = dir.path().join("vat.png");
+    ok(&unioma(&["data", "preview", s(&big), "--out", s(&png)]));
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    // A pair naming a modality the set does not have is refused by name.
+    let bad = unioma(&["data", "baseline", s(&big), "--pairs", "vision:sound"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("sound"));
+}

@@ -1,8 +1,10 @@
 //! Evaluation of frozen representations (benchmarks.md, evaluation protocol): a ridge probe
 //! for regression targets and a multinomial logistic probe for classes (penalties chosen on
-//! validation), trajectory-pair discrimination, and cross-modal retrieval mAP.
+//! validation), trajectory-pair discrimination, cross-modal retrieval mAP, and PCA/CCA for
+//! linear raw-feature baselines.
 //! Pure numerics on `ndarray`; no deep-learning dependency.
 
+pub mod cca;
 pub mod logistic;
 pub mod probe;
 pub mod retrieval;

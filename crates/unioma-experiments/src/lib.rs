@@ -2,8 +2,10 @@
 //! probe scores, retrieval mAP, structure metrics and lambda; [`grid`] expands an experiment
 //! file into cells (datasets x methods x seeds) and runs them resumably, shard by shard;
 //! [`report`] aggregates the cells into Markdown/CSV tables with paired tests, and [`plots`]
-//! draws the figures (PNG and SVG).
+//! draws the figures (PNG and SVG); [`baseline`] measures retrieval on raw features with a
+//! linear CCA, before any training.
 
+pub mod baseline;
 pub mod evaluate;
 pub mod grid;
 pub mod plots;
