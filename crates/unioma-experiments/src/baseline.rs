@@ -223,3 +223,28 @@ pub fn raw_retrieval(ds: &Dataset, opts: &RawRetrievalOptions) -> Result<Vec<Raw
     }
     Ok(rows)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::ArrayD;
+
+    #[test]
+    fn images_are_average_pooled_to_at_most_16_by_16() {
+        // One sample, 2 channels of 34 x 20: pooling factor 3 gives 12 x 7 cells, the last
+        // row and column partial.
+        let (c, h, w) = (2, 34, 20);
+        let data = ArrayD::from_shape_fn(vec![1, c, h, w], |i| {
+            (i[1] * 1000 + i[2] * 10 + i[3]) as f32
+        });
+        let f = features(ModalityKind::Image, &[c, h, w], &data);
+        assert_eq!(f.shape(), &[1, c * 12 * 7]);
+        // Cell (0, 0) of channel 0: rows 0..3, cols 0..3 -> mean 10 * 1 + 1 = 11.
+        assert!((f[[0, 0]] - 11.0).abs() < 1e-9);
+        // Last cell of channel 1: rows 33..34, cols 18..20 -> 1000 + 330 + 18.5.
+        assert!((f[[0, c * 12 * 7 - 1]] - 1348.5).abs() < 1e-9);
+        // Series pass through flattened.
+        let s = ArrayD::from_shape_fn(vec![3, 4, 2], |i| i[1] as f32);
+        assert_eq!(features(ModalityKind::Series, &[4, 2], &s).shape(), &[3, 8]);
+    }
+}
