@@ -4,13 +4,17 @@
 # data widened to M modalities), and the CPU-sized Table I / III on the MuJoCo stand-ins
 # (generated into data/ first). Finished cells are kept, so a re-run only redoes what is missing.
 #   bash experiments/make_results.sh [SEEDS] [MUJOCO_SEEDS]
+# UNIOMA_BIN=PATH uses that binary instead of building target/release/unioma.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 seeds="${1:-5}"
 mseeds="${2:-3}"
-cargo build --release -q -p unioma-cli
-bin=./target/release/unioma
+bin="${UNIOMA_BIN:-}"
+if [ -z "$bin" ]; then
+  cargo build --release -q -p unioma-cli
+  bin=./target/release/unioma
+fi
 start=$(date +%s)
 for set in push vfd vip vat; do
   [ -f "data/$set/manifest.json" ] || $bin data generate "$set" --samples 2000 --seed 0 --out "data/$set"
