@@ -98,6 +98,18 @@ class Physics(unittest.TestCase):
         b = vat.tactile(large, np.array([0, 0, 0.175]), np.array([0, 0, 1.0]), rng)
         self.assertGreater((b > 0.05).sum(), 2 * (a > 0.05).sum())
 
+    def test_the_pad_cannot_press_into_an_inner_corner(self):
+        bracket = make("bracket", 0, "wood", 0.3)
+        rng = np.random.default_rng(8)
+        # Inner corner of the L: the floor arm's top face right beside the upright arm.
+        foot = bracket.prims[0]
+        top = foot.pos[2] + foot.size[2]
+        inner = bracket.prims[1].pos[0] + bracket.prims[1].size[0]
+        self.assertIsNone(vat.tactile(bracket, np.array([inner + 0.002, 0, top]), np.array([0, 0, 1.0]), rng))
+        self.assertIsNotNone(vat.tactile(bracket, np.array([inner + 0.05, 0, top]), np.array([0, 0, 1.0]), rng))
+        for _ in range(10):
+            self.assertEqual(vat.contact(bracket, rng).shape, (vat.PAD_PX, vat.PAD_PX))
+
     def test_surface_points_lie_on_the_surface_with_outward_normals(self):
         obj = make("bottle", 0, "glass", 0.25)
         rng = np.random.default_rng(7)

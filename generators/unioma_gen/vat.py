@@ -138,7 +138,7 @@ class Obj:
         self.variant = int(rng.integers(len(SHAPES[self.shape])))
         self.size = float(np.exp(rng.uniform(np.log(0.1), np.log(0.35))))
         self.material = MATERIAL_NAMES[rng.integers(len(MATERIAL_NAMES))]
-        rho, e, nu, eta, rgb, tex_amp, tex_len, tex_kind, spec, alpha = MATERIALS[self.material]
+        rho, e, nu, eta, rgb, tex_amp, tex_len, tex_kind, _, alpha = MATERIALS[self.material]
         jitter = lambda s: float(np.exp(rng.normal(0.0, s)))  # noqa: E731
         self.density = rho * jitter(0.05)
         self.young = e * jitter(0.1)
@@ -147,7 +147,7 @@ class Obj:
         if rgb is None:
             rgb = PLASTIC_COLOURS[rng.integers(len(PLASTIC_COLOURS))]
         self.rgb = np.clip(np.asarray(rgb) * rng.uniform(0.85, 1.15, 3), 0, 1)
-        self.alpha, self.specular = alpha, spec
+        self.alpha = alpha  # the specular of the material is set in the scene's XML
         self.tex = (tex_amp, tex_len, tex_kind, int(rng.integers(1 << 31)))
         self.prims = tuple(p.scaled(self.size) for p in SHAPES[self.shape][self.variant])
 
@@ -233,7 +233,9 @@ def texture(obj, rng_px):
 
 
 def tactile(obj, point, normal, rng, spin=None):
-    """(PAD_PX, PAD_PX) height map (mm) of the pad pressed at `point` along -`normal`."""
+    """(PAD_PX, PAD_PX) height map (mm) of the pad pressed at `point` along -`normal`, or None
+    where the pad cannot get there (another part of the object stands in its way, as in the
+    inner corner of a bracket)."""
     n = normal / np.linalg.norm(normal)
     # The probe is held upright: the pad's first axis follows the object's vertical (its x
     # axis on top and bottom faces), turned by a small random roll.
@@ -248,6 +250,8 @@ def tactile(obj, point, normal, rng, spin=None):
     u, v = np.meshgrid(px, px, indexing="ij")
     lift = 0.05 * obj.size
     origins = point + lift * n + u.reshape(-1, 1) * t1 + v.reshape(-1, 1) * t2
+    if any(p.inside(origins).any() for p in obj.prims):
+        return None
     dirs = np.broadcast_to(-n, origins.shape)
     gap = modal.ray_union(obj.prims, origins, dirs).reshape(PAD_PX, PAD_PX) - lift
     gap = gap - texture(obj, int(rng.integers(1 << 31)))
@@ -278,6 +282,16 @@ def surface_point(obj, rng):
             if np.linalg.norm(n) > 1e-12:
                 n /= np.linalg.norm(n)
                 return p[0], (n if n @ d > 0 else -n)
+
+
+def contact(obj, rng):
+    """The imprint at a random surface point the pad can reach."""
+    for _ in range(100):
+        p, n = surface_point(obj, rng)
+        imprint = tactile(obj, p, n, rng)
+        if imprint is not None:
+            return imprint
+    raise RuntimeError(f"no reachable contact on {obj.shape} variant {obj.variant}")
 
 
 def scene_xml():
@@ -371,8 +385,7 @@ def generate(samples, seed, progress=None):
         for _ in range(VIEWS_PER_OBJECT):
             out["vision"].append(scene.render(obj, rng))
             out["audio"].append(log_mel(impact_sound(obj, rng)))
-            p, n = surface_point(obj, rng)
-            out["tactile"].append(tactile(obj, p, n, rng)[None])
+            out["tactile"].append(contact(obj, rng)[None])
             out["object"].append(o)
             out["material"].append(MATERIAL_NAMES.index(obj.material))
             out["shape"].append(SHAPE_NAMES.index(obj.shape))
