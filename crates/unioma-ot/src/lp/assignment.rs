@@ -53,6 +53,70 @@ unsafe fn top2_avx2(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
     top2_lanes(row, v)
 }
 
+/// One 16-column step of the AVX-512 top-two scan of `row` (two sets of eight lanes: minima
+/// `m1`, runners-up `m2`, argmin `ix`), at columns `j..j + 16` with lane indices `jv`.
+#[cfg(target_arch = "x86_64")]
+macro_rules! top2_step {
+    ($rp:expr, $va:expr, $vb:expr, $j:expr, $ja:expr, $jb:expr, $s:expr) => {{
+        let ra = _mm512_sub_pd(_mm512_loadu_pd($rp.add($j)), $va);
+        let rb = _mm512_sub_pd(_mm512_loadu_pd($rp.add($j + 8)), $vb);
+        $s.1 = _mm512_min_pd($s.1, _mm512_max_pd(ra, $s.0));
+        $s.4 = _mm512_min_pd($s.4, _mm512_max_pd(rb, $s.3));
+        let ma = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(ra, $s.0);
+        let mb = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rb, $s.3);
+        $s.2 = _mm512_mask_blend_epi64(ma, $s.2, $ja);
+        $s.5 = _mm512_mask_blend_epi64(mb, $s.5, $jb);
+        $s.0 = _mm512_min_pd($s.0, ra);
+        $s.3 = _mm512_min_pd($s.3, rb);
+    }};
+}
+
+#[cfg(target_arch = "x86_64")]
+type Top2Lanes = (
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512i,
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512i,
+);
+
+/// Merges the lanes of a [`top2_step`] scan, then the scalar tail `body..`.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn top2_finish(s: Top2Lanes, row: &[f64], v: &[f64], body: usize) -> (f64, usize, f64) {
+    use std::arch::x86_64::*;
+    let (a1, a2, ia, b1, b2, ib) = s;
+    let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(b1, a1);
+    let idx = _mm512_mask_blend_epi64(lt, ia, ib);
+    let m2 = _mm512_min_pd(_mm512_min_pd(a2, b2), _mm512_max_pd(a1, b1));
+    let m1 = _mm512_min_pd(a1, b1);
+    let mut w1 = _mm512_reduce_min_pd(m1);
+    let eq = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(m1, _mm512_set1_pd(w1));
+    // `eq` is empty only for NaN costs, which the callers exclude.
+    let lane = (eq.trailing_zeros() as usize).min(7);
+    let mut ix = [0i64; 8];
+    _mm512_storeu_si512(ix.as_mut_ptr().cast(), idx);
+    let mut j1 = ix[lane] as usize;
+    let others = _mm512_mask_blend_pd(1u8 << lane, m1, _mm512_set1_pd(f64::INFINITY));
+    let mut w2 = _mm512_reduce_min_pd(_mm512_min_pd(m2, others));
+    for j in body..row.len().min(v.len()) {
+        let r = row[j] - v[j];
+        if r < w1 {
+            w2 = w1;
+            w1 = r;
+            j1 = j;
+        } else if r < w2 {
+            w2 = r;
+        }
+    }
+    (w1, j1, w2)
+}
+
 /// [`top2`] with AVX-512 intrinsics: two accumulator sets of eight lanes (so two min chains
 /// overlap) with the argmin kept in integer lanes by a masked blend: twice as fast as the
 /// portable lanes, which LLVM shuffles across registers or spills to the stack.
@@ -67,61 +131,52 @@ unsafe fn top2_avx512(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
     let n = row.len().min(v.len());
     let body = n - n % 16;
     let inf = _mm512_set1_pd(f64::INFINITY);
-    let (mut a1, mut a2, mut b1, mut b2) = (inf, inf, inf, inf);
-    let mut ia = _mm512_setzero_si512();
-    let mut ib = _mm512_setzero_si512();
+    let zero = _mm512_setzero_si512();
+    let mut s: Top2Lanes = (inf, inf, zero, inf, inf, zero);
     let step = _mm512_set1_epi64(16);
     let mut ja = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
     let mut jb = _mm512_setr_epi64(8, 9, 10, 11, 12, 13, 14, 15);
     let (rp, vp) = (row.as_ptr(), v.as_ptr());
     let mut j = 0;
     while j < body {
-        let ra = _mm512_sub_pd(_mm512_loadu_pd(rp.add(j)), _mm512_loadu_pd(vp.add(j)));
-        let rb = _mm512_sub_pd(
-            _mm512_loadu_pd(rp.add(j + 8)),
-            _mm512_loadu_pd(vp.add(j + 8)),
-        );
-        a2 = _mm512_min_pd(a2, _mm512_max_pd(ra, a1));
-        b2 = _mm512_min_pd(b2, _mm512_max_pd(rb, b1));
-        let ma = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(ra, a1);
-        let mb = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rb, b1);
-        ia = _mm512_mask_blend_epi64(ma, ia, ja);
-        ib = _mm512_mask_blend_epi64(mb, ib, jb);
-        a1 = _mm512_min_pd(a1, ra);
-        b1 = _mm512_min_pd(b1, rb);
+        let (va, vb) = (_mm512_loadu_pd(vp.add(j)), _mm512_loadu_pd(vp.add(j + 8)));
+        top2_step!(rp, va, vb, j, ja, jb, s);
         ja = _mm512_add_epi64(ja, step);
         jb = _mm512_add_epi64(jb, step);
         j += 16;
     }
-    let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(b1, a1);
-    let idx = _mm512_mask_blend_epi64(lt, ia, ib);
-    let m2 = _mm512_min_pd(_mm512_min_pd(a2, b2), _mm512_max_pd(a1, b1));
-    let m1 = _mm512_min_pd(a1, b1);
-    let mut w1 = _mm512_reduce_min_pd(m1);
-    let eq = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(m1, _mm512_set1_pd(w1));
-    let (mut j1, mut w2);
-    if eq == 0 {
-        j1 = 0;
-        w2 = f64::INFINITY;
-    } else {
-        let lane = eq.trailing_zeros() as usize;
-        let mut ix = [0i64; 8];
-        _mm512_storeu_si512(ix.as_mut_ptr().cast(), idx);
-        j1 = ix[lane] as usize;
-        let others = _mm512_mask_blend_pd(1u8 << lane, m1, inf);
-        w2 = _mm512_reduce_min_pd(_mm512_min_pd(m2, others));
+    top2_finish(s, row, v, body)
+}
+
+/// [`top2`] of two rows in one pass over `v` (the auction bids for two rows at once: the two
+/// independent scans overlap, where one row's scan waits on the previous bid's price).
+///
+/// # Safety
+/// As [`top2_avx512`], for both rows.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn top2_pair_avx512(r0: &[f64], r1: &[f64], v: &[f64]) -> [(f64, usize, f64); 2] {
+    use std::arch::x86_64::*;
+    let n = r0.len().min(r1.len()).min(v.len());
+    let body = n - n % 16;
+    let inf = _mm512_set1_pd(f64::INFINITY);
+    let zero = _mm512_setzero_si512();
+    let mut s: Top2Lanes = (inf, inf, zero, inf, inf, zero);
+    let mut t: Top2Lanes = s;
+    let step = _mm512_set1_epi64(16);
+    let mut ja = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut jb = _mm512_setr_epi64(8, 9, 10, 11, 12, 13, 14, 15);
+    let (p0, p1, vp) = (r0.as_ptr(), r1.as_ptr(), v.as_ptr());
+    let mut j = 0;
+    while j < body {
+        let (va, vb) = (_mm512_loadu_pd(vp.add(j)), _mm512_loadu_pd(vp.add(j + 8)));
+        top2_step!(p0, va, vb, j, ja, jb, s);
+        top2_step!(p1, va, vb, j, ja, jb, t);
+        ja = _mm512_add_epi64(ja, step);
+        jb = _mm512_add_epi64(jb, step);
+        j += 16;
     }
-    for j in body..n {
-        let r = row[j] - v[j];
-        if r < w1 {
-            w2 = w1;
-            w1 = r;
-            j1 = j;
-        } else if r < w2 {
-            w2 = r;
-        }
-    }
-    (w1, j1, w2)
+    [top2_finish(s, r0, v, body), top2_finish(t, r1, v, body)]
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -177,6 +232,19 @@ fn top2(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
         }
     }
     top2_lanes(row, v)
+}
+
+/// [`top2`] of two rows against the same `v`.
+#[inline]
+fn top2_pair(r0: &[f64], r1: &[f64], v: &[f64]) -> [(f64, usize, f64); 2] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the feature the function is compiled for.
+            return unsafe { top2_pair_avx512(r0, r1, v) };
+        }
+    }
+    [top2(r0, v), top2(r1, v)]
 }
 
 /// `min_j (row_j - v_j)`.
@@ -384,15 +452,41 @@ impl Assignment {
             queue.clear();
             queue.extend((0..n).rev());
             while let Some(i) = queue.pop() {
-                let (w1, j1, w2) = top2(&cost[i * n..(i + 1) * n], &self.v);
-                self.v[j1] -= (w2 - w1) + eps;
-                let owner = self.y[j1];
-                if owner != NONE {
-                    self.x[owner] = NONE;
-                    queue.push(owner);
+                // Two free rows bid from the same prices. The second bid stays valid when it
+                // is for another column (a stale runner-up only makes its raise smaller);
+                // when both want the same column, the second row bids again later.
+                let bids = match queue.pop() {
+                    Some(k) => {
+                        let [b0, b1] = top2_pair(
+                            &cost[i * n..(i + 1) * n],
+                            &cost[k * n..(k + 1) * n],
+                            &self.v,
+                        );
+                        if b1.1 == b0.1 {
+                            queue.push(k);
+                            [(i, b0), (NONE, b1)]
+                        } else {
+                            [(i, b0), (k, b1)]
+                        }
+                    }
+                    None => [
+                        (i, top2(&cost[i * n..(i + 1) * n], &self.v)),
+                        (NONE, (0.0, 0, 0.0)),
+                    ],
+                };
+                for (r, (w1, j1, w2)) in bids {
+                    if r == NONE {
+                        continue;
+                    }
+                    self.v[j1] -= (w2 - w1) + eps;
+                    let owner = self.y[j1];
+                    if owner != NONE {
+                        self.x[owner] = NONE;
+                        queue.push(owner);
+                    }
+                    self.x[r] = j1;
+                    self.y[j1] = r;
                 }
-                self.x[i] = j1;
-                self.y[j1] = i;
             }
             if eps <= eps_final {
                 break;
