@@ -55,6 +55,9 @@ fn main() {
             }
             times.sort_by(f64::total_cmp);
             total += times[reps / 2];
+            if std::env::var_os("GW_TIME_EACH").is_some() {
+                println!("  N={n} instance {r}: {:.3} ms", times[reps / 2] * 1e3);
+            }
         }
         println!(
             "N={n:4} median-sum/instances {:8.3} ms  iters {iters:5.1}  mean value {value:.12e}",

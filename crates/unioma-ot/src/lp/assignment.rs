@@ -433,7 +433,8 @@ impl Assignment {
 
     /// Forward auction with epsilon scaling (Bertsekas 1988) for near-equilibrium column duals
     /// and an assignment; the exact phases then only repair what epsilon left. Warm starts
-    /// keep the previous duals and start at a small epsilon.
+    /// keep the previous duals and assignment and start at an epsilon sized by how far the
+    /// previous assignment is from the row minima.
     fn auction(&mut self, cost: &[f64], n: usize, warm: bool) {
         let scale = max_abs(cost).max(f64::MIN_POSITIVE);
         // Prices p_j = -v_j: each bid raises the price of the best column to make it
@@ -442,15 +443,43 @@ impl Assignment {
             self.v.clear();
             self.v.resize(n, 0.0);
         }
-        let mut eps = scale / if warm { 3000.0 } else { 8.0 };
         // Stop coarse: the exact phases settle the last digits more cheaply than more phases.
         let eps_final = scale * 1e-3 / n as f64;
+        let mut eps = scale / 8.0;
+        let mut keep_first = false;
+        if warm {
+            // Start at a fraction of the largest gap of a previous pair to its row minimum:
+            // a fixed small start made price wars of many tiny bids after big cost changes
+            // and wasted phases after small ones. Pairs within the first eps stay assigned.
+            let mut max_gap = 0.0f64;
+            for i in 0..n {
+                let row = &cost[i * n..(i + 1) * n];
+                let j = self.x[i];
+                let g = row[j] - self.v[j] - reduced_min(row, &self.v);
+                self.d[i] = g;
+                max_gap = max_gap.max(g);
+            }
+            eps = (max_gap * 0.05).clamp(eps_final, scale / 8.0);
+            keep_first = true;
+        }
         let mut queue: Vec<usize> = Vec::with_capacity(n);
         loop {
-            self.x.iter_mut().for_each(|x| *x = NONE);
-            self.y.iter_mut().for_each(|y| *y = NONE);
             queue.clear();
-            queue.extend((0..n).rev());
+            if keep_first {
+                keep_first = false;
+                for i in (0..n).rev() {
+                    if self.d[i] > eps {
+                        let j = self.x[i];
+                        self.x[i] = NONE;
+                        self.y[j] = NONE;
+                        queue.push(i);
+                    }
+                }
+            } else {
+                self.x.iter_mut().for_each(|x| *x = NONE);
+                self.y.iter_mut().for_each(|y| *y = NONE);
+                queue.extend((0..n).rev());
+            }
             while let Some(i) = queue.pop() {
                 // Two free rows bid from the same prices. The second bid stays valid when it
                 // is for another column (a stale runner-up only makes its raise smaller);
