@@ -142,7 +142,7 @@ impl Structures {
     pub(crate) fn new(
         c1: Vec<f64>,
         n1: usize,
-        c2: Vec<f64>,
+        mut c2: Vec<f64>,
         n2: usize,
         p: Vec<f64>,
         q: Vec<f64>,
@@ -167,16 +167,16 @@ impl Structures {
             Symmetry::Asymmetric => false,
             Symmetry::Auto => is_symmetric_rel(&c1, n1) && is_symmetric_rel(&c2, n2),
         };
-        let h2: Vec<f64> = c2.iter().map(|&b| loss.h2(b)).collect();
-        let f1: Vec<f64> = c1.iter().map(|&a| loss.f1(a)).collect();
-        let f2: Vec<f64> = c2.iter().map(|&b| loss.f2(b)).collect();
-        let c0 = dot(&p, &matvec(&f1, n1, n1, &p)) + dot(&q, &matvec(&f2, n2, n2, &q));
+        let c0 = quad_form(&c1, n1, &p, |a| loss.f1(a)) + quad_form(&c2, n2, &q, |b| loss.f2(b));
         if !c0.is_finite() {
             return Err(OtError::Numerical {
                 stage: "GW set-up",
                 reason: "the loss of the entries overflows f64; rescale C1 and C2 (the square-loss GW scales with the square of the entries)".into(),
             });
         }
+        // C2 itself is not kept: h2(C2) takes its storage.
+        c2.iter_mut().for_each(|b| *b = loss.h2(*b));
+        let h2 = c2;
         let (c1t, h2t) = if symmetric {
             (Vec::new(), Vec::new())
         } else {
@@ -249,6 +249,19 @@ impl Structures {
         self.cross(t, &mut tmp, &mut a);
         self.c0 - dot(t, &a)
     }
+}
+
+/// `pᵀ f(M) p` for a row-major `n×n` matrix, without storing `f(M)` (the same sums, in the
+/// same order, as `dot(p, matvec(f(M), p))`).
+fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+    let row = |i: usize| -> f64 {
+        m[i * n..(i + 1) * n]
+            .iter()
+            .zip(p)
+            .map(|(&x, &pk)| f(x) * pk)
+            .sum()
+    };
+    (0..n).map(|i| p[i] * row(i)).sum()
 }
 
 /// The minimiser of `a x² + b x` on `[0, 1]` (POT's `solve_1d_linesearch_quad`).
@@ -342,17 +355,17 @@ impl GwSolver {
         let (n1, n2) = (s.n1, s.n2);
         let nn = n1 * n2;
         self.prev_vertex = None;
-        for buf in [&mut self.a, &mut self.b, &mut self.y, &mut self.cost] {
-            buf.clear();
-            buf.resize(nn, 0.0);
+        // Every buffer is written before it is read: only the length matters.
+        for buf in [&mut self.a, &mut self.b, &mut self.y] {
+            ensure_len(buf, nn);
         }
         if !s.symmetric {
-            for buf in [&mut self.ap, &mut self.bp] {
-                buf.clear();
-                buf.resize(nn, 0.0);
+            for buf in [&mut self.ap, &mut self.bp, &mut self.cost] {
+                ensure_len(buf, nn);
             }
         }
-        // Start plan and its cross terms. At p qᵀ they are rank one: no GEMM.
+        // Start plan and its cross terms. At p qᵀ they are rank one: no GEMM. The buffers hold
+        // the cross terms negated (`a = -A`, `b = -B`): `a` is then the LP cost as it stands.
         let mut t: Vec<f64>;
         let mut rank_one: Option<(Vec<f64>, Vec<f64>)> = None;
         match init {
@@ -365,24 +378,26 @@ impl GwSolver {
                 }
                 let x = matvec(&s.c1, n1, n1, &s.p);
                 let yv = matvec(&s.h2, n2, n2, &s.q);
-                outer_into(&x, &yv, &mut self.a);
+                outer_into(-1.0, &x, &yv, &mut self.a);
                 if s.symmetric {
                     rank_one = Some((x, yv));
                 } else {
                     let xt = matvec_t(&s.c1, n1, n1, &s.p);
                     let yt = matvec_t(&s.h2, n2, n2, &s.q);
-                    outer_into(&xt, &yt, &mut self.ap);
+                    outer_into(-1.0, &xt, &yt, &mut self.ap);
                 }
             }
             Some(t0) => {
                 t = t0.to_vec();
                 s.cross(&t, &mut self.y, &mut self.a);
+                self.a.iter_mut().for_each(|v| *v = -*v);
                 if !s.symmetric {
                     s.cross_adjoint(&t, &mut self.y, &mut self.ap);
+                    self.ap.iter_mut().for_each(|v| *v = -*v);
                 }
             }
         }
-        let mut value = s.c0 - dot(&t, &self.a);
+        let mut value = s.c0 + dot(&t, &self.a);
         // While T is an LP vertex (every full step), it is kept as its cells and the dense `t`
         // is stale: inner products with T are then O(cells) instead of O(n1 n2).
         let mut t_vertex: Option<Vec<(usize, usize, f64)>> = None;
@@ -398,15 +413,14 @@ impl GwSolver {
             let g = match rank_one.take() {
                 Some((x, yv)) => self.lp.solve_rank_one(&s.p, &s.q, &x, &yv),
                 None => {
-                    if s.symmetric {
-                        for (c, a) in self.cost.iter_mut().zip(&self.a) {
-                            *c = -a;
-                        }
+                    let cost = if s.symmetric {
+                        &self.a
                     } else {
                         for ((c, a), ap) in self.cost.iter_mut().zip(&self.a).zip(&self.ap) {
-                            *c = -(a + ap);
+                            *c = a + ap;
                         }
-                    }
+                        &self.cost
+                    };
                     // Within one FW sequence the cost moves by a step: re-price. The first LP
                     // of a warm-started solve (a barycenter's next outer iteration) has a
                     // different structure matrix: keep the duals as they are.
@@ -417,14 +431,14 @@ impl GwSolver {
                     } else {
                         Start::Cold
                     };
-                    self.lp.solve(&s.p, &s.q, &self.cost, start)
+                    self.lp.solve(&s.p, &s.q, cost, start)
                 }
             };
             self.vertex_cross(s, &g);
-            let ta = inner(&t, &t_vertex, &self.a);
-            let tb = inner(&t, &t_vertex, &self.b);
-            let ga = g.inner(&self.a);
-            let gb = g.inner(&self.b);
+            let ta = -inner(&t, &t_vertex, &self.a);
+            let tb = -inner(&t, &t_vertex, &self.b);
+            let ga = -g.inner(&self.a);
+            let gb = -g.inner(&self.b);
             // cross(tau) = <T + tau D, A + tau (B - A)>, D = G - T.
             let quad = (gb - ga) - (tb - ta);
             let lin = (ga - ta) + (tb - ta);
@@ -462,12 +476,15 @@ impl GwSolver {
                 break;
             }
         }
+        // A vertex from the assignment LP is its permutation already: no O(n²) search.
+        let mut sigma = None;
         if let Some(cells) = t_vertex.take() {
             scatter(&cells, n2, &mut t);
+            sigma = vertex_permutation(&cells, n1, n2);
         }
         // Tracked cross terms carry round-off from blends and rank updates: report the plan's
         // exact value (O(n²) for a permutation).
-        value = match crate::grad::plan_permutation(&t, n1, n2) {
+        value = match sigma.or_else(|| crate::grad::plan_permutation(&t, n1, n2)) {
             Some(sigma) => s.value_permutation(&sigma),
             None => s.value_dense(&t),
         };
@@ -479,7 +496,7 @@ impl GwSolver {
         }
     }
 
-    /// `B = H1 G H2ᵀ` (and `B' = H1ᵀ G H2`) for a sparse vertex `G`. When `G` differs from
+    /// `b = -H1 G H2ᵀ` (and `b' = -H1ᵀ G H2`) for a sparse vertex `G`. When `G` differs from
     /// the previous vertex in few rows `R`, `B` is updated by a rank-`|R|` product instead
     /// (consecutive LP solutions usually differ in a fraction of the rows).
     fn vertex_cross(&mut self, s: &Structures, g: &SparsePlan) {
@@ -504,15 +521,15 @@ impl GwSolver {
             }
         }
         gather_rows(&cells, h2_cols, n2, &mut self.y);
-        gemm(n1, n1, n2, 1.0, &s.c1, &self.y, 0.0, &mut self.b);
+        gemm(n1, n1, n2, -1.0, &s.c1, &self.y, 0.0, &mut self.b);
         if !s.symmetric {
             gather_rows(&cells, &s.h2, n2, &mut self.y);
-            gemm(n1, n1, n2, 1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
+            gemm(n1, n1, n2, -1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
         }
         self.prev_vertex = Some(cells);
     }
 
-    /// `out += L[:, R] · (ΔG H)[R, :]` where `lt` holds `Lᵀ` row-major, `h` the rows that
+    /// `out -= L[:, R] · (ΔG H)[R, :]` where `lt` holds `Lᵀ` row-major, `h` the rows that
     /// cells pick, and `ΔG = new - prev` on rows `R`. Writes `B` (or `B'` when `adjoint`).
     #[allow(clippy::too_many_arguments)]
     fn rank_update(
@@ -546,7 +563,7 @@ impl GwSolver {
             }
         }
         let out = if adjoint { &mut self.bp } else { &mut self.b };
-        gemm(n1, m, n2, 1.0, &self.lr, &self.dy, 1.0, out);
+        gemm(n1, m, n2, -1.0, &self.lr, &self.dy, 1.0, out);
     }
 }
 
@@ -577,6 +594,25 @@ fn changed_rows(a: &[(usize, usize, f64)], b: &[(usize, usize, f64)], n1: usize)
     rows
 }
 
+/// The permutation of a vertex whose cells are one per row and column, each of mass `1/n`
+/// (what [`crate::grad::plan_permutation`] accepts).
+fn vertex_permutation(cells: &[(usize, usize, f64)], n1: usize, n2: usize) -> Option<Vec<usize>> {
+    if n1 != n2 || cells.len() != n1 {
+        return None;
+    }
+    let m = 1.0 / n1 as f64;
+    let mut sigma = vec![usize::MAX; n1];
+    let mut seen = vec![false; n2];
+    for &(i, j, f) in cells {
+        if sigma[i] != usize::MAX || seen[j] || (f - m).abs() > 1e-15 {
+            return None;
+        }
+        sigma[i] = j;
+        seen[j] = true;
+    }
+    Some(sigma)
+}
+
 /// `t = G` (dense, row-major with `n2` columns) for a vertex given by its cells.
 fn scatter(cells: &[(usize, usize, f64)], n2: usize, t: &mut [f64]) {
     t.iter_mut().for_each(|v| *v = 0.0);
@@ -597,11 +633,24 @@ fn gather_rows(cells: &[(usize, usize, f64)], m: &[f64], n2: usize, out: &mut [f
     }
 }
 
-fn outer_into(x: &[f64], y: &[f64], out: &mut [f64]) {
+/// `out = scale · x yᵀ`.
+fn outer_into(scale: f64, x: &[f64], y: &[f64], out: &mut [f64]) {
     let n2 = y.len();
     for (i, &xi) in x.iter().enumerate() {
+        let xi = scale * xi;
         for (o, &yj) in out[i * n2..(i + 1) * n2].iter_mut().zip(y) {
             *o = xi * yj;
+        }
+    }
+}
+
+/// Resizes `buf` to `n` without clearing kept contents (fresh space is zeroed).
+fn ensure_len(buf: &mut Vec<f64>, n: usize) {
+    if buf.len() != n {
+        if buf.capacity() < n {
+            *buf = vec![0.0; n];
+        } else {
+            buf.resize(n, 0.0);
         }
     }
 }

@@ -26,7 +26,10 @@ pub(crate) fn square_matrix(
 /// Any matrix copied to contiguous row-major storage, checked finite.
 pub(crate) fn finite_matrix(name: &'static str, c: ArrayView2<'_, f64>) -> Result<Vec<f64>> {
     let cols = c.ncols();
-    let data: Vec<f64> = c.iter().copied().collect();
+    let data: Vec<f64> = match c.as_slice() {
+        Some(s) => s.to_vec(),
+        None => c.iter().copied().collect(),
+    };
     if let Some(k) = data.iter().position(|v| !v.is_finite()) {
         return Err(OtError::NonFinite {
             name,
