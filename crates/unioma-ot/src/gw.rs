@@ -10,7 +10,7 @@
 use ndarray::{Array2, ArrayView1, ArrayView2};
 
 use crate::error::{OtError, Result};
-use crate::linalg::{dot, gemm, gemm_bt, is_symmetric_rel, matvec, matvec_t, transpose};
+use crate::linalg::{dot, gemm, gemm_at, gemm_bt, is_symmetric_rel, matvec, matvec_t, transpose};
 use crate::loss::Loss;
 use crate::lp::{CouplingLp, SparsePlan, Start};
 use crate::validate;
@@ -308,6 +308,10 @@ pub struct GwSolver {
     prev_vertex: Option<Vec<(usize, usize, f64)>>,
     dy: Vec<f64>,
     lr: Vec<f64>,
+    /// Symmetric problems after a full step: `A = B`, only `b` is current (no n² copy).
+    a_in_b: bool,
+    /// `b` was updated in place by `-lr · dy` while `a_in_b`: the old `A` is `b + lr · dy`.
+    a_lost: bool,
 }
 
 impl GwSolver {
@@ -355,6 +359,8 @@ impl GwSolver {
         let (n1, n2) = (s.n1, s.n2);
         let nn = n1 * n2;
         self.prev_vertex = None;
+        self.a_in_b = false;
+        self.a_lost = false;
         // Every buffer is written before it is read: only the length matters.
         for buf in [&mut self.a, &mut self.b, &mut self.y] {
             ensure_len(buf, nn);
@@ -414,7 +420,11 @@ impl GwSolver {
                 Some((x, yv)) => self.lp.solve_rank_one(&s.p, &s.q, &x, &yv),
                 None => {
                     let cost = if s.symmetric {
-                        &self.a
+                        if self.a_in_b {
+                            &self.b
+                        } else {
+                            &self.a
+                        }
                     } else {
                         for ((c, a), ap) in self.cost.iter_mut().zip(&self.a).zip(&self.ap) {
                             *c = a + ap;
@@ -434,33 +444,39 @@ impl GwSolver {
                     self.lp.solve(&s.p, &s.q, cost, start)
                 }
             };
+            let ta = -inner(&t, &t_vertex, self.a_cur());
+            let ga = -g.inner(self.a_cur());
             self.vertex_cross(s, &g);
-            let ta = -inner(&t, &t_vertex, &self.a);
             let tb = -inner(&t, &t_vertex, &self.b);
-            let ga = -g.inner(&self.a);
             let gb = -g.inner(&self.b);
             // cross(tau) = <T + tau D, A + tau (B - A)>, D = G - T.
             let quad = (gb - ga) - (tb - ta);
             let lin = (ga - ta) + (tb - ta);
             let tau = line_search_quad(-quad, -lin);
             if tau == 1.0 {
-                t_vertex = Some(g.cells.clone());
-                self.a.copy_from_slice(&self.b);
-                if !s.symmetric {
+                t_vertex = Some(g.cells);
+                if s.symmetric {
+                    self.a_in_b = true;
+                    self.a_lost = false;
+                } else {
+                    self.a.copy_from_slice(&self.b);
                     self.ap.copy_from_slice(&self.bp);
                 }
-            } else if tau > 0.0 {
-                if let Some(cells) = t_vertex.take() {
-                    scatter(&cells, n2, &mut t);
-                }
-                let keep = 1.0 - tau;
-                t.iter_mut().for_each(|v| *v *= keep);
-                for &(i, j, f) in &g.cells {
-                    t[i * n2 + j] += tau * f;
-                }
-                blend(&mut self.a, &self.b, tau);
-                if !s.symmetric {
-                    blend(&mut self.ap, &self.bp, tau);
+            } else {
+                self.restore_a(n1, n2);
+                if tau > 0.0 {
+                    if let Some(cells) = t_vertex.take() {
+                        scatter(&cells, n2, &mut t);
+                    }
+                    let keep = 1.0 - tau;
+                    t.iter_mut().for_each(|v| *v *= keep);
+                    for &(i, j, f) in &g.cells {
+                        t[i * n2 + j] += tau * f;
+                    }
+                    blend(&mut self.a, &self.b, tau);
+                    if !s.symmetric {
+                        blend(&mut self.ap, &self.bp, tau);
+                    }
                 }
             }
             let new_value = value - quad * tau * tau - lin * tau;
@@ -496,6 +512,30 @@ impl GwSolver {
         }
     }
 
+    /// The current `-A`.
+    fn a_cur(&self) -> &[f64] {
+        if self.a_in_b {
+            &self.b
+        } else {
+            &self.a
+        }
+    }
+
+    /// Makes `a` hold the current `-A` again after a step with `a_in_b`: a copy of `b`, plus
+    /// the last rank update undone when it was applied in place.
+    fn restore_a(&mut self, n1: usize, n2: usize) {
+        if !self.a_in_b {
+            return;
+        }
+        self.a.copy_from_slice(&self.b);
+        if self.a_lost {
+            let m = self.lr.len() / n1;
+            gemm_at(n1, m, n2, 1.0, &self.lr, &self.dy, 1.0, &mut self.a);
+        }
+        self.a_in_b = false;
+        self.a_lost = false;
+    }
+
     /// `b = -H1 G H2ᵀ` (and `b' = -H1ᵀ G H2`) for a sparse vertex `G`. When `G` differs from
     /// the previous vertex in few rows `R`, `B` is updated by a rank-`|R|` product instead
     /// (consecutive LP solutions usually differ in a fraction of the rows).
@@ -509,6 +549,7 @@ impl GwSolver {
             if rows.len() * 2 <= n1 {
                 if !rows.is_empty() {
                     let m = rows.len();
+                    self.a_lost = self.a_in_b;
                     // Column i of H1 is row i of H1ᵀ; for symmetric problems H1ᵀ = H1.
                     let h1t = if s.symmetric { &s.c1 } else { &s.c1t };
                     self.rank_update(&rows, &prev, &cells, h1t, n1, h2_cols, n2, m, false);
@@ -521,7 +562,15 @@ impl GwSolver {
             }
         }
         gather_rows(&cells, h2_cols, n2, &mut self.y);
-        gemm(n1, n1, n2, -1.0, &s.c1, &self.y, 0.0, &mut self.b);
+        if self.a_in_b {
+            // `b` is the current `-A`: write the new product into the spare `a` and swap.
+            gemm(n1, n1, n2, -1.0, &s.c1, &self.y, 0.0, &mut self.a);
+            std::mem::swap(&mut self.a, &mut self.b);
+            self.a_in_b = false;
+            self.a_lost = false;
+        } else {
+            gemm(n1, n1, n2, -1.0, &s.c1, &self.y, 0.0, &mut self.b);
+        }
         if !s.symmetric {
             gather_rows(&cells, &s.h2, n2, &mut self.y);
             gemm(n1, n1, n2, -1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
@@ -546,8 +595,8 @@ impl GwSolver {
     ) {
         self.dy.clear();
         self.dy.resize(m * n2, 0.0);
+        // Rows R of Lᵀ, contiguous: the GEMM reads them transposed as L[:, R].
         self.lr.clear();
-        self.lr.resize(n1 * m, 0.0);
         for (r, &i) in rows.iter().enumerate() {
             let dst = &mut self.dy[r * n2..(r + 1) * n2];
             for (cells, sign) in [(new, 1.0), (prev, -1.0)] {
@@ -558,12 +607,10 @@ impl GwSolver {
                     }
                 }
             }
-            for (a, &x) in lt[i * n1..(i + 1) * n1].iter().enumerate() {
-                self.lr[a * m + r] = x;
-            }
+            self.lr.extend_from_slice(&lt[i * n1..(i + 1) * n1]);
         }
         let out = if adjoint { &mut self.bp } else { &mut self.b };
-        gemm(n1, m, n2, -1.0, &self.lr, &self.dy, 1.0, out);
+        gemm_at(n1, m, n2, -1.0, &self.lr, &self.dy, 1.0, out);
     }
 }
 
@@ -681,4 +728,45 @@ pub fn gromov_wasserstein(
     opts: &GwOptions,
 ) -> Result<GwResult> {
     GwSolver::new().solve(c1, c2, p, q, None, opts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tracked `-A` (rank updates in place, the shared `A = B` state and its undo) matches
+    /// `-H1 T H2ᵀ` recomputed from the returned plan, on random symmetric matrices, whose FW
+    /// steps are often partial.
+    #[test]
+    fn tracked_cross_term_matches_plan() {
+        let mut state = 3u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let mut solver = GwSolver::new();
+        for n in [12usize, 40, 70] {
+            for _ in 0..4 {
+                let mut sym = || {
+                    let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
+                    (0..n * n)
+                        .map(|k| m[k] + m[(k % n) * n + k / n])
+                        .collect::<Vec<f64>>()
+                };
+                let (c1, c2) = (sym(), sym());
+                let u = vec![1.0 / n as f64; n];
+                let s = Structures::new(c1, n, c2, n, u.clone(), u, Loss::Square, Symmetry::Auto)
+                    .unwrap();
+                let r = solver.solve_prepared(&s, None, &GwOptions::default());
+                let (mut tmp, mut want) = (vec![0.0; n * n], vec![0.0; n * n]);
+                s.cross(&r.plan, &mut tmp, &mut want);
+                let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (got, w) in solver.a_cur().iter().zip(&want) {
+                    assert!((got + w).abs() <= 1e-12 * scale, "n={n}: {got} vs {}", -w);
+                }
+            }
+        }
+    }
 }

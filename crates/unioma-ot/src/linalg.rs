@@ -1,7 +1,7 @@
 //! Dense row-major kernels: GEMM through `matrixmultiply`, plus the small loops the solvers share.
 
-/// `c = alpha * a(m×k) · B + beta * c` with `a`, `c` row-major and contiguous and `B` (k×n)
-/// read from `b` with strides `(row, col)`.
+/// `c = alpha * A · B + beta * c` with `c` row-major and contiguous, `A` (m×k) read from `a`
+/// with strides `(ars, acs)` and `B` (k×n) from `b` with strides `(rs, cs)`.
 #[allow(clippy::too_many_arguments)]
 fn gemm_strided(
     m: usize,
@@ -9,13 +9,18 @@ fn gemm_strided(
     n: usize,
     alpha: f64,
     a: &[f64],
+    (ars, acs): (usize, usize),
     b: &[f64],
     (rs, cs): (usize, usize),
     beta: f64,
     c: &mut [f64],
 ) {
     // Checked in release too: the unsafe call below relies on these sizes.
-    assert!(a.len() >= m * k && c.len() >= m * n, "GEMM operand sizes");
+    assert!(c.len() >= m * n, "GEMM operand sizes");
+    assert!(
+        m == 0 || k == 0 || a.len() > (m - 1) * ars + (k - 1) * acs,
+        "GEMM operand sizes"
+    );
     assert!(
         k == 0 || n == 0 || b.len() > (k - 1) * rs + (n - 1) * cs,
         "GEMM operand sizes"
@@ -32,8 +37,8 @@ fn gemm_strided(
             n,
             alpha,
             a.as_ptr(),
-            k as isize,
-            1,
+            ars as isize,
+            acs as isize,
             b.as_ptr(),
             rs as isize,
             cs as isize,
@@ -57,7 +62,22 @@ pub(crate) fn gemm(
     beta: f64,
     c: &mut [f64],
 ) {
-    gemm_strided(m, k, n, alpha, a, b, (n, 1), beta, c);
+    gemm_strided(m, k, n, alpha, a, (k, 1), b, (n, 1), beta, c);
+}
+
+/// `c = alpha * aᵀ · b(k×n) + beta * c` where `a` is (k×m) row-major.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_at(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    b: &[f64],
+    beta: f64,
+    c: &mut [f64],
+) {
+    gemm_strided(m, k, n, alpha, a, (1, m), b, (n, 1), beta, c);
 }
 
 /// `c = alpha * a(m×k) · bᵀ + beta * c` where `b` is (n×k) row-major.
@@ -72,7 +92,7 @@ pub(crate) fn gemm_bt(
     beta: f64,
     c: &mut [f64],
 ) {
-    gemm_strided(m, k, n, alpha, a, b, (1, k), beta, c);
+    gemm_strided(m, k, n, alpha, a, (k, 1), b, (1, k), beta, c);
 }
 
 /// `aᵀ` of a row-major (rows×cols) matrix.
