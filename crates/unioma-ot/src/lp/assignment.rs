@@ -91,19 +91,41 @@ type Top2Lanes = (
 unsafe fn top2_finish(s: Top2Lanes, row: &[f64], v: &[f64], body: usize) -> (f64, usize, f64) {
     use std::arch::x86_64::*;
     let (a1, a2, ia, b1, b2, ib) = s;
-    let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(b1, a1);
-    let idx = _mm512_mask_blend_epi64(lt, ia, ib);
-    let m2 = _mm512_min_pd(_mm512_min_pd(a2, b2), _mm512_max_pd(a1, b1));
-    let m1 = _mm512_min_pd(a1, b1);
-    let mut w1 = _mm512_reduce_min_pd(m1);
-    let eq = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(m1, _mm512_set1_pd(w1));
-    // `eq` is empty only for NaN costs, which the callers exclude.
-    let lane = (eq.trailing_zeros() as usize).min(7);
-    let mut ix = [0i64; 8];
-    _mm512_storeu_si512(ix.as_mut_ptr().cast(), idx);
-    let mut j1 = ix[lane] as usize;
-    let others = _mm512_mask_blend_pd(1u8 << lane, m1, _mm512_set1_pd(f64::INFINITY));
-    let mut w2 = _mm512_reduce_min_pd(_mm512_min_pd(m2, others));
+    // Merge (min, runner-up, argmin) of lane pairs: first the two sets, then a butterfly over
+    // the eight lanes (halves, quarters, neighbours), after which every lane holds the result.
+    // One tree for all three keeps the latency of each bid short.
+    macro_rules! merge {
+        ($m1:expr, $m2:expr, $ix:expr, $s1:expr, $s2:expr, $si:expr) => {{
+            let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>($s1, $m1);
+            (
+                _mm512_min_pd($m1, $s1),
+                _mm512_min_pd(_mm512_max_pd($m1, $s1), _mm512_min_pd($m2, $s2)),
+                _mm512_mask_blend_epi64(lt, $ix, $si),
+            )
+        }};
+    }
+    let (mut m1, mut m2, mut ix) = merge!(a1, a2, ia, b1, b2, ib);
+    let (s1, s2, si) = (
+        _mm512_shuffle_f64x2::<0b01_00_11_10>(m1, m1),
+        _mm512_shuffle_f64x2::<0b01_00_11_10>(m2, m2),
+        _mm512_shuffle_i64x2::<0b01_00_11_10>(ix, ix),
+    );
+    (m1, m2, ix) = merge!(m1, m2, ix, s1, s2, si);
+    let (s1, s2, si) = (
+        _mm512_shuffle_f64x2::<0b10_11_00_01>(m1, m1),
+        _mm512_shuffle_f64x2::<0b10_11_00_01>(m2, m2),
+        _mm512_shuffle_i64x2::<0b10_11_00_01>(ix, ix),
+    );
+    (m1, m2, ix) = merge!(m1, m2, ix, s1, s2, si);
+    let (s1, s2, si) = (
+        _mm512_permute_pd::<0b0101_0101>(m1),
+        _mm512_permute_pd::<0b0101_0101>(m2),
+        _mm512_castpd_si512(_mm512_permute_pd::<0b0101_0101>(_mm512_castsi512_pd(ix))),
+    );
+    (m1, m2, ix) = merge!(m1, m2, ix, s1, s2, si);
+    let mut w1 = _mm512_cvtsd_f64(m1);
+    let mut w2 = _mm512_cvtsd_f64(m2);
+    let mut j1 = _mm_cvtsi128_si64(_mm512_castsi512_si128(ix)) as usize;
     for j in body..row.len().min(v.len()) {
         let r = row[j] - v[j];
         if r < w1 {
