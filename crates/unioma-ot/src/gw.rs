@@ -10,7 +10,9 @@
 use ndarray::{Array2, ArrayView1, ArrayView2};
 
 use crate::error::{OtError, Result};
-use crate::linalg::{dot, gemm, gemm_at, gemm_bt, is_symmetric_rel, matvec, matvec_t, transpose};
+use crate::linalg::{
+    dot, dot_map, gemm, gemm_at, gemm_bt, is_symmetric_rel, lanes_sum, matvec, matvec_t, transpose,
+};
 use crate::loss::Loss;
 use crate::lp::{CouplingLp, SparsePlan, Start};
 use crate::validate;
@@ -232,13 +234,16 @@ impl Structures {
     /// `GW(P_sigma / n)` in O(n²): `c0 - sum_ik C1_ik h2(C2)_{sigma(i) sigma(k)} / n²`.
     pub(crate) fn value_permutation(&self, sigma: &[usize]) -> f64 {
         let n = sigma.len();
-        let mut cross = 0.0;
+        // Eight running sums: the gathers then overlap instead of waiting on one add chain.
+        let mut acc = [0.0f64; 8];
         for i in 0..n {
             let row = &self.c1[i * n..(i + 1) * n];
             let h = &self.h2[sigma[i] * n..(sigma[i] + 1) * n];
-            cross += row.iter().zip(sigma).map(|(c, &sk)| c * h[sk]).sum::<f64>();
+            for (k, (c, &sk)) in row.iter().zip(sigma).enumerate() {
+                acc[k % 8] += c * h[sk];
+            }
         }
-        self.c0 - cross / (n * n) as f64
+        self.c0 - lanes_sum(&acc) / (n * n) as f64
     }
 
     /// `GW(T)` for a dense plan, from scratch.
@@ -251,17 +256,12 @@ impl Structures {
     }
 }
 
-/// `pᵀ f(M) p` for a row-major `n×n` matrix, without storing `f(M)` (the same sums, in the
-/// same order, as `dot(p, matvec(f(M), p))`).
-fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64) -> f64 {
-    let row = |i: usize| -> f64 {
-        m[i * n..(i + 1) * n]
-            .iter()
-            .zip(p)
-            .map(|(&x, &pk)| f(x) * pk)
-            .sum()
-    };
-    (0..n).map(|i| p[i] * row(i)).sum()
+/// `pᵀ f(M) p` for a row-major `n×n` matrix, without storing `f(M)`.
+fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64 + Copy) -> f64 {
+    let rows: Vec<f64> = (0..n)
+        .map(|i| dot_map(&m[i * n..(i + 1) * n], p, f))
+        .collect();
+    dot(p, &rows)
 }
 
 /// The minimiser of `a x² + b x` on `[0, 1]` (POT's `solve_1d_linesearch_quad`).

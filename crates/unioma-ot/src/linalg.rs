@@ -106,9 +106,42 @@ pub(crate) fn transpose(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
     t
 }
 
-/// Frobenius inner product.
+/// Frobenius inner product, summed in eight lanes (a fixed order, so results do not depend
+/// on the CPU): one running sum waited on each add, 4 cycles per element.
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for t in 0..8 {
+            acc[t] += x[t] * y[t];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    lanes_sum(&acc) + tail
+}
+
+/// `sum f(m_k) w_k` in eight lanes, as [`dot`].
+pub(crate) fn dot_map(m: &[f64], w: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+    let n = m.len().min(w.len());
+    let (m, w) = (&m[..n], &w[..n]);
+    let mut acc = [0.0f64; 8];
+    let (cm, cw) = (m.chunks_exact(8), w.chunks_exact(8));
+    let (rm, rw) = (cm.remainder(), cw.remainder());
+    for (x, y) in cm.zip(cw) {
+        for t in 0..8 {
+            acc[t] += f(x[t]) * y[t];
+        }
+    }
+    let tail: f64 = rm.iter().zip(rw).map(|(&x, y)| f(x) * y).sum();
+    lanes_sum(&acc) + tail
+}
+
+/// Pairwise sum of eight lanes.
+pub(crate) fn lanes_sum(acc: &[f64; 8]) -> f64 {
+    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
 }
 
 /// `y = m(rows×cols) · x`.
