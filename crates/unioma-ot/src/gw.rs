@@ -710,7 +710,13 @@ fn blend(a: &mut [f64], b: &[f64], tau: f64) {
     }
 }
 
-/// One-shot exact GW (see [`GwSolver::solve`]).
+/// Problems up to this many plan cells keep their solver's scratch for the thread's next
+/// one-shot call (five buffers of this many `f64` at most, 40 MiB).
+const ONE_SHOT_KEEP_CELLS: usize = 1 << 20;
+
+/// One-shot exact GW (see [`GwSolver::solve`]). Each thread reuses one solver's scratch
+/// across calls of up to 2^20 plan cells (the result does not depend on earlier calls: a solve
+/// from `p qᵀ` starts its LP cold).
 ///
 /// ```
 /// use ndarray::array;
@@ -727,7 +733,18 @@ pub fn gromov_wasserstein(
     q: Option<ArrayView1<'_, f64>>,
     opts: &GwOptions,
 ) -> Result<GwResult> {
-    GwSolver::new().solve(c1, c2, p, q, None, opts)
+    thread_local! {
+        static SOLVER: std::cell::RefCell<GwSolver> = std::cell::RefCell::new(GwSolver::new());
+    }
+    let cells = c1.nrows() * c2.nrows();
+    if cells > ONE_SHOT_KEEP_CELLS {
+        return GwSolver::new().solve(c1, c2, p, q, None, opts);
+    }
+    SOLVER.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut solver) => solver.solve(c1, c2, p, q, None, opts),
+        // Re-entered from inside a solve (not done today): use a fresh solver.
+        Err(_) => GwSolver::new().solve(c1, c2, p, q, None, opts),
+    })
 }
 
 #[cfg(test)]
@@ -767,6 +784,48 @@ mod tests {
                     assert!((got + w).abs() <= 1e-12 * scale, "n={n}: {got} vs {}", -w);
                 }
             }
+        }
+    }
+
+    /// The one-shot function's reused scratch does not leak between calls: the same problem
+    /// gives bit-identical results after other problems (uniform and not, other sizes) as
+    /// with a fresh solver.
+    #[test]
+    fn one_shot_reuse_is_history_free() {
+        let mut state = 11u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let mut dist = |n: usize| {
+            let pts: Vec<f64> = (0..2 * n).map(|_| rnd()).collect();
+            Array2::from_shape_fn((n, n), |(i, k)| {
+                ((pts[2 * i] - pts[2 * k]).powi(2) + (pts[2 * i + 1] - pts[2 * k + 1]).powi(2))
+                    .sqrt()
+            })
+        };
+        let (a1, a2, b1, b2, c1) = (dist(40), dist(40), dist(40), dist(40), dist(25));
+        let w: ndarray::Array1<f64> = (1..=40).map(|k| k as f64 / 820.0).collect();
+        let opts = GwOptions::default();
+        let fresh = |p: Option<ArrayView1<'_, f64>>| {
+            GwSolver::new()
+                .solve(a1.view(), a2.view(), p, p, None, &opts)
+                .unwrap()
+        };
+        let (want_u, want_w) = (fresh(None), fresh(Some(w.view())));
+        for _ in 0..2 {
+            gromov_wasserstein(b1.view(), b2.view(), None, None, &opts).unwrap();
+            gromov_wasserstein(c1.view(), c1.view(), None, None, &opts).unwrap();
+            let got = gromov_wasserstein(a1.view(), a2.view(), None, None, &opts).unwrap();
+            assert_eq!(got, want_u);
+            gromov_wasserstein(b1.view(), b2.view(), Some(w.view()), Some(w.view()), &opts)
+                .unwrap();
+            let got =
+                gromov_wasserstein(a1.view(), a2.view(), Some(w.view()), Some(w.view()), &opts)
+                    .unwrap();
+            assert_eq!(got, want_w);
         }
     }
 }
