@@ -710,12 +710,13 @@ fn blend(a: &mut [f64], b: &[f64], tau: f64) {
     }
 }
 
-/// Problems up to this many plan cells keep their solver's scratch for the thread's next
-/// one-shot call (five buffers of this many `f64` at most, 40 MiB).
-const ONE_SHOT_KEEP_CELLS: usize = 1 << 20;
+/// Problems up to this many plan cells (256 × 256) keep their solver's scratch for the
+/// thread's next one-shot call: about 2 MiB per thread at most. Allocation only matters for
+/// small problems; larger ones get a fresh solver.
+const ONE_SHOT_KEEP_CELLS: usize = 1 << 16;
 
 /// One-shot exact GW (see [`GwSolver::solve`]). Each thread reuses one solver's scratch
-/// across calls of up to 2^20 plan cells (the result does not depend on earlier calls: a solve
+/// across calls of up to 2^16 plan cells (the result does not depend on earlier calls: a solve
 /// from `p qᵀ` starts its LP cold).
 ///
 /// ```
