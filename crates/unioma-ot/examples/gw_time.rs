@@ -1,5 +1,6 @@
 //! Times exact GW on the `unioma bench gw` inputs (2-D vs 3-D clouds, seeds 1000·N + 2r):
-//! median of `reps` calls per instance, summed over instances, and the mean value.
+//! median of `reps` calls per instance, averaged over instances, and the mean value
+//! (`GW_TIME_EACH=1` also prints each instance).
 //! `cargo run --release -p unioma-ot --example gw_time -- 64,128,256,512 10 5`
 
 use std::time::Instant;
