@@ -10,7 +10,9 @@
 use ndarray::{Array2, ArrayView1, ArrayView2};
 
 use crate::error::{OtError, Result};
-use crate::linalg::{dot, gemm, gemm_bt, is_symmetric_rel, matvec, matvec_t, transpose};
+use crate::linalg::{
+    dot, dot_map, gemm, gemm_at, gemm_bt, is_symmetric_rel, lanes_sum, matvec, matvec_t, transpose,
+};
 use crate::loss::Loss;
 use crate::lp::{CouplingLp, SparsePlan, Start};
 use crate::validate;
@@ -142,7 +144,7 @@ impl Structures {
     pub(crate) fn new(
         c1: Vec<f64>,
         n1: usize,
-        c2: Vec<f64>,
+        mut c2: Vec<f64>,
         n2: usize,
         p: Vec<f64>,
         q: Vec<f64>,
@@ -167,16 +169,16 @@ impl Structures {
             Symmetry::Asymmetric => false,
             Symmetry::Auto => is_symmetric_rel(&c1, n1) && is_symmetric_rel(&c2, n2),
         };
-        let h2: Vec<f64> = c2.iter().map(|&b| loss.h2(b)).collect();
-        let f1: Vec<f64> = c1.iter().map(|&a| loss.f1(a)).collect();
-        let f2: Vec<f64> = c2.iter().map(|&b| loss.f2(b)).collect();
-        let c0 = dot(&p, &matvec(&f1, n1, n1, &p)) + dot(&q, &matvec(&f2, n2, n2, &q));
+        let c0 = quad_form(&c1, n1, &p, |a| loss.f1(a)) + quad_form(&c2, n2, &q, |b| loss.f2(b));
         if !c0.is_finite() {
             return Err(OtError::Numerical {
                 stage: "GW set-up",
                 reason: "the loss of the entries overflows f64; rescale C1 and C2 (the square-loss GW scales with the square of the entries)".into(),
             });
         }
+        // C2 itself is not kept: h2(C2) takes its storage.
+        c2.iter_mut().for_each(|b| *b = loss.h2(*b));
+        let h2 = c2;
         let (c1t, h2t) = if symmetric {
             (Vec::new(), Vec::new())
         } else {
@@ -232,13 +234,16 @@ impl Structures {
     /// `GW(P_sigma / n)` in O(n²): `c0 - sum_ik C1_ik h2(C2)_{sigma(i) sigma(k)} / n²`.
     pub(crate) fn value_permutation(&self, sigma: &[usize]) -> f64 {
         let n = sigma.len();
-        let mut cross = 0.0;
+        // Eight running sums: the gathers then overlap instead of waiting on one add chain.
+        let mut acc = [0.0f64; 8];
         for i in 0..n {
             let row = &self.c1[i * n..(i + 1) * n];
             let h = &self.h2[sigma[i] * n..(sigma[i] + 1) * n];
-            cross += row.iter().zip(sigma).map(|(c, &sk)| c * h[sk]).sum::<f64>();
+            for (k, (c, &sk)) in row.iter().zip(sigma).enumerate() {
+                acc[k % 8] += c * h[sk];
+            }
         }
-        self.c0 - cross / (n * n) as f64
+        self.c0 - lanes_sum(&acc) / (n * n) as f64
     }
 
     /// `GW(T)` for a dense plan, from scratch.
@@ -249,6 +254,14 @@ impl Structures {
         self.cross(t, &mut tmp, &mut a);
         self.c0 - dot(t, &a)
     }
+}
+
+/// `pᵀ f(M) p` for a row-major `n×n` matrix, without storing `f(M)`.
+fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64 + Copy) -> f64 {
+    let rows: Vec<f64> = (0..n)
+        .map(|i| dot_map(&m[i * n..(i + 1) * n], p, f))
+        .collect();
+    dot(p, &rows)
 }
 
 /// The minimiser of `a x² + b x` on `[0, 1]` (POT's `solve_1d_linesearch_quad`).
@@ -295,6 +308,10 @@ pub struct GwSolver {
     prev_vertex: Option<Vec<(usize, usize, f64)>>,
     dy: Vec<f64>,
     lr: Vec<f64>,
+    /// Symmetric problems after a full step: `A = B`, only `b` is current (no n² copy).
+    a_in_b: bool,
+    /// `b` was updated in place by `-lr · dy` while `a_in_b`: the old `A` is `b + lr · dy`.
+    a_lost: bool,
 }
 
 impl GwSolver {
@@ -342,17 +359,19 @@ impl GwSolver {
         let (n1, n2) = (s.n1, s.n2);
         let nn = n1 * n2;
         self.prev_vertex = None;
-        for buf in [&mut self.a, &mut self.b, &mut self.y, &mut self.cost] {
-            buf.clear();
-            buf.resize(nn, 0.0);
+        self.a_in_b = false;
+        self.a_lost = false;
+        // Every buffer is written before it is read: only the length matters.
+        for buf in [&mut self.a, &mut self.b, &mut self.y] {
+            ensure_len(buf, nn);
         }
         if !s.symmetric {
-            for buf in [&mut self.ap, &mut self.bp] {
-                buf.clear();
-                buf.resize(nn, 0.0);
+            for buf in [&mut self.ap, &mut self.bp, &mut self.cost] {
+                ensure_len(buf, nn);
             }
         }
-        // Start plan and its cross terms. At p qᵀ they are rank one: no GEMM.
+        // Start plan and its cross terms. At p qᵀ they are rank one: no GEMM. The buffers hold
+        // the cross terms negated (`a = -A`, `b = -B`): `a` is then the LP cost as it stands.
         let mut t: Vec<f64>;
         let mut rank_one: Option<(Vec<f64>, Vec<f64>)> = None;
         match init {
@@ -365,24 +384,26 @@ impl GwSolver {
                 }
                 let x = matvec(&s.c1, n1, n1, &s.p);
                 let yv = matvec(&s.h2, n2, n2, &s.q);
-                outer_into(&x, &yv, &mut self.a);
+                outer_into(-1.0, &x, &yv, &mut self.a);
                 if s.symmetric {
                     rank_one = Some((x, yv));
                 } else {
                     let xt = matvec_t(&s.c1, n1, n1, &s.p);
                     let yt = matvec_t(&s.h2, n2, n2, &s.q);
-                    outer_into(&xt, &yt, &mut self.ap);
+                    outer_into(-1.0, &xt, &yt, &mut self.ap);
                 }
             }
             Some(t0) => {
                 t = t0.to_vec();
                 s.cross(&t, &mut self.y, &mut self.a);
+                self.a.iter_mut().for_each(|v| *v = -*v);
                 if !s.symmetric {
                     s.cross_adjoint(&t, &mut self.y, &mut self.ap);
+                    self.ap.iter_mut().for_each(|v| *v = -*v);
                 }
             }
         }
-        let mut value = s.c0 - dot(&t, &self.a);
+        let mut value = s.c0 + dot(&t, &self.a);
         // While T is an LP vertex (every full step), it is kept as its cells and the dense `t`
         // is stale: inner products with T are then O(cells) instead of O(n1 n2).
         let mut t_vertex: Option<Vec<(usize, usize, f64)>> = None;
@@ -398,15 +419,18 @@ impl GwSolver {
             let g = match rank_one.take() {
                 Some((x, yv)) => self.lp.solve_rank_one(&s.p, &s.q, &x, &yv),
                 None => {
-                    if s.symmetric {
-                        for (c, a) in self.cost.iter_mut().zip(&self.a) {
-                            *c = -a;
+                    let cost = if s.symmetric {
+                        if self.a_in_b {
+                            &self.b
+                        } else {
+                            &self.a
                         }
                     } else {
                         for ((c, a), ap) in self.cost.iter_mut().zip(&self.a).zip(&self.ap) {
-                            *c = -(a + ap);
+                            *c = a + ap;
                         }
-                    }
+                        &self.cost
+                    };
                     // Within one FW sequence the cost moves by a step: re-price. The first LP
                     // of a warm-started solve (a barycenter's next outer iteration) has a
                     // different structure matrix: keep the duals as they are.
@@ -417,36 +441,42 @@ impl GwSolver {
                     } else {
                         Start::Cold
                     };
-                    self.lp.solve(&s.p, &s.q, &self.cost, start)
+                    self.lp.solve(&s.p, &s.q, cost, start)
                 }
             };
+            let ta = -inner(&t, &t_vertex, self.a_cur());
+            let ga = -g.inner(self.a_cur());
             self.vertex_cross(s, &g);
-            let ta = inner(&t, &t_vertex, &self.a);
-            let tb = inner(&t, &t_vertex, &self.b);
-            let ga = g.inner(&self.a);
-            let gb = g.inner(&self.b);
+            let tb = -inner(&t, &t_vertex, &self.b);
+            let gb = -g.inner(&self.b);
             // cross(tau) = <T + tau D, A + tau (B - A)>, D = G - T.
             let quad = (gb - ga) - (tb - ta);
             let lin = (ga - ta) + (tb - ta);
             let tau = line_search_quad(-quad, -lin);
             if tau == 1.0 {
-                t_vertex = Some(g.cells.clone());
-                self.a.copy_from_slice(&self.b);
-                if !s.symmetric {
+                t_vertex = Some(g.cells);
+                if s.symmetric {
+                    self.a_in_b = true;
+                    self.a_lost = false;
+                } else {
+                    self.a.copy_from_slice(&self.b);
                     self.ap.copy_from_slice(&self.bp);
                 }
-            } else if tau > 0.0 {
-                if let Some(cells) = t_vertex.take() {
-                    scatter(&cells, n2, &mut t);
-                }
-                let keep = 1.0 - tau;
-                t.iter_mut().for_each(|v| *v *= keep);
-                for &(i, j, f) in &g.cells {
-                    t[i * n2 + j] += tau * f;
-                }
-                blend(&mut self.a, &self.b, tau);
-                if !s.symmetric {
-                    blend(&mut self.ap, &self.bp, tau);
+            } else {
+                self.restore_a(n1, n2);
+                if tau > 0.0 {
+                    if let Some(cells) = t_vertex.take() {
+                        scatter(&cells, n2, &mut t);
+                    }
+                    let keep = 1.0 - tau;
+                    t.iter_mut().for_each(|v| *v *= keep);
+                    for &(i, j, f) in &g.cells {
+                        t[i * n2 + j] += tau * f;
+                    }
+                    blend(&mut self.a, &self.b, tau);
+                    if !s.symmetric {
+                        blend(&mut self.ap, &self.bp, tau);
+                    }
                 }
             }
             let new_value = value - quad * tau * tau - lin * tau;
@@ -462,12 +492,15 @@ impl GwSolver {
                 break;
             }
         }
+        // A vertex from the assignment LP is its permutation already: no O(n²) search.
+        let mut sigma = None;
         if let Some(cells) = t_vertex.take() {
             scatter(&cells, n2, &mut t);
+            sigma = vertex_permutation(&cells, n1, n2);
         }
         // Tracked cross terms carry round-off from blends and rank updates: report the plan's
         // exact value (O(n²) for a permutation).
-        value = match crate::grad::plan_permutation(&t, n1, n2) {
+        value = match sigma.or_else(|| crate::grad::plan_permutation(&t, n1, n2)) {
             Some(sigma) => s.value_permutation(&sigma),
             None => s.value_dense(&t),
         };
@@ -479,7 +512,31 @@ impl GwSolver {
         }
     }
 
-    /// `B = H1 G H2ᵀ` (and `B' = H1ᵀ G H2`) for a sparse vertex `G`. When `G` differs from
+    /// The current `-A`.
+    fn a_cur(&self) -> &[f64] {
+        if self.a_in_b {
+            &self.b
+        } else {
+            &self.a
+        }
+    }
+
+    /// Makes `a` hold the current `-A` again after a step with `a_in_b`: a copy of `b`, plus
+    /// the last rank update undone when it was applied in place.
+    fn restore_a(&mut self, n1: usize, n2: usize) {
+        if !self.a_in_b {
+            return;
+        }
+        self.a.copy_from_slice(&self.b);
+        if self.a_lost {
+            let m = self.lr.len() / n1;
+            gemm_at(n1, m, n2, 1.0, &self.lr, &self.dy, 1.0, &mut self.a);
+        }
+        self.a_in_b = false;
+        self.a_lost = false;
+    }
+
+    /// `b = -H1 G H2ᵀ` (and `b' = -H1ᵀ G H2`) for a sparse vertex `G`. When `G` differs from
     /// the previous vertex in few rows `R`, `B` is updated by a rank-`|R|` product instead
     /// (consecutive LP solutions usually differ in a fraction of the rows).
     fn vertex_cross(&mut self, s: &Structures, g: &SparsePlan) {
@@ -492,6 +549,7 @@ impl GwSolver {
             if rows.len() * 2 <= n1 {
                 if !rows.is_empty() {
                     let m = rows.len();
+                    self.a_lost = self.a_in_b;
                     // Column i of H1 is row i of H1ᵀ; for symmetric problems H1ᵀ = H1.
                     let h1t = if s.symmetric { &s.c1 } else { &s.c1t };
                     self.rank_update(&rows, &prev, &cells, h1t, n1, h2_cols, n2, m, false);
@@ -504,15 +562,23 @@ impl GwSolver {
             }
         }
         gather_rows(&cells, h2_cols, n2, &mut self.y);
-        gemm(n1, n1, n2, 1.0, &s.c1, &self.y, 0.0, &mut self.b);
+        if self.a_in_b {
+            // `b` is the current `-A`: write the new product into the spare `a` and swap.
+            gemm(n1, n1, n2, -1.0, &s.c1, &self.y, 0.0, &mut self.a);
+            std::mem::swap(&mut self.a, &mut self.b);
+            self.a_in_b = false;
+            self.a_lost = false;
+        } else {
+            gemm(n1, n1, n2, -1.0, &s.c1, &self.y, 0.0, &mut self.b);
+        }
         if !s.symmetric {
             gather_rows(&cells, &s.h2, n2, &mut self.y);
-            gemm(n1, n1, n2, 1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
+            gemm(n1, n1, n2, -1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
         }
         self.prev_vertex = Some(cells);
     }
 
-    /// `out += L[:, R] · (ΔG H)[R, :]` where `lt` holds `Lᵀ` row-major, `h` the rows that
+    /// `out -= L[:, R] · (ΔG H)[R, :]` where `lt` holds `Lᵀ` row-major, `h` the rows that
     /// cells pick, and `ΔG = new - prev` on rows `R`. Writes `B` (or `B'` when `adjoint`).
     #[allow(clippy::too_many_arguments)]
     fn rank_update(
@@ -529,8 +595,8 @@ impl GwSolver {
     ) {
         self.dy.clear();
         self.dy.resize(m * n2, 0.0);
+        // Rows R of Lᵀ, contiguous: the GEMM reads them transposed as L[:, R].
         self.lr.clear();
-        self.lr.resize(n1 * m, 0.0);
         for (r, &i) in rows.iter().enumerate() {
             let dst = &mut self.dy[r * n2..(r + 1) * n2];
             for (cells, sign) in [(new, 1.0), (prev, -1.0)] {
@@ -541,12 +607,10 @@ impl GwSolver {
                     }
                 }
             }
-            for (a, &x) in lt[i * n1..(i + 1) * n1].iter().enumerate() {
-                self.lr[a * m + r] = x;
-            }
+            self.lr.extend_from_slice(&lt[i * n1..(i + 1) * n1]);
         }
         let out = if adjoint { &mut self.bp } else { &mut self.b };
-        gemm(n1, m, n2, 1.0, &self.lr, &self.dy, 1.0, out);
+        gemm_at(n1, m, n2, -1.0, &self.lr, &self.dy, 1.0, out);
     }
 }
 
@@ -577,6 +641,25 @@ fn changed_rows(a: &[(usize, usize, f64)], b: &[(usize, usize, f64)], n1: usize)
     rows
 }
 
+/// The permutation of a vertex whose cells are one per row and column, each of mass `1/n`
+/// (what [`crate::grad::plan_permutation`] accepts).
+fn vertex_permutation(cells: &[(usize, usize, f64)], n1: usize, n2: usize) -> Option<Vec<usize>> {
+    if n1 != n2 || cells.len() != n1 {
+        return None;
+    }
+    let m = 1.0 / n1 as f64;
+    let mut sigma = vec![usize::MAX; n1];
+    let mut seen = vec![false; n2];
+    for &(i, j, f) in cells {
+        if sigma[i] != usize::MAX || seen[j] || (f - m).abs() > 1e-15 {
+            return None;
+        }
+        sigma[i] = j;
+        seen[j] = true;
+    }
+    Some(sigma)
+}
+
 /// `t = G` (dense, row-major with `n2` columns) for a vertex given by its cells.
 fn scatter(cells: &[(usize, usize, f64)], n2: usize, t: &mut [f64]) {
     t.iter_mut().for_each(|v| *v = 0.0);
@@ -597,11 +680,24 @@ fn gather_rows(cells: &[(usize, usize, f64)], m: &[f64], n2: usize, out: &mut [f
     }
 }
 
-fn outer_into(x: &[f64], y: &[f64], out: &mut [f64]) {
+/// `out = scale · x yᵀ`.
+fn outer_into(scale: f64, x: &[f64], y: &[f64], out: &mut [f64]) {
     let n2 = y.len();
     for (i, &xi) in x.iter().enumerate() {
+        let xi = scale * xi;
         for (o, &yj) in out[i * n2..(i + 1) * n2].iter_mut().zip(y) {
             *o = xi * yj;
+        }
+    }
+}
+
+/// Resizes `buf` to `n` without clearing kept contents (fresh space is zeroed).
+fn ensure_len(buf: &mut Vec<f64>, n: usize) {
+    if buf.len() != n {
+        if buf.capacity() < n {
+            *buf = vec![0.0; n];
+        } else {
+            buf.resize(n, 0.0);
         }
     }
 }
@@ -614,7 +710,14 @@ fn blend(a: &mut [f64], b: &[f64], tau: f64) {
     }
 }
 
-/// One-shot exact GW (see [`GwSolver::solve`]).
+/// Problems up to this many plan cells (256 × 256) keep their solver's scratch for the
+/// thread's next one-shot call: about 2 MiB per thread at most. Allocation only matters for
+/// small problems; larger ones get a fresh solver.
+const ONE_SHOT_KEEP_CELLS: usize = 1 << 16;
+
+/// One-shot exact GW (see [`GwSolver::solve`]). Each thread reuses one solver's scratch
+/// across calls of up to 2^16 plan cells (the result does not depend on earlier calls: a solve
+/// from `p qᵀ` starts its LP cold).
 ///
 /// ```
 /// use ndarray::array;
@@ -631,5 +734,99 @@ pub fn gromov_wasserstein(
     q: Option<ArrayView1<'_, f64>>,
     opts: &GwOptions,
 ) -> Result<GwResult> {
-    GwSolver::new().solve(c1, c2, p, q, None, opts)
+    thread_local! {
+        static SOLVER: std::cell::RefCell<GwSolver> = std::cell::RefCell::new(GwSolver::new());
+    }
+    let cells = c1.nrows() * c2.nrows();
+    if cells > ONE_SHOT_KEEP_CELLS {
+        return GwSolver::new().solve(c1, c2, p, q, None, opts);
+    }
+    SOLVER.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut solver) => solver.solve(c1, c2, p, q, None, opts),
+        // Re-entered from inside a solve (not done today): use a fresh solver.
+        Err(_) => GwSolver::new().solve(c1, c2, p, q, None, opts),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tracked `-A` (rank updates in place, the shared `A = B` state and its undo) matches
+    /// `-H1 T H2ᵀ` recomputed from the returned plan, on random symmetric matrices, whose FW
+    /// steps are often partial.
+    #[test]
+    fn tracked_cross_term_matches_plan() {
+        let mut state = 3u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let mut solver = GwSolver::new();
+        for n in [12usize, 40, 70] {
+            for _ in 0..4 {
+                let mut sym = || {
+                    let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
+                    (0..n * n)
+                        .map(|k| m[k] + m[(k % n) * n + k / n])
+                        .collect::<Vec<f64>>()
+                };
+                let (c1, c2) = (sym(), sym());
+                let u = vec![1.0 / n as f64; n];
+                let s = Structures::new(c1, n, c2, n, u.clone(), u, Loss::Square, Symmetry::Auto)
+                    .unwrap();
+                let r = solver.solve_prepared(&s, None, &GwOptions::default());
+                let (mut tmp, mut want) = (vec![0.0; n * n], vec![0.0; n * n]);
+                s.cross(&r.plan, &mut tmp, &mut want);
+                let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (got, w) in solver.a_cur().iter().zip(&want) {
+                    assert!((got + w).abs() <= 1e-12 * scale, "n={n}: {got} vs {}", -w);
+                }
+            }
+        }
+    }
+
+    /// The one-shot function's reused scratch does not leak between calls: the same problem
+    /// gives bit-identical results after other problems (uniform and not, other sizes) as
+    /// with a fresh solver.
+    #[test]
+    fn one_shot_reuse_is_history_free() {
+        let mut state = 11u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let mut dist = |n: usize| {
+            let pts: Vec<f64> = (0..2 * n).map(|_| rnd()).collect();
+            Array2::from_shape_fn((n, n), |(i, k)| {
+                ((pts[2 * i] - pts[2 * k]).powi(2) + (pts[2 * i + 1] - pts[2 * k + 1]).powi(2))
+                    .sqrt()
+            })
+        };
+        let (a1, a2, b1, b2, c1) = (dist(40), dist(40), dist(40), dist(40), dist(25));
+        let w: ndarray::Array1<f64> = (1..=40).map(|k| k as f64 / 820.0).collect();
+        let opts = GwOptions::default();
+        let fresh = |p: Option<ArrayView1<'_, f64>>| {
+            GwSolver::new()
+                .solve(a1.view(), a2.view(), p, p, None, &opts)
+                .unwrap()
+        };
+        let (want_u, want_w) = (fresh(None), fresh(Some(w.view())));
+        for _ in 0..2 {
+            gromov_wasserstein(b1.view(), b2.view(), None, None, &opts).unwrap();
+            gromov_wasserstein(c1.view(), c1.view(), None, None, &opts).unwrap();
+            let got = gromov_wasserstein(a1.view(), a2.view(), None, None, &opts).unwrap();
+            assert_eq!(got, want_u);
+            gromov_wasserstein(b1.view(), b2.view(), Some(w.view()), Some(w.view()), &opts)
+                .unwrap();
+            let got =
+                gromov_wasserstein(a1.view(), a2.view(), Some(w.view()), Some(w.view()), &opts)
+                    .unwrap();
+            assert_eq!(got, want_w);
+        }
+    }
 }

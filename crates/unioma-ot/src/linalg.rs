@@ -1,7 +1,7 @@
 //! Dense row-major kernels: GEMM through `matrixmultiply`, plus the small loops the solvers share.
 
-/// `c = alpha * a(m×k) · B + beta * c` with `a`, `c` row-major and contiguous and `B` (k×n)
-/// read from `b` with strides `(row, col)`.
+/// `c = alpha * A · B + beta * c` with `c` row-major and contiguous, `A` (m×k) read from `a`
+/// with strides `(ars, acs)` and `B` (k×n) from `b` with strides `(rs, cs)`.
 #[allow(clippy::too_many_arguments)]
 fn gemm_strided(
     m: usize,
@@ -9,13 +9,18 @@ fn gemm_strided(
     n: usize,
     alpha: f64,
     a: &[f64],
+    (ars, acs): (usize, usize),
     b: &[f64],
     (rs, cs): (usize, usize),
     beta: f64,
     c: &mut [f64],
 ) {
     // Checked in release too: the unsafe call below relies on these sizes.
-    assert!(a.len() >= m * k && c.len() >= m * n, "GEMM operand sizes");
+    assert!(c.len() >= m * n, "GEMM operand sizes");
+    assert!(
+        m == 0 || k == 0 || a.len() > (m - 1) * ars + (k - 1) * acs,
+        "GEMM operand sizes"
+    );
     assert!(
         k == 0 || n == 0 || b.len() > (k - 1) * rs + (n - 1) * cs,
         "GEMM operand sizes"
@@ -32,8 +37,8 @@ fn gemm_strided(
             n,
             alpha,
             a.as_ptr(),
-            k as isize,
-            1,
+            ars as isize,
+            acs as isize,
             b.as_ptr(),
             rs as isize,
             cs as isize,
@@ -57,7 +62,22 @@ pub(crate) fn gemm(
     beta: f64,
     c: &mut [f64],
 ) {
-    gemm_strided(m, k, n, alpha, a, b, (n, 1), beta, c);
+    gemm_strided(m, k, n, alpha, a, (k, 1), b, (n, 1), beta, c);
+}
+
+/// `c = alpha * aᵀ · b(k×n) + beta * c` where `a` is (k×m) row-major.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_at(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    b: &[f64],
+    beta: f64,
+    c: &mut [f64],
+) {
+    gemm_strided(m, k, n, alpha, a, (1, m), b, (n, 1), beta, c);
 }
 
 /// `c = alpha * a(m×k) · bᵀ + beta * c` where `b` is (n×k) row-major.
@@ -72,7 +92,7 @@ pub(crate) fn gemm_bt(
     beta: f64,
     c: &mut [f64],
 ) {
-    gemm_strided(m, k, n, alpha, a, b, (1, k), beta, c);
+    gemm_strided(m, k, n, alpha, a, (k, 1), b, (1, k), beta, c);
 }
 
 /// `aᵀ` of a row-major (rows×cols) matrix.
@@ -86,9 +106,42 @@ pub(crate) fn transpose(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
     t
 }
 
-/// Frobenius inner product.
+/// Frobenius inner product, summed in eight lanes (a fixed order, so results do not depend
+/// on the CPU): one running sum waited on each add, 4 cycles per element.
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for t in 0..8 {
+            acc[t] += x[t] * y[t];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    lanes_sum(&acc) + tail
+}
+
+/// `sum f(m_k) w_k` in eight lanes, as [`dot`].
+pub(crate) fn dot_map(m: &[f64], w: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+    let n = m.len().min(w.len());
+    let (m, w) = (&m[..n], &w[..n]);
+    let mut acc = [0.0f64; 8];
+    let (cm, cw) = (m.chunks_exact(8), w.chunks_exact(8));
+    let (rm, rw) = (cm.remainder(), cw.remainder());
+    for (x, y) in cm.zip(cw) {
+        for t in 0..8 {
+            acc[t] += f(x[t]) * y[t];
+        }
+    }
+    let tail: f64 = rm.iter().zip(rw).map(|(&x, y)| f(x) * y).sum();
+    lanes_sum(&acc) + tail
+}
+
+/// Pairwise sum of eight lanes.
+pub(crate) fn lanes_sum(acc: &[f64; 8]) -> f64 {
+    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
 }
 
 /// `y = m(rows×cols) · x`.

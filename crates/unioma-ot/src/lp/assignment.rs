@@ -45,25 +45,197 @@ fn max_abs(c: &[f64]) -> f64 {
         })
 }
 
-/// Runs `$body` compiled for AVX-512 or AVX2 when the CPU has them (the crate itself targets
-/// baseline x86-64), else the portable build.
-macro_rules! dispatch {
-    ($generic:ident, $avx512:ident, $avx2:ident, ($($arg:ident: $ty:ty),*) -> $ret:ty) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx512f")]
-        unsafe fn $avx512($($arg: $ty),*) -> $ret {
-            $generic($($arg),*)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn $avx2($($arg: $ty),*) -> $ret {
-            $generic($($arg),*)
-        }
-    };
+/// `top2_lanes` and `reduced_min_lanes` compiled for AVX2 when the CPU has it (the crate
+/// targets baseline x86-64); AVX-512 has its own intrinsics versions.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn top2_avx2(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
+    top2_lanes(row, v)
 }
 
-dispatch!(top2_lanes, top2_avx512, top2_avx2, (row: &[f64], v: &[f64]) -> (f64, usize, f64));
-dispatch!(reduced_min_lanes, reduced_min_avx512, reduced_min_avx2, (row: &[f64], v: &[f64]) -> f64);
+/// One 16-column step of the AVX-512 top-two scan of `row` (two sets of eight lanes: minima
+/// `m1`, runners-up `m2`, argmin `ix`), at columns `j..j + 16` with lane indices `jv`.
+#[cfg(target_arch = "x86_64")]
+macro_rules! top2_step {
+    ($rp:expr, $va:expr, $vb:expr, $j:expr, $ja:expr, $jb:expr, $s:expr) => {{
+        let ra = _mm512_sub_pd(_mm512_loadu_pd($rp.add($j)), $va);
+        let rb = _mm512_sub_pd(_mm512_loadu_pd($rp.add($j + 8)), $vb);
+        $s.1 = _mm512_min_pd($s.1, _mm512_max_pd(ra, $s.0));
+        $s.4 = _mm512_min_pd($s.4, _mm512_max_pd(rb, $s.3));
+        let ma = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(ra, $s.0);
+        let mb = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rb, $s.3);
+        $s.2 = _mm512_mask_blend_epi64(ma, $s.2, $ja);
+        $s.5 = _mm512_mask_blend_epi64(mb, $s.5, $jb);
+        $s.0 = _mm512_min_pd($s.0, ra);
+        $s.3 = _mm512_min_pd($s.3, rb);
+    }};
+}
+
+#[cfg(target_arch = "x86_64")]
+type Top2Lanes = (
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512i,
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512d,
+    std::arch::x86_64::__m512i,
+);
+
+/// Merges the lanes of a [`top2_step`] scan, then the scalar tail `body..`.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn top2_finish(s: Top2Lanes, row: &[f64], v: &[f64], body: usize) -> (f64, usize, f64) {
+    use std::arch::x86_64::*;
+    let (a1, a2, ia, b1, b2, ib) = s;
+    // Merge (min, runner-up, argmin) of lane pairs: first the two sets, then a butterfly over
+    // the eight lanes (halves, quarters, neighbours), after which every lane holds the result.
+    // One tree for all three keeps the latency of each bid short.
+    macro_rules! merge {
+        ($m1:expr, $m2:expr, $ix:expr, $s1:expr, $s2:expr, $si:expr) => {{
+            let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>($s1, $m1);
+            (
+                _mm512_min_pd($m1, $s1),
+                _mm512_min_pd(_mm512_max_pd($m1, $s1), _mm512_min_pd($m2, $s2)),
+                _mm512_mask_blend_epi64(lt, $ix, $si),
+            )
+        }};
+    }
+    let (mut m1, mut m2, mut ix) = merge!(a1, a2, ia, b1, b2, ib);
+    let (s1, s2, si) = (
+        _mm512_shuffle_f64x2::<0b01_00_11_10>(m1, m1),
+        _mm512_shuffle_f64x2::<0b01_00_11_10>(m2, m2),
+        _mm512_shuffle_i64x2::<0b01_00_11_10>(ix, ix),
+    );
+    (m1, m2, ix) = merge!(m1, m2, ix, s1, s2, si);
+    let (s1, s2, si) = (
+        _mm512_shuffle_f64x2::<0b10_11_00_01>(m1, m1),
+        _mm512_shuffle_f64x2::<0b10_11_00_01>(m2, m2),
+        _mm512_shuffle_i64x2::<0b10_11_00_01>(ix, ix),
+    );
+    (m1, m2, ix) = merge!(m1, m2, ix, s1, s2, si);
+    let (s1, s2, si) = (
+        _mm512_permute_pd::<0b0101_0101>(m1),
+        _mm512_permute_pd::<0b0101_0101>(m2),
+        _mm512_castpd_si512(_mm512_permute_pd::<0b0101_0101>(_mm512_castsi512_pd(ix))),
+    );
+    (m1, m2, ix) = merge!(m1, m2, ix, s1, s2, si);
+    let mut w1 = _mm512_cvtsd_f64(m1);
+    let mut w2 = _mm512_cvtsd_f64(m2);
+    let mut j1 = _mm_cvtsi128_si64(_mm512_castsi512_si128(ix)) as usize;
+    for j in body..row.len().min(v.len()) {
+        let r = row[j] - v[j];
+        if r < w1 {
+            w2 = w1;
+            w1 = r;
+            j1 = j;
+        } else if r < w2 {
+            w2 = r;
+        }
+    }
+    (w1, j1, w2)
+}
+
+/// [`top2`] with AVX-512 intrinsics: two accumulator sets of eight lanes (so two min chains
+/// overlap) with the argmin kept in integer lanes by a masked blend: twice as fast as the
+/// portable lanes, which LLVM shuffles across registers or spills to the stack.
+///
+/// # Safety
+/// The CPU must have AVX-512F. The unaligned loads read `row[j..j + 16]` and `v[j..j + 16]`
+/// only for `j + 16 <= min(row.len(), v.len())`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn top2_avx512(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
+    use std::arch::x86_64::*;
+    let n = row.len().min(v.len());
+    let body = n - n % 16;
+    let inf = _mm512_set1_pd(f64::INFINITY);
+    let zero = _mm512_setzero_si512();
+    let mut s: Top2Lanes = (inf, inf, zero, inf, inf, zero);
+    let step = _mm512_set1_epi64(16);
+    let mut ja = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut jb = _mm512_setr_epi64(8, 9, 10, 11, 12, 13, 14, 15);
+    let (rp, vp) = (row.as_ptr(), v.as_ptr());
+    let mut j = 0;
+    while j < body {
+        let (va, vb) = (_mm512_loadu_pd(vp.add(j)), _mm512_loadu_pd(vp.add(j + 8)));
+        top2_step!(rp, va, vb, j, ja, jb, s);
+        ja = _mm512_add_epi64(ja, step);
+        jb = _mm512_add_epi64(jb, step);
+        j += 16;
+    }
+    top2_finish(s, row, v, body)
+}
+
+/// [`top2`] of two rows in one pass over `v` (the auction bids for two rows at once: the two
+/// independent scans overlap, where one row's scan waits on the previous bid's price).
+///
+/// # Safety
+/// As [`top2_avx512`], for both rows.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn top2_pair_avx512(r0: &[f64], r1: &[f64], v: &[f64]) -> [(f64, usize, f64); 2] {
+    use std::arch::x86_64::*;
+    let n = r0.len().min(r1.len()).min(v.len());
+    let body = n - n % 16;
+    let inf = _mm512_set1_pd(f64::INFINITY);
+    let zero = _mm512_setzero_si512();
+    let mut s: Top2Lanes = (inf, inf, zero, inf, inf, zero);
+    let mut t: Top2Lanes = s;
+    let step = _mm512_set1_epi64(16);
+    let mut ja = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut jb = _mm512_setr_epi64(8, 9, 10, 11, 12, 13, 14, 15);
+    let (p0, p1, vp) = (r0.as_ptr(), r1.as_ptr(), v.as_ptr());
+    let mut j = 0;
+    while j < body {
+        let (va, vb) = (_mm512_loadu_pd(vp.add(j)), _mm512_loadu_pd(vp.add(j + 8)));
+        top2_step!(p0, va, vb, j, ja, jb, s);
+        top2_step!(p1, va, vb, j, ja, jb, t);
+        ja = _mm512_add_epi64(ja, step);
+        jb = _mm512_add_epi64(jb, step);
+        j += 16;
+    }
+    [top2_finish(s, r0, v, body), top2_finish(t, r1, v, body)]
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn reduced_min_avx2(row: &[f64], v: &[f64]) -> f64 {
+    reduced_min_lanes(row, v)
+}
+
+/// [`reduced_min`] with AVX-512 intrinsics, four independent min chains.
+///
+/// # Safety
+/// The CPU must have AVX-512F. The loads read `row[j..j + 32]` and `v[j..j + 32]` only for
+/// `j + 32 <= min(row.len(), v.len())`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn reduced_min_avx512(row: &[f64], v: &[f64]) -> f64 {
+    use std::arch::x86_64::*;
+    let n = row.len().min(v.len());
+    let body = n - n % 32;
+    let mut m = [_mm512_set1_pd(f64::INFINITY); 4];
+    let (rp, vp) = (row.as_ptr(), v.as_ptr());
+    let mut j = 0;
+    while j < body {
+        for (t, acc) in m.iter_mut().enumerate() {
+            let k = j + 8 * t;
+            let r = _mm512_sub_pd(_mm512_loadu_pd(rp.add(k)), _mm512_loadu_pd(vp.add(k)));
+            *acc = _mm512_min_pd(*acc, r);
+        }
+        j += 32;
+    }
+    let m = _mm512_min_pd(_mm512_min_pd(m[0], m[1]), _mm512_min_pd(m[2], m[3]));
+    let mut out = _mm512_reduce_min_pd(m);
+    for j in body..n {
+        out = out.min(row[j] - v[j]);
+    }
+    out
+}
 
 /// The smallest and second smallest `row_j - v_j`, with the index of the smallest (the
 /// auction's and ARR's inner loop).
@@ -82,6 +254,19 @@ fn top2(row: &[f64], v: &[f64]) -> (f64, usize, f64) {
         }
     }
     top2_lanes(row, v)
+}
+
+/// [`top2`] of two rows against the same `v`.
+#[inline]
+fn top2_pair(r0: &[f64], r1: &[f64], v: &[f64]) -> [(f64, usize, f64); 2] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the feature the function is compiled for.
+            return unsafe { top2_pair_avx512(r0, r1, v) };
+        }
+    }
+    [top2(r0, v), top2(r1, v)]
 }
 
 /// `min_j (row_j - v_j)`.
@@ -270,7 +455,8 @@ impl Assignment {
 
     /// Forward auction with epsilon scaling (Bertsekas 1988) for near-equilibrium column duals
     /// and an assignment; the exact phases then only repair what epsilon left. Warm starts
-    /// keep the previous duals and start at a small epsilon.
+    /// keep the previous duals and assignment and start at an epsilon sized by how far the
+    /// previous assignment is from the row minima.
     fn auction(&mut self, cost: &[f64], n: usize, warm: bool) {
         let scale = max_abs(cost).max(f64::MIN_POSITIVE);
         // Prices p_j = -v_j: each bid raises the price of the best column to make it
@@ -279,25 +465,79 @@ impl Assignment {
             self.v.clear();
             self.v.resize(n, 0.0);
         }
-        let mut eps = scale / if warm { 3000.0 } else { 8.0 };
         // Stop coarse: the exact phases settle the last digits more cheaply than more phases.
         let eps_final = scale * 1e-3 / n as f64;
+        let mut eps = scale / 8.0;
+        let mut keep_first = false;
+        if warm {
+            // Start at a fraction of the largest gap of a previous pair to its row minimum:
+            // a fixed small start made price wars of many tiny bids after big cost changes
+            // and wasted phases after small ones. Pairs within the first eps stay assigned.
+            let mut max_gap = 0.0f64;
+            for i in 0..n {
+                let row = &cost[i * n..(i + 1) * n];
+                let j = self.x[i];
+                let g = row[j] - self.v[j] - reduced_min(row, &self.v);
+                self.d[i] = g;
+                max_gap = max_gap.max(g);
+            }
+            eps = (max_gap * 0.05).clamp(eps_final, scale / 8.0);
+            keep_first = true;
+        }
         let mut queue: Vec<usize> = Vec::with_capacity(n);
         loop {
-            self.x.iter_mut().for_each(|x| *x = NONE);
-            self.y.iter_mut().for_each(|y| *y = NONE);
             queue.clear();
-            queue.extend((0..n).rev());
-            while let Some(i) = queue.pop() {
-                let (w1, j1, w2) = top2(&cost[i * n..(i + 1) * n], &self.v);
-                self.v[j1] -= (w2 - w1) + eps;
-                let owner = self.y[j1];
-                if owner != NONE {
-                    self.x[owner] = NONE;
-                    queue.push(owner);
+            if keep_first {
+                keep_first = false;
+                for i in (0..n).rev() {
+                    if self.d[i] > eps {
+                        let j = self.x[i];
+                        self.x[i] = NONE;
+                        self.y[j] = NONE;
+                        queue.push(i);
+                    }
                 }
-                self.x[i] = j1;
-                self.y[j1] = i;
+            } else {
+                self.x.iter_mut().for_each(|x| *x = NONE);
+                self.y.iter_mut().for_each(|y| *y = NONE);
+                queue.extend((0..n).rev());
+            }
+            while let Some(i) = queue.pop() {
+                // Two free rows bid from the same prices. The second bid stays valid when it
+                // is for another column (a stale runner-up only makes its raise smaller);
+                // when both want the same column, the second row bids again later.
+                let bids = match queue.pop() {
+                    Some(k) => {
+                        let [b0, b1] = top2_pair(
+                            &cost[i * n..(i + 1) * n],
+                            &cost[k * n..(k + 1) * n],
+                            &self.v,
+                        );
+                        if b1.1 == b0.1 {
+                            queue.push(k);
+                            [(i, b0), (NONE, b1)]
+                        } else {
+                            [(i, b0), (k, b1)]
+                        }
+                    }
+                    None => [
+                        (i, top2(&cost[i * n..(i + 1) * n], &self.v)),
+                        (NONE, (0.0, 0, 0.0)),
+                    ],
+                };
+                for (r, (w1, j1, w2)) in bids {
+                    if r == NONE {
+                        continue;
+                    }
+                    self.v[j1] -= (w2 - w1) + eps;
+                    let owner = self.y[j1];
+                    if owner != NONE {
+                        self.x[owner] = NONE;
+                        queue.push(owner);
+                    }
+                    self.x[r] = j1;
+                    self.y[j1] = r;
+                }
             }
             if eps <= eps_final {
                 break;
@@ -578,6 +818,30 @@ mod tests {
                 assert!(seen.iter().all(|&s| s));
                 let got: f64 = (0..n).map(|i| cost[i * n + sigma[i]]).sum();
                 assert!((got - brute(&cost, n)).abs() < 1e-9, "n={n}");
+            }
+        }
+    }
+
+    /// The AVX-512 kernels agree with the portable lanes, tails and ties included.
+    #[test]
+    fn simd_kernels_match_portable() {
+        let mut state = 5u64;
+        let mut rnd = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        for n in 1..80 {
+            for ties in [false, true] {
+                let q = |x: f64| if ties { (x * 3.0).floor() } else { x };
+                let row: Vec<f64> = (0..n).map(|_| q(rnd())).collect();
+                let v: Vec<f64> = (0..n).map(|_| q(rnd()) * 0.5).collect();
+                let (w1, j1, w2) = top2(&row, &v);
+                let (p1, _, p2) = top2_lanes(&row, &v);
+                assert_eq!((w1, w2), (p1, p2), "n={n}");
+                assert_eq!(row[j1] - v[j1], w1, "n={n}");
+                assert_eq!(reduced_min(&row, &v), reduced_min_lanes(&row, &v), "n={n}");
             }
         }
     }
