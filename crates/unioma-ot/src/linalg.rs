@@ -109,18 +109,7 @@ pub(crate) fn transpose(a: &[f64], rows: usize, cols: usize) -> Vec<f64> {
 /// Frobenius inner product, summed in eight lanes (a fixed order, so results do not depend
 /// on the CPU): one running sum waited on each add, 4 cycles per element.
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for t in 0..8 {
-            acc[t] += x[t] * y[t];
-        }
-    }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    lanes_sum(&acc) + tail
+    dot_map(a, b, |x| x)
 }
 
 /// `sum f(m_k) w_k` in eight lanes, as [`dot`].
