@@ -24,10 +24,16 @@ fn check(x: ArrayView2<'_, f64>, what: &'static str) -> Result<()> {
     Ok(())
 }
 
-/// Centred covariance `XᵀX / (n - 1)` and the column means.
-fn covariance(x: ArrayView2<'_, f64>) -> (Array1<f64>, Array2<f64>) {
+/// The column means and the centred rows.
+fn centred(x: ArrayView2<'_, f64>) -> (Array1<f64>, Array2<f64>) {
     let mean = x.mean_axis(Axis(0)).expect("rows checked");
     let c = &x - &mean;
+    (mean, c)
+}
+
+/// Centred covariance `XᵀX / (n - 1)` and the column means.
+fn covariance(x: ArrayView2<'_, f64>) -> (Array1<f64>, Array2<f64>) {
+    let (mean, c) = centred(x);
     let cov = c.t().dot(&c) / (x.nrows() - 1) as f64;
     (mean, cov)
 }
@@ -139,11 +145,12 @@ impl Cca {
                 reason: format!("must be finite and >= 0, got {ridge}"),
             });
         }
-        let (mean_x, mut cxx) = covariance(x);
-        let (mean_y, mut cyy) = covariance(y);
-        let cx = &x - &mean_x;
-        let cy = &y - &mean_y;
-        let cxy = cx.t().dot(&cy) / (x.nrows() - 1) as f64;
+        let (mean_x, cx) = centred(x);
+        let (mean_y, cy) = centred(y);
+        let scale = 1.0 / (x.nrows() - 1) as f64;
+        let mut cxx = cx.t().dot(&cx) * scale;
+        let mut cyy = cy.t().dot(&cy) * scale;
+        let cxy = cx.t().dot(&cy) * scale;
         for c in [&mut cxx, &mut cyy] {
             let d = c.nrows();
             let r = ridge * c.diag().sum() / d as f64 + 1e-12;

@@ -4,13 +4,14 @@
 //! the train split; test queries of one modality rank the test samples of the other by
 //! cosine similarity of their canonical variates, relevant = same group (object).
 
-use ndarray::{Array1, Array2, Axis};
+use ndarray::{Array1, Array2};
 use rand::{seq::SliceRandom, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use unioma_data::{DataError, Dataset, ModalityKind, TargetData, TargetKind};
 use unioma_eval::cca::{Cca, Pca};
 use unioma_eval::retrieval::mean_average_precision;
+use unioma_kernels::Standardizer;
 
 use crate::{ExperimentError, Result};
 
@@ -96,15 +97,6 @@ fn features(kind: ModalityKind, shape: &[usize], data: &ndarray::ArrayD<f32>) ->
     out
 }
 
-/// Standardises columns with train statistics (constant columns are centred only).
-fn standardise(train: &Array2<f64>, other: &Array2<f64>) -> (Array2<f64>, Array2<f64>) {
-    let mean = train.mean_axis(Axis(0)).expect("rows");
-    let std: Array1<f64> = train
-        .std_axis(Axis(0), 0.0)
-        .mapv(|s| if s > 1e-12 { s } else { 1.0 });
-    ((train - &mean) / &std, (other - &mean) / &std)
-}
-
 fn labels(split: &unioma_data::Split, name: &str) -> Result<Array1<i64>> {
     match split.targets.get(name) {
         Some(TargetData::Labels(l)) => Ok(l.clone()),
@@ -185,7 +177,17 @@ pub fn raw_retrieval(ds: &Dataset, opts: &RawRetrievalOptions) -> Result<Vec<Raw
             let spec = m.modality(name).expect("checked");
             let tr = features(spec.kind, &spec.shape, &train.modalities[name]);
             let te = features(spec.kind, &spec.shape, &test.modalities[name]);
-            let (tr, te) = standardise(&tr, &te);
+            let st = Standardizer::fit(tr.view()).map_err(|e| ExperimentError::Spec {
+                origin: format!("modality '{name}'"),
+                message: e.to_string(),
+            })?;
+            let (tr, te) = (
+                st.transform(tr.view()).expect("fitted on these columns"),
+                st.transform(te.view()).map_err(|e| ExperimentError::Spec {
+                    origin: format!("modality '{name}' in split '{}'", opts.split),
+                    message: e.to_string(),
+                })?,
+            );
             let pca = Pca::fit(tr.view(), opts.pca)?;
             scores.insert(
                 name.clone(),
