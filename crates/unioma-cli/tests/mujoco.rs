@@ -2,70 +2,59 @@
 //! use by generators/setup.sh; `.ci/run` installs it), the Vision&Touch reader on the vfd
 //! generator's HDF5 output, and determinism by seed.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 mod support;
 use support::{ok, s, unioma};
 
+/// `unioma data generate NAME --samples N --seed S --out DIR/OUT` (extra arguments after).
+fn generate(
+    dir: &Path,
+    out: &str,
+    name: &str,
+    samples: &str,
+    seed: &str,
+    extra: &[&str],
+) -> PathBuf {
+    let path = dir.join(out);
+    let mut args = vec![
+        "data",
+        "generate",
+        name,
+        "--samples",
+        samples,
+        "--seed",
+        seed,
+        "--out",
+        s(&path),
+    ];
+    args.extend_from_slice(extra);
+    ok(&unioma(&args));
+    path
+}
+
+/// Two runs with one seed write byte-identical train splits, a third seed another; returns
+/// the first output.
+fn assert_seeded(dir: &Path, name: &str, samples: &str, seed: &str, other: &str) -> PathBuf {
+    let a = generate(dir, &format!("{name}-a"), name, samples, seed, &[]);
+    let b = generate(dir, &format!("{name}-b"), name, samples, seed, &[]);
+    let c = generate(dir, &format!("{name}-c"), name, samples, other, &[]);
+    let read = |d: &Path| std::fs::read(d.join("train.safetensors")).unwrap();
+    assert_eq!(read(&a), read(&b), "{name}: same seed, same bytes");
+    assert_ne!(read(&a), read(&c), "{name}: another seed, other bytes");
+    a
+}
+
 #[test]
 fn generators_are_seeded_and_validated() {
     let dir = tempfile::tempdir().unwrap();
-    let (a, b, c) = (
-        dir.path().join("a"),
-        dir.path().join("b"),
-        dir.path().join("c"),
-    );
-    ok(&unioma(&[
-        "data",
-        "generate",
-        "push",
-        "--samples",
-        "150",
-        "--seed",
-        "3",
-        "--out",
-        s(&a),
-    ]));
-    ok(&unioma(&[
-        "data",
-        "generate",
-        "push",
-        "--samples",
-        "150",
-        "--seed",
-        "3",
-        "--out",
-        s(&b),
-    ]));
-    ok(&unioma(&[
-        "data",
-        "generate",
-        "push",
-        "--samples",
-        "150",
-        "--seed",
-        "4",
-        "--out",
-        s(&c),
-    ]));
-    let read = |d: &Path| std::fs::read(d.join("train.safetensors")).unwrap();
-    assert_eq!(read(&a), read(&b), "same seed, same bytes");
-    assert_ne!(read(&a), read(&c));
+    let a = assert_seeded(dir.path(), "push", "150", "3", "4");
     let inspect = ok(&unioma(&["data", "inspect", s(&a)]));
     assert!(
         inspect.contains("image") && inspect.contains("[32, 6]") && inspect.contains("object_next"),
         "{inspect}"
     );
-    let vip = dir.path().join("vip");
-    ok(&unioma(&[
-        "data",
-        "generate",
-        "vip",
-        "--samples",
-        "100",
-        "--out",
-        s(&vip),
-    ]));
+    let vip = generate(dir.path(), "vip", "vip", "100", "0", &[]);
     let inspect = ok(&unioma(&["data", "inspect", s(&vip)]));
     assert!(
         inspect.contains("joints") && inspect.contains("imu") && inspect.contains("ee_pos"),
@@ -77,22 +66,15 @@ fn generators_are_seeded_and_validated() {
 #[test]
 fn vfd_writes_seven_modalities_and_the_vision_touch_layout_reads_back() {
     let dir = tempfile::tempdir().unwrap();
-    let (vfd, vt, back) = (
-        dir.path().join("vfd"),
-        dir.path().join("vt"),
-        dir.path().join("back"),
-    );
-    ok(&unioma(&[
-        "data",
-        "generate",
+    let (vt, back) = (dir.path().join("vt"), dir.path().join("back"));
+    let vfd = generate(
+        dir.path(),
         "vfd",
-        "--samples",
+        "vfd",
         "300",
-        "--out",
-        s(&vfd),
-        "--vision-touch",
-        s(&vt),
-    ]));
+        "0",
+        &["--vision-touch", s(&vt)],
+    );
     let inspect = ok(&unioma(&["data", "inspect", s(&vfd)]));
     for m in [
         "image",
@@ -132,29 +114,7 @@ fn vfd_writes_seven_modalities_and_the_vision_touch_layout_reads_back() {
 #[test]
 fn vat_is_seeded_and_raw_retrieval_is_neither_trivial_nor_impossible() {
     let dir = tempfile::tempdir().unwrap();
-    let gen = |name: &str, samples: &str, seed: &str| {
-        let out = dir.path().join(name);
-        ok(&unioma(&[
-            "data",
-            "generate",
-            "vat",
-            "--samples",
-            samples,
-            "--seed",
-            seed,
-            "--out",
-            s(&out),
-        ]));
-        out
-    };
-    let (a, b, c) = (
-        gen("a", "40", "5"),
-        gen("b", "40", "5"),
-        gen("c", "40", "6"),
-    );
-    let read = |d: &Path| std::fs::read(d.join("train.safetensors")).unwrap();
-    assert_eq!(read(&a), read(&b), "same seed, same bytes");
-    assert_ne!(read(&a), read(&c));
+    let a = assert_seeded(dir.path(), "vat", "40", "5", "6");
     let inspect = ok(&unioma(&["data", "inspect", s(&a)]));
     for want in [
         "vision     image   shape [3, 64, 64]",
@@ -167,7 +127,7 @@ fn vat_is_seeded_and_raw_retrieval_is_neither_trivial_nor_impossible() {
     }
     // 300 objects: CCA on raw features retrieves the same object far better than chance,
     // and far from perfectly.
-    let big = gen("big", "1200", "0");
+    let big = generate(dir.path(), "big", "vat", "1200", "0", &[]);
     let json = ok(&unioma(&[
         "data",
         "baseline",
