@@ -34,9 +34,6 @@ Material constants are handbook values (Young's modulus, density, Poisson ratio)
 are the usual orders of magnitude (Cremer, Heckl and Petersson, "Structure-Borne Sound", table
 of loss factors: metals 1e-4, glass 1e-3, wood 1e-2, plastics 1e-2, rubber 1e-1).
 """
-import os
-import tempfile
-
 import mujoco
 import numpy as np
 import scipy.ndimage as ndi
@@ -319,11 +316,7 @@ class Scene:
     """One MuJoCo model whose three parts are re-shaped for each object."""
 
     def __init__(self):
-        with tempfile.TemporaryDirectory() as d:
-            path = os.path.join(d, "vat.xml")
-            with open(path, "w") as f:
-                f.write(scene_xml())
-            self.model = mujoco.MjModel.from_xml_path(path)
+        self.model = mujoco.MjModel.from_xml_string(scene_xml())
         self.data = mujoco.MjData(self.model)
         self.renderer = mujoco.Renderer(self.model, IMAGE, IMAGE)
         self.parts = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"part{i}")
