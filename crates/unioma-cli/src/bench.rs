@@ -14,9 +14,11 @@ use unioma_ot::{
 use crate::arrays::{write_array, write_atomic};
 use crate::error::CliError;
 use crate::examples::cloud_distances;
+use unioma_experiments::report::mean_std;
 
-/// The POT timing helper, shipped inside the binary so `unioma bench` runs from anywhere.
-const POT_HELPER: &str = include_str!("../../../bench/pot_gw.py");
+/// The POT timing script (in this crate, `peers/`), shipped inside the binary so `unioma bench`
+/// runs from anywhere.
+const POT_HELPER: &str = include_str!("../peers/pot_gw.py");
 
 /// Which benchmark.
 #[derive(Debug, Subcommand)]
@@ -214,13 +216,6 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
         )?;
     }
     Ok(())
-}
-
-fn mean_std(x: &[f64]) -> (f64, f64) {
-    let n = x.len() as f64;
-    let m = x.iter().sum::<f64>() / n;
-    let v = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (m, v.sqrt())
 }
 
 struct Scratch(PathBuf);
@@ -532,7 +527,7 @@ fn bench_barycenter(a: BaryBench) -> Result<(), CliError> {
 }
 
 /// The reference TCK helper, shipped inside the binary.
-const TCK_HELPER: &str = include_str!("../../../bench/tck_ref.py");
+const TCK_HELPER: &str = include_str!("../peers/tck_ref.py");
 
 fn bench_tck(a: TckBench) -> Result<(), CliError> {
     use unioma_kernels::{cka, Tck, TckOptions};

@@ -15,24 +15,6 @@ use crate::arrays::{read_matrix, read_vector, write_array, write_atomic};
 use crate::error::CliError;
 use crate::examples::cloud_distances;
 
-/// Element loss.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum LossArg {
-    /// (a - b)^2
-    Square,
-    /// a log(a/b) - a + b
-    Kl,
-}
-
-impl From<LossArg> for Loss {
-    fn from(l: LossArg) -> Loss {
-        match l {
-            LossArg::Square => Loss::Square,
-            LossArg::Kl => Loss::Kl,
-        }
-    }
-}
-
 /// GW solver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum SolverArg {
@@ -42,27 +24,6 @@ pub enum SolverArg {
     Entropic,
     /// Proximal point.
     Proximal,
-}
-
-/// Symmetry of the inputs.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum SymArg {
-    /// Test the matrices.
-    Auto,
-    /// Assume symmetric.
-    Yes,
-    /// Treat as asymmetric.
-    No,
-}
-
-impl From<SymArg> for Symmetry {
-    fn from(s: SymArg) -> Symmetry {
-        match s {
-            SymArg::Auto => Symmetry::Auto,
-            SymArg::Yes => Symmetry::Symmetric,
-            SymArg::No => Symmetry::Asymmetric,
-        }
-    }
 }
 
 /// Arguments of `unioma gw`.
@@ -81,8 +42,8 @@ pub struct GwArgs {
     #[arg(long)]
     q: Option<PathBuf>,
     /// Element loss.
-    #[arg(long, value_enum, default_value_t = LossArg::Square)]
-    loss: LossArg,
+    #[arg(long, value_enum, default_value_t = Loss::Square)]
+    loss: Loss,
     /// Solver.
     #[arg(long, value_enum, default_value_t = SolverArg::Cg)]
     solver: SolverArg,
@@ -90,8 +51,8 @@ pub struct GwArgs {
     #[arg(long)]
     epsilon: Option<f64>,
     /// Symmetry of the inputs.
-    #[arg(long, value_enum, default_value_t = SymArg::Auto)]
-    symmetric: SymArg,
+    #[arg(long, value_enum, default_value_t = Symmetry::Auto)]
+    symmetric: Symmetry,
     /// Iteration cap (default: 10000 for cg, 1000 for the entropic solvers).
     #[arg(long)]
     max_iter: Option<usize>,
@@ -127,8 +88,8 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
     let r = match a.solver {
         SolverArg::Cg => {
             let mut opts = GwOptions {
-                loss: a.loss.into(),
-                symmetry: a.symmetric.into(),
+                loss: a.loss,
+                symmetry: a.symmetric,
                 ..Default::default()
             };
             if let Some(m) = a.max_iter {
@@ -145,8 +106,8 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
         }
         SolverArg::Entropic | SolverArg::Proximal => {
             let mut opts = EntropicOptions {
-                loss: a.loss.into(),
-                symmetry: a.symmetric.into(),
+                loss: a.loss,
+                symmetry: a.symmetric,
                 epsilon: a.epsilon.unwrap_or(0.1),
                 scheme: if a.solver == SolverArg::Entropic {
                     EntropicScheme::ProjectedGradient
@@ -203,27 +164,6 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// How barycenter iterations start their couplings.
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum StartArg {
-    /// From p qᵀ every iteration (POT's path), best iterate, warm polish.
-    Cold,
-    /// From the previous couplings (fastest).
-    Warm,
-    /// Both, keeping the lower.
-    Best,
-}
-
-impl From<StartArg> for CouplingStart {
-    fn from(s: StartArg) -> Self {
-        match s {
-            StartArg::Cold => CouplingStart::Cold,
-            StartArg::Warm => CouplingStart::Warm,
-            StartArg::Best => CouplingStart::Best,
-        }
-    }
-}
-
 /// Arguments of `unioma barycenter`.
 #[derive(Debug, Args)]
 pub struct BarycenterArgs {
@@ -246,11 +186,11 @@ pub struct BarycenterArgs {
     #[arg(long, default_value_t = 100)]
     max_iter: usize,
     /// Element loss.
-    #[arg(long, value_enum, default_value_t = LossArg::Square)]
-    loss: LossArg,
+    #[arg(long, value_enum, default_value_t = Loss::Square)]
+    loss: Loss,
     /// Start of each iteration's coupling solves.
-    #[arg(long, value_enum, default_value_t = StartArg::Cold)]
-    start: StartArg,
+    #[arg(long, value_enum, default_value_t = CouplingStart::Cold)]
+    start: CouplingStart,
     /// Worker threads for the per-input solves (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -316,9 +256,9 @@ pub fn barycenter(a: BarycenterArgs) -> Result<(), CliError> {
         })
         .collect();
     let opts = BarycenterOptions {
-        loss: a.loss.into(),
+        loss: a.loss,
         max_iter: a.max_iter,
-        start: a.start.into(),
+        start: a.start,
         ..Default::default()
     };
     let names: Vec<String> = a.inputs.iter().map(|p| p.display().to_string()).collect();

@@ -37,11 +37,20 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         print!("{}", cfg.to_toml());
         return Ok(());
     }
-    let (kind, gw) = cfg.objective.method()?;
+    if cfg.optim.threads > 0 {
+        // One run per process: burn's kernels (on rayon's global pool) get the same count as
+        // the run's solver pool. Fails only if a pool exists already, which then stays.
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.optim.threads)
+            .build_global();
+    }
+    let registry = unioma_train::objectives::Registry::builtin();
+    let method = registry.method(&cfg.objective.name)?;
     eprintln!(
-        "training {} ({kind:?}{}) on {} for {} epochs, batch {}, into {}",
+        "training {} ({}{}) on {} for {} epochs, batch {}, into {}",
         cfg.objective.name,
-        if gw { " + GW" } else { "" },
+        method.entry.name,
+        if method.gw { " + GW" } else { "" },
         cfg.data.source,
         cfg.optim.epochs,
         cfg.optim.batch_size,

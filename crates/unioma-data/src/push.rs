@@ -375,3 +375,51 @@ fn render(obj: [f64; 2], r_obj: f64, pusher: [f64; 2], rng: &mut ChaCha8Rng) -> 
     }
     img
 }
+
+/// Widens generated (or any) data to `m` modalities for the scalability study: noisy copies
+/// of the native modalities, cycling through them (`image_2`, `force_2`, `proprio_2`,
+/// `image_3`, ...; uniform noise of 5 % of each tensor's largest magnitude), so that every
+/// extra modality costs what a real one of its kind costs. `m` at most the native count
+/// leaves the data as it is only when equal; below it is an error.
+///
+/// ```
+/// let (mut manifest, mut splits) = unioma_data::push::generate(&unioma_data::push::PushConfig {
+///     samples: 60,
+///     ..Default::default()
+/// })
+/// .unwrap();
+/// unioma_data::push::widen(&mut manifest, &mut splits, 5, 0).unwrap();
+/// let names: Vec<&str> = manifest.modalities.iter().map(|m| m.name.as_str()).collect();
+/// assert_eq!(names, ["image", "force", "proprio", "image_2", "force_2"]);
+/// ```
+pub fn widen(
+    manifest: &mut Manifest,
+    splits: &mut BTreeMap<String, Split>,
+    m: usize,
+    seed: u64,
+) -> Result<()> {
+    let base = manifest.modalities.clone();
+    if m < base.len() {
+        return Err(DataError::InvalidOption {
+            name: "widen",
+            reason: format!(
+                "must be 0 or at least {} (the native modalities); use data.modalities to drop some",
+                base.len()
+            ),
+        });
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xB3AC);
+    for k in base.len()..m {
+        let src = &base[k % base.len()];
+        let mut spec = src.clone();
+        spec.name = format!("{}_{}", src.name, k / base.len() + 1);
+        for split in splits.values_mut() {
+            let x: &ArrayD<f32> = &split.modalities[&src.name];
+            let scale = x.iter().map(|v| v.abs()).fold(0.0f32, f32::max).max(1e-6) * 0.05;
+            let noisy = x.mapv(|v| v + scale * (rng.random::<f32>() - 0.5));
+            split.modalities.insert(spec.name.clone(), noisy);
+        }
+        manifest.modalities.push(spec);
+    }
+    Ok(())
+}

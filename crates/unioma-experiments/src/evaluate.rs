@@ -9,9 +9,53 @@ use unioma_data::{TargetData, TargetKind};
 use unioma_eval::logistic::{balanced_pairs, logistic_probe, pair_features};
 use unioma_eval::probe::{concat, ridge_probe};
 use unioma_eval::retrieval::mean_average_precision;
-use unioma_train::trainer::{StructureMetrics, Trainer};
+use unioma_train::trainer::Trainer;
 
 use crate::{ExperimentError, Result};
+
+/// Structure of one modality's embeddings against its inputs, averaged over a split's batches.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StructureMetrics {
+    /// Modality.
+    pub modality: String,
+    /// Exact square-loss `GW(K_x, K_z)`.
+    pub gw: f64,
+    /// Linear CKA of `K_x` and `K_z`.
+    pub cka: f64,
+    /// Shared fraction of the 10 nearest neighbours.
+    pub knn_overlap: f64,
+}
+
+/// Per modality, the mean over the split's batches of `GW(K_x, K_z)`, CKA and the 10-NN
+/// overlap between the input kernel and the embedding kernel of the frozen encoders.
+pub fn structure_metrics(t: &Trainer, split: &str) -> Result<Vec<StructureMetrics>> {
+    let batches = t.split_kernels(split)?;
+    let mut acc = vec![[0.0f64; 3]; t.data.specs.len()];
+    for b in &batches {
+        for (k, (kx, kz)) in b.input.iter().zip(&b.embedding).enumerate() {
+            let n = kz.nrows();
+            acc[k][0] += unioma_kernels::gw_structure(kx.view(), kz.view())?;
+            acc[k][1] += unioma_kernels::cka(kx.view(), kz.view())?;
+            acc[k][2] += unioma_kernels::knn_overlap(
+                kx.view(),
+                kz.view(),
+                unioma_kernels::metrics::DEFAULT_KNN.min(n - 1),
+            )?;
+        }
+    }
+    let b = batches.len().max(1) as f64;
+    Ok(t.data
+        .specs
+        .iter()
+        .zip(acc)
+        .map(|(s, a)| StructureMetrics {
+            modality: s.name.clone(),
+            gw: a[0] / b,
+            cka: a[1] / b,
+            knn_overlap: a[2] / b,
+        })
+        .collect())
+}
 
 /// Pairs drawn per split for trajectory-pair discrimination.
 pub const PAIRS: usize = 2000;
@@ -206,7 +250,7 @@ pub fn evaluate_trainer(t: &Trainer, split: &str) -> Result<EvalReport> {
         classification,
         pair_discrimination,
         retrieval,
-        structure: t.structure_metrics(split)?,
+        structure: structure_metrics(t, split)?,
         lambda: t.model.lambda_values(t.cfg.objective.learn_lambda),
         seconds_per_epoch: epochs.iter().map(|e| e.seconds).sum::<f64>()
             / epochs.len().max(1) as f64,

@@ -235,10 +235,10 @@ pub fn run_cells(
                             .unwrap_or("")
                     )),
                     Err(e) => {
-                        let e = ExperimentError::spec(
-                            format!("cell {}/{}/seed {}", cell.dataset, cell.method, cell.seed),
-                            e.to_string(),
-                        );
+                        let e = ExperimentError::Cell {
+                            cell: format!("{}/{}/seed {}", cell.dataset, cell.method, cell.seed),
+                            source: Box::new(e),
+                        };
                         first_error.lock().expect("lock").get_or_insert(e);
                     }
                 }

@@ -23,6 +23,17 @@ pub enum ExperimentError {
     /// The data layer refused its input.
     #[error(transparent)]
     Data(#[from] unioma_data::DataError),
+    /// A structure metric refused its kernels.
+    #[error(transparent)]
+    Kernel(#[from] unioma_kernels::KernelError),
+    /// One cell of a grid failed; the cause keeps its type.
+    #[error("cell {cell}: {source}")]
+    Cell {
+        /// `dataset/method/seed k`.
+        cell: String,
+        /// Why it failed.
+        source: Box<ExperimentError>,
+    },
     /// An experiment file or option is wrong.
     #[error("{origin}: {message}")]
     Spec {

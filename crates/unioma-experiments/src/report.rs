@@ -133,7 +133,8 @@ fn columns(reports: &[&EvalReport]) -> Vec<Column> {
     cols
 }
 
-fn mean_std(v: &[f64]) -> (f64, f64) {
+/// Mean and sample standard deviation (NaN for no values, 0 for one).
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
     if v.is_empty() {
         return (f64::NAN, f64::NAN);

@@ -125,3 +125,57 @@ fn shards_cover_the_grid_exactly_once_and_typos_fail_early() {
     .unwrap();
     assert!(ExperimentSpec::load(&dir.path().join("bad.toml")).is_err());
 }
+
+#[test]
+fn cells_side_by_side_keep_their_own_thread_counts_and_typed_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("threads.toml");
+    std::fs::write(
+        &path,
+        r#"
+name = "threads"
+seeds = 1
+methods = ["pairwise+gw"]
+[train]
+optim = { epochs = 1, batch_size = 32 }
+structure = { series_kernel = "rbf" }
+[[datasets]]
+name = "one"
+set = ["data.samples=200", "optim.threads=1"]
+[[datasets]]
+name = "two"
+set = ["data.samples=200", "optim.threads=2"]
+"#,
+    )
+    .unwrap();
+    let cells = ExperimentSpec::load(&path)
+        .unwrap()
+        .cells(None, &[])
+        .unwrap();
+    let out = dir.path().join("out");
+    run_cells(&cells, &out, 2, None, &|_: &str| {}).unwrap();
+    for (cell, want) in cells.iter().zip([1, 2]) {
+        let s: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(cell.dir(&out).join("summary.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(s["threads"], want, "{}: {s}", cell.dataset);
+    }
+
+    // A failing cell keeps its cause's type (here: a modality the data lacks).
+    let bad = ExperimentSpec::load(&path)
+        .unwrap()
+        .cells(None, &["data.downsample=sonar".to_string()])
+        .unwrap();
+    let e = run_cells(&bad, &dir.path().join("bad"), 1, None, &|_: &str| {}).unwrap_err();
+    match e {
+        unioma_experiments::ExperimentError::Cell { cell, source } => {
+            assert!(cell.starts_with("one/pairwise+gw"), "{cell}");
+            assert!(
+                matches!(*source, unioma_experiments::ExperimentError::Train(_)),
+                "{source:?}"
+            );
+        }
+        other => panic!("expected a cell error, got {other:?}"),
+    }
+}

@@ -25,6 +25,7 @@ pub struct BarycenterInput<'a> {
 
 /// How each outer iteration starts its coupling solves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum CouplingStart {
     /// From the previous outer iteration's couplings (cheapest, monotone; can settle early in
     /// a poor local optimum). Stops at the first iteration that does not decrease the objective.

@@ -19,13 +19,16 @@ use crate::validate;
 
 /// Whether the structure matrices are symmetric (which halves the work).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Symmetry {
     /// Test both matrices (`|C - Cᵀ| <= 1e-10` entrywise, as POT does).
     #[default]
     Auto,
     /// Assume both symmetric.
+    #[cfg_attr(feature = "clap", value(name = "yes", alias = "symmetric"))]
     Symmetric,
     /// Treat as asymmetric.
+    #[cfg_attr(feature = "clap", value(name = "no", alias = "asymmetric"))]
     Asymmetric,
 }
 

@@ -24,6 +24,8 @@
 //! assert!(r.value.abs() < 1e-12);
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod barycenter;
 pub mod batch;
 pub mod entropic;

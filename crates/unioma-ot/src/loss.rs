@@ -5,6 +5,7 @@ use crate::error::{OtError, Result};
 
 /// Element loss between structure entries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Loss {
     /// `(a - b)^2`.
     #[default]

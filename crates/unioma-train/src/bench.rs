@@ -1,25 +1,31 @@
 //! Step-time benchmark of the objectives over the number of modalities (the scalability study):
-//! the built-in pushing data widened to M modalities (`data.widen`), one timed optimiser step
-//! at a time.
+//! the built-in pushing data widened to M modalities ([`unioma_data::push::widen`]), one timed
+//! optimiser step at a time.
 
 use std::path::Path;
 
 use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
-use crate::trainer::{load_data, PhaseTimes, RunData, Trainer};
+use crate::trainer::data::select;
+use crate::trainer::{PhaseTimes, RunData, Trainer};
 
-/// The built-in data with `m` modalities (see `data.widen`).
+/// The built-in data with `m` modalities (the native three widened, or the first `m` of
+/// them); the same data as `data.widen = m` with that seed.
 pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
     if m < 2 {
         return Err(TrainError::invalid("--modalities", "at least 2"));
     }
-    let mut cfg = TrainConfig::default();
-    cfg.data.samples = samples;
-    cfg.seed = seed;
-    cfg.data.widen = m.max(3);
-    let mut data = load_data(&cfg)?;
-    data.specs.truncate(m);
-    Ok(data)
+    let (mut manifest, mut splits) = unioma_data::push::generate(&unioma_data::push::PushConfig {
+        samples,
+        seed,
+        ..Default::default()
+    })?;
+    unioma_data::push::widen(&mut manifest, &mut splits, m.max(3), seed)?;
+    let names: Vec<String> = manifest.modalities[..m]
+        .iter()
+        .map(|s| s.name.clone())
+        .collect();
+    select(manifest, splits, &names)
 }
 
 /// Mean phase times of `steps` optimiser steps after `warmup` untimed ones.

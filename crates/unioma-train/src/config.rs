@@ -1,5 +1,6 @@
 //! The training config: one TOML file holding every hyperparameter, with `--set key=value`
-//! overrides. Unknown keys are errors that name the key.
+//! overrides. Unknown keys are errors that name the key. Every choice is a typed enum, parsed
+//! here once; the rest of the crate matches on the enums.
 //!
 //! ```
 //! use unioma_train::config::TrainConfig;
@@ -11,12 +12,24 @@
 //! .unwrap();
 //! assert_eq!(cfg.optim.epochs, 2);
 //! assert_eq!(cfg.objective.name, "symile");
+//! // Objective options live in the objective's own section.
+//! let cfg = TrainConfig::from_toml_with_overrides(
+//!     "[objective]\nname = \"gram+gw\"\n[objective.gram]\nlabel_smoothing = 0.0\n",
+//!     "example.toml",
+//!     &[],
+//! )
+//! .unwrap();
+//! assert!(cfg.objective.section("gram").is_some());
 //! assert!(TrainConfig::from_toml_with_overrides("[optim]\nepoch = 2\n", "x.toml", &[]).is_err());
 //! ```
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, TrainError};
+use crate::objectives::Registry;
 
 /// Every hyperparameter of a run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -43,7 +56,7 @@ pub struct TrainConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
     /// A dataset folder (the project's format), or `push-builtin` for the built-in generator.
-    pub source: String,
+    pub source: DataSource,
     /// Samples of the built-in generator.
     pub samples: usize,
     /// With `push-builtin`: widen the data to this many modalities (noisy copies cycling
@@ -52,8 +65,50 @@ pub struct DataConfig {
     pub widen: usize,
     /// Modalities to train (empty: all of the dataset's).
     pub modalities: Vec<String>,
-    /// A modality kept at every second sample of each batch (asynchronous ablation); empty: none.
-    pub downsample: String,
+    /// A modality kept at every second sample of each batch (asynchronous ablation); absent:
+    /// none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub downsample: Option<String>,
+}
+
+/// Where a run's samples come from: `push-builtin` or a dataset folder.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(from = "String", into = "String")]
+pub enum DataSource {
+    /// The built-in planar pushing generator (`unioma_data::push`).
+    Builtin,
+    /// A dataset folder in the project's format.
+    Folder(PathBuf),
+}
+
+impl DataSource {
+    /// The config spelling of the built-in generator.
+    pub const BUILTIN: &'static str = "push-builtin";
+}
+
+impl From<String> for DataSource {
+    fn from(s: String) -> Self {
+        if s == Self::BUILTIN {
+            DataSource::Builtin
+        } else {
+            DataSource::Folder(PathBuf::from(s))
+        }
+    }
+}
+
+impl From<DataSource> for String {
+    fn from(s: DataSource) -> String {
+        match s {
+            DataSource::Builtin => DataSource::BUILTIN.to_string(),
+            DataSource::Folder(p) => p.display().to_string(),
+        }
+    }
+}
+
+impl std::fmt::Display for DataSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&String::from(self.clone()))
+    }
 }
 
 /// Encoder widths.
@@ -70,15 +125,15 @@ pub struct ModelConfig {
     pub comm_width: usize,
 }
 
-/// The contrastive objective and the structural term.
+/// The contrastive objective and the structural term. Options of one objective live in its
+/// own section, `[objective.<name>]` (for example `[objective.symile] negatives = "n_squared"`),
+/// read by that objective (see [`crate::objectives`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct ObjectiveConfig {
-    /// `pairwise`, `symile`, `gram`, `triangle`, `comm` or `pairwise-ot`; a `+gw` suffix adds the
-    /// GW term (`unioma` = `pairwise+gw`).
+    /// `pairwise`, `symile`, `gram`, `triangle`, `comm` or `pairwise-ot` (any registered
+    /// objective); a `+gw` suffix adds the GW term (`unioma` = `pairwise+gw`).
     pub name: String,
-    /// Pairwise: `sum` or `mean` over pairs.
-    pub reduction: String,
     /// Initial temperature (logit scale 1/temperature for CLIP-style losses, tau for GRAM and
     /// TRIANGLE); CoMM's NT-Xent temperature.
     pub temperature: f64,
@@ -86,24 +141,30 @@ pub struct ObjectiveConfig {
     pub learn_temperature: bool,
     /// Largest logit scale (CLIP's clamp).
     pub max_logit_scale: f64,
-    /// Symile negatives: `n` (one random permutation per anchor) or `n_squared` (all).
-    pub symile_negatives: String,
-    /// L2-normalise embeddings before Symile's multilinear product.
-    pub normalise: bool,
-    /// GRAM / TRIANGLE anchor modality (empty: the first).
-    pub anchor: String,
-    /// GRAM / TRIANGLE label smoothing.
-    pub label_smoothing: f64,
-    /// GRAM: epsilon inside the square root of the Gram determinant.
-    pub gram_eps: f64,
-    /// Pairwise-OT: entropic epsilon and weight of the OT term.
-    pub ot_epsilon: f64,
-    /// Pairwise-OT: weight of `sum <T, C>`.
-    pub ot_weight: f64,
     /// Weight alpha of the GW term (used when the name has `+gw`).
     pub alpha: f64,
     /// Learn lambda = softmax(w); otherwise lambda stays uniform.
     pub learn_lambda: bool,
+    /// Per-objective sections by objective name; any other key is an error naming it.
+    #[serde(flatten)]
+    pub sections: BTreeMap<String, toml::Value>,
+}
+
+impl ObjectiveConfig {
+    /// The keys of `[objective]` itself (besides the objectives' sections).
+    pub const KEYS: [&'static str; 6] = [
+        "name",
+        "temperature",
+        "learn_temperature",
+        "max_logit_scale",
+        "alpha",
+        "learn_lambda",
+    ];
+
+    /// The section `[objective.<name>]`, if the config has one.
+    pub fn section(&self, name: &str) -> Option<&toml::Value> {
+        self.sections.get(name)
+    }
 }
 
 /// Kernels and the barycenter of stage 1, the embedding kernel of stage 2.
@@ -111,7 +172,7 @@ pub struct ObjectiveConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct StructureConfig {
     /// Series kernel: `tck` or `rbf` (on the flattened, standardised series).
-    pub series_kernel: String,
+    pub series_kernel: SeriesKernel,
     /// Image kernel features: average pooling factor before the RBF.
     pub image_pool: usize,
     /// TCK randomisations per component count (the reference uses 30).
@@ -120,12 +181,12 @@ pub struct StructureConfig {
     pub tck_components: usize,
     /// Embedding kernel: `rbf` (median heuristic on normalised embeddings) or `cosine`
     /// ((1 + cos) / 2).
-    pub embedding_kernel: String,
+    pub embedding_kernel: EmbeddingKernel,
     /// Cap on the embedding RBF's median-heuristic gamma (see `structure::embedding_kernel`).
     pub embedding_gamma_max: f64,
     /// Start of the alignment couplings: `pairing` (sample i of the batch to row i of the
     /// modality; the samples are paired) or `product` (`p qᵀ`, POT's start).
-    pub coupling_start: String,
+    pub coupling_start: CouplingInit,
     /// Outer iterations of the barycenter (paper: 5).
     pub barycenter_iters: usize,
     /// Frank–Wolfe iteration cap of every GW solve.
@@ -145,7 +206,7 @@ pub struct OptimConfig {
     /// AdamW decoupled weight decay.
     pub weight_decay: f64,
     /// `constant` or `cosine` (to zero at the last step), after `warmup_steps` linear steps.
-    pub schedule: String,
+    pub schedule: Schedule,
     /// Linear warm-up steps.
     pub warmup_steps: usize,
     /// Per-parameter gradient norm clip (0: off).
@@ -164,14 +225,54 @@ pub struct LogConfig {
     pub progress: bool,
 }
 
+/// The kernel of series inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SeriesKernel {
+    /// The Time Series Cluster Kernel, fitted on the train split.
+    Tck,
+    /// RBF (median heuristic) on the flattened, standardised series.
+    Rbf,
+}
+
+/// The kernel `K_z` of the embeddings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EmbeddingKernel {
+    /// RBF on L2-normalised embeddings, median-heuristic gamma (capped).
+    Rbf,
+    /// `(1 + cos) / 2`.
+    Cosine,
+}
+
+/// Where the Frank–Wolfe solves of `GW(C*, K_z^m)` start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CouplingInit {
+    /// The pairing of samples (batch position i to the modality's row of sample i).
+    Pairing,
+    /// The product coupling `p qᵀ` (POT's start).
+    Product,
+}
+
+/// Learning-rate schedule after the linear warm-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// The peak rate throughout.
+    Constant,
+    /// Half a cosine from the peak to zero at the last step.
+    Cosine,
+}
+
 impl Default for DataConfig {
     fn default() -> Self {
         DataConfig {
-            source: "push-builtin".into(),
+            source: DataSource::Builtin,
             samples: 2000,
             widen: 0,
             modalities: Vec::new(),
-            downsample: String::new(),
+            downsample: None,
         }
     }
 }
@@ -191,19 +292,12 @@ impl Default for ObjectiveConfig {
     fn default() -> Self {
         ObjectiveConfig {
             name: "pairwise+gw".into(),
-            reduction: "sum".into(),
             temperature: 0.07,
             learn_temperature: true,
             max_logit_scale: 100.0,
-            symile_negatives: "n".into(),
-            normalise: true,
-            anchor: String::new(),
-            label_smoothing: 0.1,
-            gram_eps: 1e-6,
-            ot_epsilon: 0.05,
-            ot_weight: 1.0,
             alpha: 1.0,
             learn_lambda: true,
+            sections: BTreeMap::new(),
         }
     }
 }
@@ -211,13 +305,13 @@ impl Default for ObjectiveConfig {
 impl Default for StructureConfig {
     fn default() -> Self {
         StructureConfig {
-            series_kernel: "tck".into(),
+            series_kernel: SeriesKernel::Tck,
             image_pool: 2,
             tck_randomisations: 10,
             tck_components: 0,
-            embedding_kernel: "rbf".into(),
+            embedding_kernel: EmbeddingKernel::Rbf,
             embedding_gamma_max: 16.0,
-            coupling_start: "pairing".into(),
+            coupling_start: CouplingInit::Pairing,
             barycenter_iters: 5,
             gw_max_iter: 1000,
         }
@@ -231,7 +325,7 @@ impl Default for OptimConfig {
             batch_size: 128,
             lr: 1e-3,
             weight_decay: 1e-4,
-            schedule: "cosine".into(),
+            schedule: Schedule::Cosine,
             warmup_steps: 0,
             clip_norm: 1.0,
             threads: 0,
@@ -248,60 +342,20 @@ impl Default for LogConfig {
     }
 }
 
-/// The objective part of a method name, and whether the GW term is on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ObjectiveKind {
-    /// CMC full graph.
-    Pairwise,
-    /// Symile.
-    Symile,
-    /// GRAM.
-    Gram,
-    /// TRIANGLE.
-    Triangle,
-    /// CoMM.
-    Comm,
-    /// Pairwise contrastive plus one entropic OT plan per pair (OTLC's pairwise reading).
-    PairwiseOt,
-}
-
-/// Known method names, for error messages.
-pub const METHODS: &str =
-    "pairwise, symile, gram, triangle, comm, pairwise-ot, each optionally with +gw; unioma = pairwise+gw";
-
-impl ObjectiveConfig {
-    /// The base objective and whether the GW term is added.
-    pub fn method(&self) -> Result<(ObjectiveKind, bool)> {
-        let name = self.name.trim().to_ascii_lowercase();
-        if name == "unioma" {
-            return Ok((ObjectiveKind::Pairwise, true));
-        }
-        let (base, gw) = match name.strip_suffix("+gw") {
-            Some(b) => (b, true),
-            None => (name.as_str(), false),
-        };
-        let kind = match base {
-            "pairwise" | "cmc" => ObjectiveKind::Pairwise,
-            "symile" => ObjectiveKind::Symile,
-            "gram" => ObjectiveKind::Gram,
-            "triangle" => ObjectiveKind::Triangle,
-            "comm" => ObjectiveKind::Comm,
-            "pairwise-ot" | "otlc" => ObjectiveKind::PairwiseOt,
-            _ => {
-                return Err(TrainError::invalid(
-                    "objective.name",
-                    format!("unknown objective `{}`; known: {METHODS}", self.name),
-                ))
-            }
-        };
-        Ok((kind, gw))
-    }
-}
-
 impl TrainConfig {
     /// Parses `text` (from `origin`, for messages), applies `KEY=VALUE` overrides and checks
-    /// every value.
+    /// every value against the built-in objectives.
     pub fn from_toml_with_overrides(text: &str, origin: &str, sets: &[String]) -> Result<Self> {
+        Self::from_toml_with_registry(text, origin, sets, &Registry::builtin())
+    }
+
+    /// [`TrainConfig::from_toml_with_overrides`] with the objectives of `registry`.
+    pub fn from_toml_with_registry(
+        text: &str,
+        origin: &str,
+        sets: &[String],
+        registry: &Registry,
+    ) -> Result<Self> {
         let mut root: toml::Table =
             text.parse()
                 .map_err(|e: toml::de::Error| TrainError::Config {
@@ -311,16 +365,19 @@ impl TrainConfig {
         for set in sets {
             apply_override(&mut root, set)?;
         }
+        let origin = if sets.is_empty() {
+            origin.to_string()
+        } else {
+            format!("{origin} with --set {}", sets.join(" "))
+        };
         let cfg: TrainConfig =
             TrainConfig::deserialize(toml::Value::Table(root)).map_err(|e| TrainError::Config {
-                origin: if sets.is_empty() {
-                    origin.to_string()
-                } else {
-                    format!("{origin} with --set {}", sets.join(" "))
-                },
+                origin: origin.clone(),
                 message: e.message().to_string(),
             })?;
-        cfg.check()?;
+        cfg.check_sections(registry)
+            .map_err(|message| TrainError::Config { origin, message })?;
+        cfg.check_with(registry)?;
         Ok(cfg)
     }
 
@@ -341,9 +398,46 @@ impl TrainConfig {
         toml::to_string(self).expect("a config always serialises")
     }
 
-    /// Range checks that need no data.
+    /// Every key under `[objective]` is one of its own or the section of a registered
+    /// objective (serde's `deny_unknown_fields` does not combine with the flattened sections).
+    fn check_sections(&self, registry: &Registry) -> std::result::Result<(), String> {
+        for (key, value) in &self.objective.sections {
+            if registry.get(key).is_none() {
+                return Err(format!(
+                    "unknown field `objective.{key}`, expected one of {}, or an objective section ({})",
+                    ObjectiveConfig::KEYS.map(|k| format!("`{k}`")).join(", "),
+                    registry.names().join(", ")
+                ));
+            }
+            if !value.is_table() {
+                return Err(format!(
+                    "`objective.{key}` must be a section of {key}'s options, e.g. [objective.{key}]"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Range checks that need no data, against the built-in objectives.
     pub fn check(&self) -> Result<()> {
-        self.objective.method()?;
+        self.check_with(&Registry::builtin())
+    }
+
+    /// Range checks that need no data; the objective and every objective section are parsed
+    /// by `registry`.
+    pub fn check_with(&self, registry: &Registry) -> Result<()> {
+        let method = registry.method(&self.objective.name)?;
+        for (name, section) in &self.objective.sections {
+            let entry = registry.get(name).ok_or_else(|| {
+                TrainError::invalid(
+                    &format!("objective.{name}"),
+                    format!("no objective is called `{name}`"),
+                )
+            })?;
+            (entry.build)(Some(section))?;
+        }
+        (method.entry.build)(self.objective.section(method.entry.name))?;
+
         let positive = [
             ("model.embed_dim", self.model.embed_dim),
             ("model.width", self.model.width),
@@ -382,8 +476,6 @@ impl TrainConfig {
             ("optim.lr", self.optim.lr),
             ("objective.temperature", self.objective.temperature),
             ("objective.max_logit_scale", self.objective.max_logit_scale),
-            ("objective.ot_epsilon", self.objective.ot_epsilon),
-            ("objective.gram_eps", self.objective.gram_eps),
             (
                 "structure.embedding_gamma_max",
                 self.structure.embedding_gamma_max,
@@ -401,59 +493,12 @@ impl TrainConfig {
             ("optim.weight_decay", self.optim.weight_decay),
             ("optim.clip_norm", self.optim.clip_norm),
             ("objective.alpha", self.objective.alpha),
-            ("objective.ot_weight", self.objective.ot_weight),
         ];
         for (key, v) in finite_nonneg {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(TrainError::invalid(
                     key,
                     format!("must be finite and >= 0, got {v}"),
-                ));
-            }
-        }
-        if !(0.0..1.0).contains(&self.objective.label_smoothing) {
-            return Err(TrainError::invalid(
-                "objective.label_smoothing",
-                "must be in [0, 1)",
-            ));
-        }
-        let choices: [(&str, &str, &[&str]); 6] = [
-            (
-                "structure.coupling_start",
-                &self.structure.coupling_start,
-                &["pairing", "product"],
-            ),
-            (
-                "objective.reduction",
-                &self.objective.reduction,
-                &["sum", "mean"],
-            ),
-            (
-                "objective.symile_negatives",
-                &self.objective.symile_negatives,
-                &["n", "n_squared"],
-            ),
-            (
-                "structure.series_kernel",
-                &self.structure.series_kernel,
-                &["tck", "rbf"],
-            ),
-            (
-                "structure.embedding_kernel",
-                &self.structure.embedding_kernel,
-                &["rbf", "cosine"],
-            ),
-            (
-                "optim.schedule",
-                &self.optim.schedule,
-                &["constant", "cosine"],
-            ),
-        ];
-        for (key, v, allowed) in choices {
-            if !allowed.contains(&v) {
-                return Err(TrainError::invalid(
-                    key,
-                    format!("`{v}` is not one of: {}", allowed.join(", ")),
                 ));
             }
         }
@@ -534,16 +579,37 @@ mod tests {
     }
 
     #[test]
-    fn method_names() {
-        let mut o = ObjectiveConfig::default();
-        for (n, k, gw) in [
-            ("pairwise", ObjectiveKind::Pairwise, false),
-            ("unioma", ObjectiveKind::Pairwise, true),
-            ("GRAM+gw", ObjectiveKind::Gram, true),
-            ("pairwise-ot", ObjectiveKind::PairwiseOt, false),
+    fn choices_are_typed_and_sections_checked() {
+        let cfg = TrainConfig::from_toml_with_overrides(
+            "[structure]\ncoupling_start = \"product\"\n[objective.symile]\nnegatives = \"n_squared\"\n",
+            "c",
+            &["optim.schedule=constant".into(), "data.downsample=force".into()],
+        )
+        .unwrap();
+        assert_eq!(cfg.structure.coupling_start, CouplingInit::Product);
+        assert_eq!(cfg.optim.schedule, Schedule::Constant);
+        assert_eq!(cfg.data.downsample.as_deref(), Some("force"));
+        assert_eq!(cfg.data.source, DataSource::Builtin);
+        let back = TrainConfig::from_toml_with_overrides(&cfg.to_toml(), "c", &[]).unwrap();
+        assert_eq!(back, cfg);
+
+        for (set, want) in [
+            ("optim.schedule=linear", "linear"),
+            ("objective.symile.negative=n", "negative"),
+            ("objective.reduction=mean", "objective.reduction"),
+            ("objective.pairwise.reduction=max", "max"),
+            ("objective.lidar.x=1", "objective.lidar"),
+            ("objective.gram=3", "objective.gram"),
         ] {
-            o.name = n.into();
-            assert_eq!(o.method().unwrap(), (k, gw));
+            let e = TrainConfig::from_toml_with_overrides("", "c", &[set.into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(want), "{set}: {e}");
         }
+        let src = TrainConfig::from_toml_with_overrides("", "c", &["data.source=/some/dir".into()])
+            .unwrap()
+            .data
+            .source;
+        assert_eq!(src, DataSource::Folder("/some/dir".into()));
     }
 }

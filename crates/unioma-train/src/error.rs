@@ -45,6 +45,20 @@ pub enum TrainError {
         /// Its value.
         value: f64,
     },
+    /// A run folder has no checkpoint to resume from or evaluate.
+    #[error("{}: no checkpoint in the run folder (train it first, or drop --resume)", path.display())]
+    NoCheckpoint {
+        /// The checkpoint path looked for.
+        path: PathBuf,
+    },
+    /// A run file exists but cannot be used as it is (truncated, bad magic, corrupt part).
+    #[error("{}: {what}", path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        what: String,
+    },
     /// Reading or writing a run file failed.
     #[error("{action} {}: {message}", path.display())]
     Io {

@@ -1,4 +1,4 @@
-//! The UniOMA structural term (method.md): stage 1 builds each modality's input kernel and
+//! The UniOMA structural term (`docs/method.md`): stage 1 builds each modality's input kernel and
 //! their weighted GW barycenter `C*`; stage 2 builds the embedding kernels `K_z^m` in the graph,
 //! solves `T_m = argmin GW(C*, K_z^m)` on detached copies, and forms
 //! `d_m = sum(C*² p pᵀ) + sum(K_z² q qᵀ) - 2 sum(K_z ⊙ T_mᵀ C* T_m)` with `T_m` held fixed.
@@ -13,6 +13,7 @@ use unioma_ot::{
 
 use burn::tensor::Tensor;
 
+use crate::config::{CouplingInit, EmbeddingKernel, SeriesKernel, StructureConfig};
 use crate::error::{Result, TrainError};
 use crate::objectives::{constant, l2_normalise, values};
 
@@ -89,8 +90,8 @@ enum MapKind {
 pub struct FeatureOptions {
     /// Average pooling of images before the RBF.
     pub image_pool: usize,
-    /// Use TCK for series (else RBF on flattened series).
-    pub series_tck: bool,
+    /// The kernel of series (TCK, or RBF on the flattened series).
+    pub series: SeriesKernel,
     /// TCK options (seeded).
     pub tck: TckOptions,
 }
@@ -133,7 +134,7 @@ impl FeatureMap {
     ) -> Result<(Self, InputFeatures)> {
         let x = to_f64(train);
         match spec.kind {
-            ModalityKind::Series if opts.series_tck => {
+            ModalityKind::Series if opts.series == SeriesKernel::Tck => {
                 let x3 = x
                     .clone()
                     .into_dimensionality::<ndarray::Ix3>()
@@ -251,14 +252,25 @@ pub struct StructureOptions {
     /// Frank–Wolfe cap of each GW solve.
     pub gw_max_iter: usize,
     /// Embedding kernel: RBF (median heuristic) or `(1 + cos) / 2`.
-    pub embedding_rbf: bool,
+    pub embedding_kernel: EmbeddingKernel,
     /// Largest gamma of the embedding RBF.
     pub embedding_gamma_max: f64,
-    /// Start the alignment couplings from the pairing of samples instead of `p qᵀ`.
-    pub pairing_start: bool,
+    /// Start of the alignment couplings: the pairing of samples or `p qᵀ`.
+    pub coupling_start: CouplingInit,
 }
 
 impl StructureOptions {
+    /// The solver settings of a `[structure]` config.
+    pub fn of(c: &StructureConfig) -> Self {
+        StructureOptions {
+            barycenter_iters: c.barycenter_iters,
+            gw_max_iter: c.gw_max_iter,
+            embedding_kernel: c.embedding_kernel,
+            embedding_gamma_max: c.embedding_gamma_max,
+            coupling_start: c.coupling_start,
+        }
+    }
+
     fn gw_options(&self) -> GwOptions {
         GwOptions {
             max_iter: self.gw_max_iter,
@@ -289,10 +301,10 @@ fn median_off_diagonal(v: &[f64], n: usize) -> f64 {
 /// median distance is tiny and the median heuristic's gamma huge; the GW term's gradient grows
 /// with gamma and then swamps the contrastive loss, which stalls at ln N (seen on the built-in
 /// data: no decrease in 50 steps uncapped; with a cap of 16 both losses fall).
-pub fn embedding_kernel(z: Tensor<2>, rbf: bool, gamma_max: f64) -> Tensor<2> {
+pub fn embedding_kernel(z: Tensor<2>, kernel: EmbeddingKernel, gamma_max: f64) -> Tensor<2> {
     let zn = l2_normalise(z);
     let g = zn.clone().matmul(zn.transpose());
-    if !rbf {
+    if kernel == EmbeddingKernel::Cosine {
         return (g + 1.0) / 2.0;
     }
     let n = g.dims()[0];
@@ -328,14 +340,15 @@ pub fn pairing_coupling(n: usize, rows: &[usize]) -> Option<Array2<f64>> {
 
 /// The GW terms `d_m` (one scalar tensor each) of embedding kernels against `C*`, with the
 /// couplings solved on detached copies in parallel and held fixed. `rows[m]` are the batch
-/// positions of modality m; with [`StructureOptions::pairing_start`] each solve starts from
+/// positions of modality m; with [`CouplingInit::Pairing`] each solve starts from
 /// the pairing of samples (else from `p qᵀ`). Also returns the solver values, which equal the
-/// graph values at the same plan.
+/// graph values at the same plan. The solves run on `pool` (else the caller's rayon pool).
 pub fn gw_terms(
     cstar: &Array2<f64>,
     kz: &[Tensor<2>],
     rows: &[Vec<usize>],
     opts: &StructureOptions,
+    pool: Option<&rayon::ThreadPool>,
 ) -> Result<(Vec<Tensor<1>>, Vec<f64>)> {
     let n = cstar.nrows();
     let detached: Vec<Array2<f64>> = kz
@@ -347,12 +360,9 @@ pub fn gw_terms(
         .collect();
     let starts: Vec<Option<Array2<f64>>> = rows
         .iter()
-        .map(|r| {
-            if opts.pairing_start {
-                pairing_coupling(n, r)
-            } else {
-                None
-            }
+        .map(|r| match opts.coupling_start {
+            CouplingInit::Pairing => pairing_coupling(n, r),
+            CouplingInit::Product => None,
         })
         .collect();
     let problems: Vec<GwProblem<'_>> = detached
@@ -363,7 +373,11 @@ pub fn gw_terms(
             ..GwProblem::new(cstar.view(), k.view())
         })
         .collect();
-    let solved = unioma_ot::solve_batch(&problems, &opts.gw_options());
+    let gw_opts = opts.gw_options();
+    let solved = match pool {
+        Some(p) => p.install(|| unioma_ot::solve_batch(&problems, &gw_opts)),
+        None => unioma_ot::solve_batch(&problems, &gw_opts),
+    };
     let p = 1.0 / n as f64;
     let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() * p * p;
     let mut terms = Vec::with_capacity(kz.len());
@@ -395,6 +409,52 @@ pub fn par_kernels(features: &[&InputFeatures], rows: &[Vec<usize>]) -> Result<V
         .collect()
 }
 
+/// Each modality's split rows in a batch (the rows its features are indexed by).
+pub fn split_rows(specs: &[ModalitySpec], batch: &unioma_data::Batch) -> Vec<Vec<usize>> {
+    specs
+        .iter()
+        .map(|s| {
+            batch.rows[&s.name]
+                .iter()
+                .map(|&p| batch.indices[p])
+                .collect()
+        })
+        .collect()
+}
+
+/// The result of stage 1 for one batch.
+#[derive(Debug, Clone)]
+pub struct Stage1 {
+    /// The consensus `C*` (`N x N`).
+    pub cstar: Array2<f64>,
+    /// Seconds spent on the input kernels.
+    pub kernel_seconds: f64,
+    /// Seconds spent on the barycenter.
+    pub barycenter_seconds: f64,
+}
+
+/// Stage 1 of a batch: each modality's input kernel at its rows, and their barycenter at
+/// weights `lambda`.
+pub fn stage1(
+    features: &[InputFeatures],
+    specs: &[ModalitySpec],
+    opts: &StructureOptions,
+    batch: &unioma_data::Batch,
+    lambda: &[f64],
+) -> Result<Stage1> {
+    let t0 = std::time::Instant::now();
+    let rows = split_rows(specs, batch);
+    let feats: Vec<&InputFeatures> = features.iter().collect();
+    let kernels = par_kernels(&feats, &rows)?;
+    let t1 = std::time::Instant::now();
+    let cstar = consensus(&kernels, lambda, batch.indices.len(), opts)?;
+    Ok(Stage1 {
+        cstar,
+        kernel_seconds: (t1 - t0).as_secs_f64(),
+        barycenter_seconds: t1.elapsed().as_secs_f64(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -410,9 +470,9 @@ mod tests {
         StructureOptions {
             barycenter_iters: 5,
             gw_max_iter: 1000,
-            embedding_rbf: true,
+            embedding_kernel: EmbeddingKernel::Rbf,
             embedding_gamma_max: 1e12,
-            pairing_start: false,
+            coupling_start: CouplingInit::Product,
         }
     }
 
@@ -430,9 +490,10 @@ mod tests {
             .require_grad()
         };
         let z = make(&z0);
-        let kz = embedding_kernel(z.clone(), true, 1e12);
+        let kz = embedding_kernel(z.clone(), EmbeddingKernel::Rbf, 1e12);
         let all: Vec<usize> = (0..n).collect();
-        let (terms, vals) = gw_terms(&cstar, std::slice::from_ref(&kz), &[all], &opts()).unwrap();
+        let (terms, vals) =
+            gw_terms(&cstar, std::slice::from_ref(&kz), &[all], &opts(), None).unwrap();
         let graph = values(terms[0].clone())[0];
         assert!((graph - vals[0]).abs() < 1e-10, "{graph} vs {}", vals[0]);
         let grads = terms[0].backward();

@@ -7,8 +7,68 @@ use burn::nn::{
     BatchNorm, BatchNormConfig, Gelu, LayerNorm, LayerNormConfig, Linear, LinearConfig, Relu,
 };
 use burn::tensor::{Device, Distribution, Tensor};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
-use super::{constant, cross_entropy};
+use super::{
+    constant, cross_entropy, section, Objective, ObjectiveBatch, ObjectiveEntry, ObjectiveLoss,
+    RunShape,
+};
+use crate::error::{Result, TrainError};
+
+/// `[objective.comm]`: no options of its own yet (the temperature is `objective.temperature`,
+/// the fusion width `model.comm_width`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommConfig {}
+
+/// CoMM: NT-Xent between two augmented views through the fusion transformer.
+#[derive(Debug, Clone, Copy)]
+pub struct Comm;
+
+impl Objective for Comm {
+    fn bind(&mut self, run: &RunShape) -> Result<()> {
+        if run.downsampled.is_some() {
+            return Err(TrainError::invalid(
+                "data.downsample",
+                "CoMM fuses all modalities of a sample; it cannot take a downsampled modality",
+            ));
+        }
+        Ok(())
+    }
+
+    fn fuses(&self) -> bool {
+        true
+    }
+
+    fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut ChaCha8Rng) -> ObjectiveLoss {
+        let fusion = batch
+            .model
+            .fusion
+            .as_ref()
+            .expect("a fusing objective's model has the fusion block");
+        let [v1, v2] = batch
+            .inputs
+            .views
+            .as_ref()
+            .expect("a fusing objective's batches carry two views");
+        let z1 = fusion.all_views(&batch.model.features(v1, batch.specs));
+        let z2 = fusion.all_views(&batch.model.features(v2, batch.specs));
+        ObjectiveLoss::new(comm_loss(&z1, &z2, batch.temperature))
+    }
+}
+
+fn build(s: Option<&toml::Value>) -> Result<Box<dyn Objective>> {
+    let _: CommConfig = section("comm", s)?;
+    Ok(Box::new(Comm))
+}
+
+/// Registry entry.
+pub const ENTRY: ObjectiveEntry = ObjectiveEntry {
+    name: "comm",
+    aliases: &[],
+    build,
+};
 
 /// NT-Xent between the rows of `a` and `b` (positives `a_i`, `b_i`): the `2N x 2N` cosine
 /// similarity over `tau` with self-similarities masked, so each row has `2N - 1` candidates.

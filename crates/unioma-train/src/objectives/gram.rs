@@ -2,8 +2,76 @@
 //! other modalities, `vol = sqrt(|det G| + eps)` with `G` their Gram matrix.
 
 use burn::tensor::Tensor;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
-use super::symmetric_cross_entropy;
+use super::{
+    anchor_index, check_positive, check_smoothing, section, split_anchor, symmetric_cross_entropy,
+    Objective, ObjectiveBatch, ObjectiveEntry, ObjectiveLoss, RunShape,
+};
+use crate::error::Result;
+
+/// `[objective.gram]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GramConfig {
+    /// Anchor modality (absent: the first of the run).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub anchor: Option<String>,
+    /// Label smoothing of both cross-entropies.
+    pub label_smoothing: f64,
+    /// Epsilon inside the square root of the Gram determinant.
+    pub eps: f64,
+}
+
+impl Default for GramConfig {
+    fn default() -> Self {
+        GramConfig {
+            anchor: None,
+            label_smoothing: 0.1,
+            eps: 1e-6,
+        }
+    }
+}
+
+/// The GRAM objective (any M >= 2).
+#[derive(Debug, Clone)]
+pub struct Gram {
+    config: GramConfig,
+    anchor: usize,
+}
+
+impl Objective for Gram {
+    fn bind(&mut self, run: &RunShape) -> Result<()> {
+        self.anchor = anchor_index("gram", self.config.anchor.as_deref(), run)?;
+        Ok(())
+    }
+
+    fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut ChaCha8Rng) -> ObjectiveLoss {
+        let (anchor, others) = split_anchor(batch.joint(true), self.anchor);
+        ObjectiveLoss::new(gram(
+            &anchor,
+            &others,
+            batch.scale.clone(),
+            self.config.label_smoothing,
+            self.config.eps,
+        ))
+    }
+}
+
+fn build(s: Option<&toml::Value>) -> Result<Box<dyn Objective>> {
+    let config: GramConfig = section("gram", s)?;
+    check_smoothing("gram", config.label_smoothing)?;
+    check_positive("objective.gram.eps", config.eps)?;
+    Ok(Box::new(Gram { config, anchor: 0 }))
+}
+
+/// Registry entry.
+pub const ENTRY: ObjectiveEntry = ObjectiveEntry {
+    name: "gram",
+    aliases: &[],
+    build,
+};
 
 /// Row-wise dot products `(1, N)` of two `(N, d)` matrices.
 pub(crate) fn row_dots(a: &Tensor<2>, b: &Tensor<2>) -> Tensor<2> {
@@ -73,7 +141,7 @@ mod tests {
         let [a, b, c] = abc();
         let s = constant(vec![1.0 / 0.07], [1, 1], &a);
         let others = [b, c];
-        // The spec's values use the plain sqrt; eps = 1e-12 changes them below 1e-9.
+        // The reference values use the plain sqrt; eps = 1e-12 changes them below 1e-9.
         close(
             scalar(gram(&a, &others, s.clone(), 0.1, 1e-12)),
             0.698956,

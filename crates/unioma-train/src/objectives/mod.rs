@@ -1,8 +1,39 @@
 //! Contrastive objectives on batches of embeddings, built in burn's autograd graph. Formulas
-//! and reference values: `objectives.md` of the spec.
+//! and reference values: `docs/objectives.md`.
+//!
+//! Each objective is one file: its formula as functions on embedding tensors, its options
+//! (the config section `[objective.<name>]`, a typed struct), and an [`Objective`] that turns
+//! one [`ObjectiveBatch`] into a loss. [`BUILTIN`] lists them; the trainer looks a method name
+//! up in a [`Registry`] and adds the GW term of `name+gw` itself, so an objective never knows
+//! whether the structural term is on. Adding one means a new file and one line in
+//! [`BUILTIN`] (or [`Registry::with`] from outside the crate):
+//!
+//! ```
+//! use unioma_train::objectives::{Objective, ObjectiveBatch, ObjectiveEntry, ObjectiveLoss, Registry};
+//!
+//! #[derive(Debug)]
+//! struct Alignment;
+//! impl Objective for Alignment {
+//!     // Mean squared distance of paired, normalised embeddings (no negatives).
+//!     fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut rand_chacha::ChaCha8Rng) -> ObjectiveLoss {
+//!         let (a, b) = batch.pairs().swap_remove(0);
+//!         ObjectiveLoss::new((a - b).square().sum_dim(1).mean())
+//!     }
+//! }
+//! fn build(_: Option<&toml::Value>) -> unioma_train::Result<Box<dyn Objective>> {
+//!     Ok(Box::new(Alignment))
+//! }
+//! let registry = Registry::builtin().with(ObjectiveEntry {
+//!     name: "alignment",
+//!     aliases: &[],
+//!     build,
+//! });
+//! let method = registry.method("alignment+gw").unwrap();
+//! assert!(method.gw && method.entry.name == "alignment");
+//! ```
 //!
 //! Every function takes the embeddings of the samples present in all its modalities (the
-//! trainer pairs rows when a modality is downsampled) and returns a scalar tensor `[1]`.
+//! batch pairs rows when a modality is downsampled) and returns a scalar tensor `[1]`.
 
 pub mod comm;
 pub mod gram;
@@ -11,7 +42,313 @@ pub mod pairwise_ot;
 pub mod symile;
 pub mod triangle;
 
-use burn::tensor::{Tensor, TensorData};
+use std::cell::OnceCell;
+
+use burn::tensor::{Int, Tensor, TensorData};
+use rand_chacha::ChaCha8Rng;
+use serde::de::DeserializeOwned;
+use unioma_data::ModalitySpec;
+
+use crate::error::{Result, TrainError};
+use crate::model::{common_rows, BatchTensors, Model};
+
+/// A contrastive objective: the loss of one batch of encoder outputs.
+pub trait Objective: Send + Sync + std::fmt::Debug {
+    /// Checks the objective against the run (its modalities and batch size) before any step,
+    /// and resolves modality names (an anchor) to positions.
+    fn bind(&mut self, _run: &RunShape) -> Result<()> {
+        Ok(())
+    }
+
+    /// Whether the model carries the fusion transformer and batches carry two augmented views
+    /// of every modality (CoMM).
+    fn fuses(&self) -> bool {
+        false
+    }
+
+    /// The loss of one batch, in the graph. `rng` is the step's seeded stream (Symile draws its
+    /// negatives from it).
+    fn loss(&self, batch: &ObjectiveBatch<'_>, rng: &mut ChaCha8Rng) -> ObjectiveLoss;
+}
+
+/// What an objective is checked against: the run's modalities and batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunShape {
+    /// Modality names in run order.
+    pub modalities: Vec<String>,
+    /// Batch size N.
+    pub batch_size: usize,
+    /// The modality kept at every second sample, if any.
+    pub downsampled: Option<String>,
+}
+
+/// The loss of one batch and the value of any transport term inside it.
+pub struct ObjectiveLoss {
+    /// The scalar loss `[1]`, in the graph.
+    pub loss: Tensor<1>,
+    /// Value of an OT term included in `loss` (Pairwise-OT), else 0; logged as `ot`.
+    pub ot: f64,
+}
+
+impl ObjectiveLoss {
+    /// A loss with no OT term.
+    pub fn new(loss: Tensor<1>) -> Self {
+        ObjectiveLoss { loss, ot: 0.0 }
+    }
+}
+
+/// One batch as the objectives see it: the model, the inputs, the logit scale, and the
+/// embeddings, computed once on first use and shared with the GW term.
+pub struct ObjectiveBatch<'a> {
+    /// All learnable parameters (encoders, fusion head).
+    pub model: &'a Model,
+    /// The batch's input tensors, row positions and (CoMM) augmented views.
+    pub inputs: &'a BatchTensors,
+    /// Modality specs in run order.
+    pub specs: &'a [ModalitySpec],
+    /// Logit scale `exp(min(log_scale, ln max))` as `[1, 1]`.
+    pub scale: Tensor<2>,
+    /// The configured temperature (CoMM's NT-Xent uses it fixed).
+    pub temperature: f64,
+    embeddings: OnceCell<Vec<Tensor<2>>>,
+    normalised: OnceCell<Vec<Tensor<2>>>,
+}
+
+impl<'a> ObjectiveBatch<'a> {
+    /// A batch view; nothing is computed until asked for.
+    pub fn new(
+        model: &'a Model,
+        inputs: &'a BatchTensors,
+        specs: &'a [ModalitySpec],
+        scale: Tensor<2>,
+        temperature: f64,
+    ) -> Self {
+        ObjectiveBatch {
+            model,
+            inputs,
+            specs,
+            scale,
+            temperature,
+            embeddings: OnceCell::new(),
+            normalised: OnceCell::new(),
+        }
+    }
+
+    /// Each modality's embeddings of its rows (`model.embed`), computed once.
+    pub fn embeddings(&self) -> &[Tensor<2>] {
+        self.embeddings
+            .get_or_init(|| self.model.embed(&self.inputs.x, self.specs))
+    }
+
+    /// [`ObjectiveBatch::embeddings`] with unit rows, computed once.
+    pub fn normalised(&self) -> &[Tensor<2>] {
+        self.normalised.get_or_init(|| {
+            self.embeddings()
+                .iter()
+                .cloned()
+                .map(l2_normalise)
+                .collect()
+        })
+    }
+
+    /// Every pair `a < b` of modalities as the normalised embeddings of their common rows.
+    pub fn pairs(&self) -> Vec<(Tensor<2>, Tensor<2>)> {
+        let normed = self.normalised();
+        let rows = &self.inputs.rows;
+        let mut out = Vec::new();
+        for a in 0..normed.len() {
+            for b in a + 1..normed.len() {
+                let idx = common_rows(&[&rows[a], &rows[b]]);
+                out.push((
+                    select_rows(&normed[a], &idx[0], rows[a].len()),
+                    select_rows(&normed[b], &idx[1], rows[b].len()),
+                ));
+            }
+        }
+        out
+    }
+
+    /// Every modality's embeddings (normalised or raw) of the rows common to all modalities.
+    pub fn joint(&self, normalised: bool) -> Vec<Tensor<2>> {
+        let z = if normalised {
+            self.normalised()
+        } else {
+            self.embeddings()
+        };
+        let rows = &self.inputs.rows;
+        let refs: Vec<&Vec<usize>> = rows.iter().collect();
+        let idx = common_rows(&refs);
+        (0..z.len())
+            .map(|k| select_rows(&z[k], &idx[k], rows[k].len()))
+            .collect()
+    }
+}
+
+/// The rows `idx` of `z` (`z` itself when `idx` is all `full` rows in order).
+fn select_rows(z: &Tensor<2>, idx: &[usize], full: usize) -> Tensor<2> {
+    if idx.len() == full && idx.iter().enumerate().all(|(i, &j)| i == j) {
+        return z.clone();
+    }
+    let v: Vec<i64> = idx.iter().map(|&i| i as i64).collect();
+    let t = Tensor::<1, Int>::from_data(TensorData::new(v, [idx.len()]), &z.device());
+    z.clone().select(0, t)
+}
+
+/// One registered objective: its name (also the name of its config section), aliases, and
+/// a constructor from that section.
+#[derive(Debug, Clone, Copy)]
+pub struct ObjectiveEntry {
+    /// Method name, e.g. `pairwise`; `[objective.<name>]` holds its options.
+    pub name: &'static str,
+    /// Other accepted names (`cmc`, `otlc`).
+    pub aliases: &'static [&'static str],
+    /// Parses and range-checks the options (absent section: defaults) into an objective.
+    pub build: fn(Option<&toml::Value>) -> Result<Box<dyn Objective>>,
+}
+
+/// The objectives shipped with the crate.
+pub const BUILTIN: [ObjectiveEntry; 6] = [
+    pairwise::ENTRY,
+    symile::ENTRY,
+    gram::ENTRY,
+    triangle::ENTRY,
+    comm::ENTRY,
+    pairwise_ot::ENTRY,
+];
+
+/// Objectives by name.
+#[derive(Debug, Clone)]
+pub struct Registry {
+    entries: Vec<ObjectiveEntry>,
+}
+
+/// A method name resolved: the objective and whether `+gw` adds the structural term.
+#[derive(Debug, Clone, Copy)]
+pub struct Method<'a> {
+    /// The objective.
+    pub entry: &'a ObjectiveEntry,
+    /// `+gw` (or `unioma`).
+    pub gw: bool,
+}
+
+impl Registry {
+    /// The [`BUILTIN`] objectives.
+    pub fn builtin() -> Self {
+        Registry {
+            entries: BUILTIN.to_vec(),
+        }
+    }
+
+    /// This registry with `entry` added (or replacing the entry of the same name).
+    pub fn with(mut self, entry: ObjectiveEntry) -> Self {
+        self.entries.retain(|e| e.name != entry.name);
+        self.entries.push(entry);
+        self
+    }
+
+    /// The entry called `name` (or with that alias), case-insensitively.
+    pub fn get(&self, name: &str) -> Option<&ObjectiveEntry> {
+        let name = name.trim().to_ascii_lowercase();
+        self.entries
+            .iter()
+            .find(|e| e.name == name || e.aliases.contains(&name.as_str()))
+    }
+
+    /// Registered names.
+    pub fn names(&self) -> Vec<&'static str> {
+        self.entries.iter().map(|e| e.name).collect()
+    }
+
+    /// Resolves a method name: an objective, optionally with `+gw`; `unioma` is
+    /// `pairwise+gw`.
+    pub fn method(&self, name: &str) -> Result<Method<'_>> {
+        let lower = name.trim().to_ascii_lowercase();
+        let (base, gw) = match lower.as_str() {
+            "unioma" => ("pairwise", true),
+            s => match s.strip_suffix("+gw") {
+                Some(b) => (b, true),
+                None => (s, false),
+            },
+        };
+        let entry = self.get(base).ok_or_else(|| {
+            TrainError::invalid(
+                "objective.name",
+                format!(
+                    "unknown objective `{name}`; known: {}, each optionally with +gw; unioma = pairwise+gw",
+                    self.names().join(", ")
+                ),
+            )
+        })?;
+        Ok(Method { entry, gw })
+    }
+}
+
+/// Parses an objective's section `[objective.<name>]` into its options (defaults when
+/// absent); errors name the section and the key.
+pub fn section<T: DeserializeOwned + Default>(
+    name: &str,
+    value: Option<&toml::Value>,
+) -> Result<T> {
+    match value {
+        None => Ok(T::default()),
+        Some(v) => T::deserialize(v.clone()).map_err(|e| TrainError::Config {
+            origin: format!("[objective.{name}]"),
+            message: e.message().to_string(),
+        }),
+    }
+}
+
+/// The position of the anchor modality `anchor` (absent: the first) among the run's.
+pub(crate) fn anchor_index(objective: &str, anchor: Option<&str>, run: &RunShape) -> Result<usize> {
+    match anchor {
+        None => Ok(0),
+        Some(a) => run.modalities.iter().position(|m| m == a).ok_or_else(|| {
+            TrainError::invalid(
+                &format!("objective.{objective}.anchor"),
+                format!(
+                    "`{a}` is not one of the run's modalities ({})",
+                    run.modalities.join(", ")
+                ),
+            )
+        }),
+    }
+}
+
+/// The anchor's embeddings and the others', in run order.
+pub(crate) fn split_anchor(zs: Vec<Tensor<2>>, anchor: usize) -> (Tensor<2>, Vec<Tensor<2>>) {
+    let a = zs[anchor].clone();
+    let others = zs
+        .into_iter()
+        .enumerate()
+        .filter(|(k, _)| *k != anchor)
+        .map(|(_, z)| z)
+        .collect();
+    (a, others)
+}
+
+/// Checks `0 <= smoothing < 1`.
+pub(crate) fn check_smoothing(objective: &str, smoothing: f64) -> Result<()> {
+    if (0.0..1.0).contains(&smoothing) {
+        Ok(())
+    } else {
+        Err(TrainError::invalid(
+            &format!("objective.{objective}.label_smoothing"),
+            format!("must be in [0, 1), got {smoothing}"),
+        ))
+    }
+}
+
+/// Checks that `v` is finite and > 0.
+pub(crate) fn check_positive(key: &str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(TrainError::invalid(
+            key,
+            format!("must be finite and > 0, got {v}"),
+        ))
+    }
+}
 
 /// Rows scaled to unit L2 norm (zero rows stay zero).
 pub fn l2_normalise(z: Tensor<2>) -> Tensor<2> {
@@ -33,7 +370,7 @@ pub fn cross_entropy(logits: Tensor<2>, target: &[usize], smoothing: f64) -> Ten
     (logp * y).sum().neg() / n as f64
 }
 
-/// [`cross_entropy`] with the target on the diagonal (`CE(L)` of the spec).
+/// [`cross_entropy`] with the target on the diagonal (`CE(L)` of `docs/objectives.md`).
 pub fn cross_entropy_diag(logits: Tensor<2>, smoothing: f64) -> Tensor<1> {
     let n = logits.dims()[0];
     let target: Vec<usize> = (0..n).collect();
@@ -89,7 +426,7 @@ pub(crate) mod fixtures {
         super::l2_normalise(t)
     }
 
-    /// The spec's test inputs A, B, C (L2-normalised rows).
+    /// The reference inputs A, B, C of `docs/objectives.md` (L2-normalised rows).
     pub fn abc() -> [Tensor<2>; 3] {
         [
             mat([[1.0, 0.2, -0.3], [0.1, 0.9, 0.4], [-0.5, 0.3, 0.8]]),

@@ -1,17 +1,57 @@
 //! Pairwise (CMC, full graph): `sum over a < b of [CE(s z^a z^bᵀ) + CE(s z^b z^aᵀ)] / 2`.
 
 use burn::tensor::Tensor;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
-use super::symmetric_cross_entropy;
+use super::{
+    section, symmetric_cross_entropy, Objective, ObjectiveBatch, ObjectiveEntry, ObjectiveLoss,
+};
+use crate::error::Result;
 
 /// How the pair losses are combined.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Reduction {
     /// Sum over pairs (the seed paper's "Pairwise", Symile's CLIP baseline).
+    #[default]
     Sum,
     /// Mean over pairs (CoMM's CMC).
     Mean,
 }
+
+/// `[objective.pairwise]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PairwiseConfig {
+    /// Sum or mean over the M(M-1)/2 pairs.
+    pub reduction: Reduction,
+}
+
+/// The full-graph pairwise objective.
+#[derive(Debug, Clone, Copy)]
+pub struct Pairwise(pub PairwiseConfig);
+
+impl Objective for Pairwise {
+    fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut ChaCha8Rng) -> ObjectiveLoss {
+        ObjectiveLoss::new(pairwise(
+            batch.pairs(),
+            batch.scale.clone(),
+            self.0.reduction,
+        ))
+    }
+}
+
+fn build(s: Option<&toml::Value>) -> Result<Box<dyn Objective>> {
+    Ok(Box::new(Pairwise(section("pairwise", s)?)))
+}
+
+/// Registry entry (`cmc` is an alias).
+pub const ENTRY: ObjectiveEntry = ObjectiveEntry {
+    name: "pairwise",
+    aliases: &["cmc"],
+    build,
+};
 
 /// Symmetric CLIP loss of one pair: `[CE(s a bᵀ) + CE(s b aᵀ)] / 2`, `scale` as `[1, 1]`.
 pub fn clip(a: Tensor<2>, b: Tensor<2>, scale: Tensor<2>) -> Tensor<1> {

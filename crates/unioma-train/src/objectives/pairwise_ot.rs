@@ -5,9 +5,74 @@
 //! Cost O(M²) plans per batch.
 
 use burn::tensor::Tensor;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use unioma_ot::LogSinkhorn;
 
-use super::{constant, l2_normalise};
+use super::pairwise::{pairwise, Reduction};
+use super::{
+    check_positive, constant, l2_normalise, section, values, Objective, ObjectiveBatch,
+    ObjectiveEntry, ObjectiveLoss,
+};
+use crate::error::{Result, TrainError};
+
+/// `[objective.pairwise-ot]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PairwiseOtConfig {
+    /// Sum or mean of the pairwise contrastive part.
+    pub reduction: Reduction,
+    /// Entropic epsilon of each pair's plan.
+    pub epsilon: f64,
+    /// Weight of `sum <T, C>`.
+    pub weight: f64,
+}
+
+impl Default for PairwiseOtConfig {
+    fn default() -> Self {
+        PairwiseOtConfig {
+            reduction: Reduction::Sum,
+            epsilon: 0.05,
+            weight: 1.0,
+        }
+    }
+}
+
+/// Pairwise contrastive loss plus one entropic OT plan per pair.
+#[derive(Debug, Clone, Copy)]
+pub struct PairwiseOt(pub PairwiseOtConfig);
+
+impl Objective for PairwiseOt {
+    fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut ChaCha8Rng) -> ObjectiveLoss {
+        let c = self.0;
+        let l = pairwise(batch.pairs(), batch.scale.clone(), c.reduction);
+        let ot = pairwise_ot(batch.pairs(), c.epsilon);
+        let ot_value = values(ot.clone().detach())[0];
+        ObjectiveLoss {
+            loss: l + ot.mul_scalar(c.weight),
+            ot: ot_value,
+        }
+    }
+}
+
+fn build(s: Option<&toml::Value>) -> Result<Box<dyn Objective>> {
+    let c: PairwiseOtConfig = section("pairwise-ot", s)?;
+    check_positive("objective.pairwise-ot.epsilon", c.epsilon)?;
+    if !(c.weight.is_finite() && c.weight >= 0.0) {
+        return Err(TrainError::invalid(
+            "objective.pairwise-ot.weight",
+            format!("must be finite and >= 0, got {}", c.weight),
+        ));
+    }
+    Ok(Box::new(PairwiseOt(c)))
+}
+
+/// Registry entry (`otlc` is an alias).
+pub const ENTRY: ObjectiveEntry = ObjectiveEntry {
+    name: "pairwise-ot",
+    aliases: &["otlc"],
+    build,
+};
 
 /// `1 - cos` between the rows of `a` and `b`, in the graph.
 pub fn cosine_cost(a: &Tensor<2>, b: &Tensor<2>) -> Tensor<2> {
@@ -34,7 +99,7 @@ pub fn pairwise_ot(pairs: Vec<(Tensor<2>, Tensor<2>)>, eps: f64) -> Tensor<1> {
     for (a, b) in pairs {
         let cost = cosine_cost(&a, &b);
         let [n1, n2] = cost.dims();
-        let values = super::values(cost.clone().detach());
+        let values = values(cost.clone().detach());
         let plan = constant(entropic_plan(&values, n1, n2, eps), [n1, n2], &cost);
         let r = (plan * cost).sum();
         total = Some(match total {

@@ -2,8 +2,104 @@
 //! z_k ...`, one anchor at a time.
 
 use burn::tensor::Tensor;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
-use super::{cross_entropy, cross_entropy_diag};
+use super::{
+    cross_entropy, cross_entropy_diag, section, Objective, ObjectiveBatch, ObjectiveEntry,
+    ObjectiveLoss, RunShape,
+};
+use crate::error::{Result, TrainError};
+
+/// Which negatives each anchor sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Negatives {
+    /// One random negative tuple per column (O(N) per anchor).
+    #[default]
+    N,
+    /// All `N^(M-1)` tuples per anchor.
+    NSquared,
+}
+
+/// `[objective.symile]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SymileConfig {
+    /// `n` or `n_squared`.
+    pub negatives: Negatives,
+    /// L2-normalise the embeddings before the multilinear product.
+    pub normalise: bool,
+}
+
+impl Default for SymileConfig {
+    fn default() -> Self {
+        SymileConfig {
+            negatives: Negatives::N,
+            normalise: true,
+        }
+    }
+}
+
+/// Largest number of logits per anchor with `n_squared` negatives.
+pub const MAX_LOGITS: u64 = 1 << 22;
+
+/// The Symile objective.
+#[derive(Debug, Clone, Copy)]
+pub struct Symile(pub SymileConfig);
+
+impl Objective for Symile {
+    fn bind(&mut self, run: &RunShape) -> Result<()> {
+        let (n, m) = (run.batch_size as f64, run.modalities.len());
+        if self.0.negatives == Negatives::NSquared && n.powi(m as i32) > MAX_LOGITS as f64 {
+            return Err(TrainError::invalid(
+                "objective.symile.negatives",
+                format!("n_squared needs N^M = {n}^{m} logits per anchor, above 2^22; use `n` or a smaller batch"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn loss(&self, batch: &ObjectiveBatch<'_>, rng: &mut ChaCha8Rng) -> ObjectiveLoss {
+        let zs = batch.joint(self.0.normalise);
+        let scale = batch.scale.clone();
+        ObjectiveLoss::new(match self.0.negatives {
+            Negatives::NSquared => symile_n_squared(&zs, scale).expect("size checked in bind"),
+            Negatives::N => {
+                let perms = permutations(zs.len(), zs[0].dims()[0], rng);
+                symile_n(&zs, scale, &perms)
+            }
+        })
+    }
+}
+
+/// One random permutation of `0..n` per anchor and modality (`m x m` of them), in the order
+/// the trainer has always drawn them.
+pub fn permutations(m: usize, n: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<Vec<usize>>> {
+    (0..m)
+        .map(|_| {
+            (0..m)
+                .map(|_| {
+                    let mut p: Vec<usize> = (0..n).collect();
+                    p.shuffle(rng);
+                    p
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn build(s: Option<&toml::Value>) -> Result<Box<dyn Objective>> {
+    Ok(Box::new(Symile(section("symile", s)?)))
+}
+
+/// Registry entry.
+pub const ENTRY: ObjectiveEntry = ObjectiveEntry {
+    name: "symile",
+    aliases: &[],
+    build,
+};
 
 /// Multilinear inner product of row `i` of every modality: `(N,)` as `(N, 1)`.
 pub fn mip(zs: &[Tensor<2>]) -> Tensor<2> {
@@ -55,11 +151,11 @@ pub fn symile_n(zs: &[Tensor<2>], scale: Tensor<2>, perms: &[Vec<Vec<usize>>]) -
 }
 
 /// Symile with all `N^(M-1)` negative tuples per anchor (`n_squared`). Refuses more than
-/// 2^22 logits per anchor.
+/// [`MAX_LOGITS`] logits per anchor.
 pub fn symile_n_squared(zs: &[Tensor<2>], scale: Tensor<2>) -> Option<Tensor<1>> {
     let m = zs.len();
     let [n, d] = zs[0].dims();
-    if (n as f64).powi(m as i32 - 1) * n as f64 > (1u64 << 22) as f64 {
+    if (n as f64).powi(m as i32 - 1) * n as f64 > MAX_LOGITS as f64 {
         return None;
     }
     let mut total: Option<Tensor<1>> = None;
@@ -121,7 +217,7 @@ mod tests {
             0.0338942,
             1e-5,
         );
-        // Per anchor, as listed in the spec.
+        // Per anchor, as listed in docs/objectives.md.
         let want = [0.0333870, 0.0373166, 0.0309791];
         for (a, w) in want.iter().enumerate() {
             let mut order = zs.to_vec();

@@ -2,9 +2,83 @@
 //! the two other embeddings, without the square root (as the reference training code).
 
 use burn::tensor::Tensor;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use super::gram::row_dots;
-use super::symmetric_cross_entropy;
+use super::{
+    anchor_index, check_smoothing, section, split_anchor, symmetric_cross_entropy, Objective,
+    ObjectiveBatch, ObjectiveEntry, ObjectiveLoss, RunShape,
+};
+use crate::error::{Result, TrainError};
+
+/// `[objective.triangle]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TriangleConfig {
+    /// Anchor modality (absent: the first of the run).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub anchor: Option<String>,
+    /// Label smoothing of both cross-entropies.
+    pub label_smoothing: f64,
+}
+
+impl Default for TriangleConfig {
+    fn default() -> Self {
+        TriangleConfig {
+            anchor: None,
+            label_smoothing: 0.1,
+        }
+    }
+}
+
+/// The TRIANGLE objective (exactly three modalities).
+#[derive(Debug, Clone)]
+pub struct Triangle {
+    config: TriangleConfig,
+    anchor: usize,
+}
+
+impl Objective for Triangle {
+    fn bind(&mut self, run: &RunShape) -> Result<()> {
+        let m = run.modalities.len();
+        if m != 3 {
+            return Err(TrainError::invalid(
+                "objective.name",
+                format!(
+                    "TRIANGLE takes exactly 3 modalities, this run has {m} ({}); set data.modalities to three of them or choose gram (any M)",
+                    run.modalities.join(", ")
+                ),
+            ));
+        }
+        self.anchor = anchor_index("triangle", self.config.anchor.as_deref(), run)?;
+        Ok(())
+    }
+
+    fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut ChaCha8Rng) -> ObjectiveLoss {
+        let (anchor, others) = split_anchor(batch.joint(true), self.anchor);
+        ObjectiveLoss::new(triangle(
+            &anchor,
+            &others[0],
+            &others[1],
+            batch.scale.clone(),
+            self.config.label_smoothing,
+        ))
+    }
+}
+
+fn build(s: Option<&toml::Value>) -> Result<Box<dyn Objective>> {
+    let config: TriangleConfig = section("triangle", s)?;
+    check_smoothing("triangle", config.label_smoothing)?;
+    Ok(Box::new(Triangle { config, anchor: 0 }))
+}
+
+/// Registry entry.
+pub const ENTRY: ObjectiveEntry = ObjectiveEntry {
+    name: "triangle",
+    aliases: &[],
+    build,
+};
 
 /// `area_ij = (|u|² |w|² - (u·w)²) / 2` with `u = t_i - v_j`, `w = t_i - a_j`, for unit rows,
 /// in the O(N² d) form.

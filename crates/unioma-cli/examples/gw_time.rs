@@ -1,31 +1,17 @@
 //! Times exact GW on the `unioma bench gw` inputs (2-D vs 3-D clouds, seeds 1000·N + 2r):
 //! median of `reps` calls per instance, averaged over instances, and the mean value
 //! (`GW_TIME_EACH=1` also prints each instance).
-//! `cargo run --release -p unioma-ot --example gw_time -- 64,128,256,512 10 5`
+//! `cargo run --release -p unioma-cli --example gw_time -- 64,128,256,512 10 5`
 
 use std::time::Instant;
 
-use ndarray::Array2;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use unioma_ot::{gromov_wasserstein, GwOptions};
 
-fn cloud_distances(n: usize, d: usize, seed: u64) -> Array2<f64> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let pts: Vec<f64> = (0..n * d).map(|_| rng.random::<f64>()).collect();
-    let mut c = Array2::zeros((n, n));
-    for i in 0..n {
-        for k in i + 1..n {
-            let s: f64 = (0..d)
-                .map(|t| (pts[i * d + t] - pts[k * d + t]).powi(2))
-                .sum();
-            c[[i, k]] = s.sqrt();
-            c[[k, i]] = c[[i, k]];
-        }
-    }
-    let m = c.iter().fold(0.0f64, |a, &b| a.max(b));
-    c / m
-}
+// The same seeded inputs as `unioma bench gw`: one definition, shared by source.
+#[path = "../src/examples.rs"]
+#[allow(dead_code)]
+mod examples;
+use examples::cloud_distances;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

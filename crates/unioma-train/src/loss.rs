@@ -1,0 +1,130 @@
+//! The loss of one batch (Algorithm 1, stage 2): the objective's contrastive loss and, for a
+//! `+gw` method, `alpha * sum_m lambda_m * GW(C*, K_z^m)` with the couplings held fixed
+//! (`docs/method.md`). The GW term wraps any [`Objective`]: it only reads the embeddings the
+//! objective shares through [`ObjectiveBatch`].
+
+use burn::tensor::Tensor;
+use ndarray::Array2;
+use rand_chacha::ChaCha8Rng;
+use unioma_data::ModalitySpec;
+
+use crate::config::TrainConfig;
+use crate::error::Result;
+use crate::model::{BatchTensors, Model};
+use crate::objectives::{clamped_scale, values, Objective, ObjectiveBatch, ObjectiveLoss};
+use crate::structure::{embedding_kernel, gw_terms, StructureOptions};
+
+/// The settings of the loss that are not the objective's own.
+#[derive(Debug, Clone, Copy)]
+pub struct LossSettings {
+    /// Initial temperature (CoMM reads it as its fixed NT-Xent temperature).
+    pub temperature: f64,
+    /// Learn the logit scale (else it is detached).
+    pub learn_temperature: bool,
+    /// Largest logit scale.
+    pub max_logit_scale: f64,
+    /// Weight of the GW term.
+    pub alpha: f64,
+    /// lambda = softmax(w) learned (else uniform).
+    pub learn_lambda: bool,
+    /// Kernels and solver options of the GW term.
+    pub structure: StructureOptions,
+}
+
+impl LossSettings {
+    /// The settings of a config.
+    pub fn of(cfg: &TrainConfig) -> Self {
+        let o = &cfg.objective;
+        LossSettings {
+            temperature: o.temperature,
+            learn_temperature: o.learn_temperature,
+            max_logit_scale: o.max_logit_scale,
+            alpha: o.alpha,
+            learn_lambda: o.learn_lambda,
+            structure: StructureOptions::of(&cfg.structure),
+        }
+    }
+}
+
+/// The loss of one batch and its parts.
+pub struct LossParts {
+    /// `L_c + alpha sum lambda_m d_m` (+ OT term), in the graph.
+    pub total: Tensor<1>,
+    /// Contrastive part.
+    pub contrastive: f64,
+    /// Pairwise-OT term (0 unless pairwise-ot).
+    pub ot: f64,
+    /// `d_m` per modality (empty without the GW term).
+    pub gw: Vec<f64>,
+    /// lambda used.
+    pub lambda: Vec<f64>,
+    /// Seconds spent solving the couplings.
+    pub coupling_seconds: f64,
+}
+
+/// The objective's loss of a batch; returns the batch view (holding the embeddings, for the
+/// GW term) with it.
+pub fn contrastive<'a>(
+    model: &'a Model,
+    objective: &dyn Objective,
+    inputs: &'a BatchTensors,
+    specs: &'a [ModalitySpec],
+    settings: &LossSettings,
+    rng: &mut ChaCha8Rng,
+) -> (ObjectiveBatch<'a>, ObjectiveLoss) {
+    let log_scale = if settings.learn_temperature {
+        model.log_scale.val()
+    } else {
+        model.log_scale.val().detach()
+    };
+    let scale = clamped_scale(log_scale, settings.max_logit_scale);
+    let batch = ObjectiveBatch::new(model, inputs, specs, scale, settings.temperature);
+    let loss = objective.loss(&batch, rng);
+    (batch, loss)
+}
+
+/// Adds `alpha sum_m lambda_m d_m` against the consensus `cstar` (when given) to the
+/// objective's loss: `K_z^m` in the graph, the couplings solved on detached copies (on `pool`,
+/// else the caller's rayon pool).
+pub fn add_gw_term(
+    batch: &ObjectiveBatch<'_>,
+    loss: ObjectiveLoss,
+    cstar: Option<&Array2<f64>>,
+    settings: &LossSettings,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<LossParts> {
+    let ObjectiveLoss { loss, ot } = loss;
+    let contrastive_value = values(loss.clone().detach())[0];
+    let lambda_t = batch.model.lambda(settings.learn_lambda);
+    let lambda = values(lambda_t.clone().detach());
+    let mut gw = Vec::new();
+    let mut coupling_seconds = 0.0;
+    let total = match cstar {
+        Some(cstar) => {
+            let s = &settings.structure;
+            let kz: Vec<Tensor<2>> = batch
+                .embeddings()
+                .iter()
+                .map(|z| embedding_kernel(z.clone(), s.embedding_kernel, s.embedding_gamma_max))
+                .collect();
+            let t0 = std::time::Instant::now();
+            let (terms, _) = gw_terms(cstar, &kz, &batch.inputs.rows, s, pool)?;
+            coupling_seconds = t0.elapsed().as_secs_f64();
+            gw = terms
+                .iter()
+                .map(|t| values(t.clone().detach())[0])
+                .collect();
+            let d = Tensor::cat(terms, 0);
+            loss + (lambda_t * d).sum().mul_scalar(settings.alpha)
+        }
+        None => loss,
+    };
+    Ok(LossParts {
+        total,
+        contrastive: contrastive_value,
+        ot,
+        gw,
+        lambda,
+        coupling_seconds,
+    })
+}

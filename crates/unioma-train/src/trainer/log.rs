@@ -1,0 +1,223 @@
+//! What a run reports: `log.jsonl` (one line per step with every loss part, GW term, lambda,
+//! learning rate and phase time; one line per epoch with the validation losses), the progress
+//! bar, and the per-epoch records kept in the training state.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, TrainError};
+use crate::loss::LossParts;
+
+/// The log's name in a run folder.
+pub const FILE: &str = "log.jsonl";
+
+/// Time spent per phase of one step, in seconds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PhaseTimes {
+    /// Batch assembly and host-to-device copies.
+    pub data: f64,
+    /// Input kernels (stage 1; overlaps the forward pass).
+    pub kernels: f64,
+    /// Barycenter (stage 1; overlaps the forward pass).
+    pub barycenter: f64,
+    /// Waiting for stage 1 after the forward pass.
+    pub stage1_wait: f64,
+    /// Encoders and loss graph.
+    pub forward: f64,
+    /// GW couplings of the embedding kernels.
+    pub couplings: f64,
+    /// Backward pass.
+    pub backward: f64,
+    /// Optimiser update.
+    pub optimiser: f64,
+    /// Whole step.
+    pub total: f64,
+}
+
+impl PhaseTimes {
+    /// Adds `o` phase by phase.
+    pub fn add(&mut self, o: &PhaseTimes) {
+        for (a, b) in self.fields_mut().into_iter().zip(o.fields()) {
+            *a += b;
+        }
+    }
+
+    /// Multiplies every phase by `f`.
+    pub fn scale(&mut self, f: f64) {
+        for a in self.fields_mut() {
+            *a *= f;
+        }
+    }
+
+    /// Phase names, in the order of [`PhaseTimes::fields`].
+    pub const NAMES: [&'static str; 9] = [
+        "data",
+        "kernels",
+        "barycenter",
+        "stage1_wait",
+        "forward",
+        "couplings",
+        "backward",
+        "optimiser",
+        "total",
+    ];
+
+    /// The phases in [`PhaseTimes::NAMES`] order.
+    pub fn fields(&self) -> [f64; 9] {
+        [
+            self.data,
+            self.kernels,
+            self.barycenter,
+            self.stage1_wait,
+            self.forward,
+            self.couplings,
+            self.backward,
+            self.optimiser,
+            self.total,
+        ]
+    }
+
+    fn fields_mut(&mut self) -> [&mut f64; 9] {
+        [
+            &mut self.data,
+            &mut self.kernels,
+            &mut self.barycenter,
+            &mut self.stage1_wait,
+            &mut self.forward,
+            &mut self.couplings,
+            &mut self.backward,
+            &mut self.optimiser,
+            &mut self.total,
+        ]
+    }
+}
+
+/// One epoch's summary.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct EpochRecord {
+    /// Epoch (1-based).
+    pub epoch: usize,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Mean validation contrastive loss.
+    pub val_contrastive: f64,
+    /// Mean validation `GW(C*, K_z^m)` per modality.
+    pub val_gw: Vec<f64>,
+    /// lambda at the end of the epoch (the sensor importance score).
+    pub lambda: Vec<f64>,
+    /// Wall time of the epoch's training steps.
+    pub seconds: f64,
+    /// Training samples per second.
+    pub samples_per_second: f64,
+}
+
+#[derive(Serialize)]
+struct StepLine<'a> {
+    kind: &'static str,
+    step: u64,
+    epoch: usize,
+    lr: f64,
+    loss: f64,
+    contrastive: f64,
+    ot: f64,
+    gw: &'a [f64],
+    lambda: &'a [f64],
+    times: &'a PhaseTimes,
+}
+
+/// The run's `log.jsonl`, opened for appending (a resumed run goes on in the same file).
+pub struct RunLog {
+    path: PathBuf,
+    file: File,
+}
+
+impl RunLog {
+    /// Opens (creating) `dir/log.jsonl` for appending.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let path = dir.join(FILE);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| TrainError::io(&path, "opening", e))?;
+        Ok(RunLog { path, file })
+    }
+
+    /// Removes the log of an earlier run in `dir` (a fresh run starts a fresh log).
+    pub fn remove(dir: &Path) -> Result<()> {
+        let path = dir.join(FILE);
+        if path.exists() {
+            std::fs::remove_file(&path).map_err(|e| TrainError::io(&path, "replacing", e))?;
+        }
+        Ok(())
+    }
+
+    fn line(&mut self, text: &str) -> Result<()> {
+        writeln!(self.file, "{text}").map_err(|e| TrainError::io(&self.path, "writing", e))
+    }
+
+    /// One step's line.
+    pub fn step(
+        &mut self,
+        step: u64,
+        epoch: usize,
+        lr: f64,
+        loss: f64,
+        parts: &LossParts,
+        times: &PhaseTimes,
+    ) -> Result<()> {
+        let line = StepLine {
+            kind: "step",
+            step,
+            epoch,
+            lr,
+            loss,
+            contrastive: parts.contrastive,
+            ot: parts.ot,
+            gw: &parts.gw,
+            lambda: &parts.lambda,
+            times,
+        };
+        self.line(&serde_json::to_string(&line).expect("log serialises"))
+    }
+
+    /// One epoch's line.
+    pub fn epoch(&mut self, record: &EpochRecord) -> Result<()> {
+        let mut line = serde_json::to_value(record).expect("record serialises");
+        line["kind"] = "epoch".into();
+        self.line(&line.to_string())
+    }
+}
+
+/// The progress bar of `total` steps starting at `done` (hidden unless `show` and stderr is
+/// a terminal).
+pub fn progress(show: bool, total: u64, done: u64) -> ProgressBar {
+    if !(show && std::io::IsTerminal::is_terminal(&std::io::stderr())) {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::new(total);
+    b.set_style(
+        ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} steps {elapsed_precise} eta {eta} {msg}",
+        )
+        .expect("valid template"),
+    );
+    b.set_position(done);
+    b
+}
+
+/// The progress bar's message after a step.
+pub fn progress_message(loss: f64, parts: &LossParts, samples: usize, seconds: f64) -> String {
+    let lam: Vec<String> = parts.lambda.iter().map(|l| format!("{l:.2}")).collect();
+    format!(
+        "loss {loss:.4} (c {:.4}, gw {:.4}) λ [{}] {:.0} samples/s",
+        parts.contrastive,
+        parts.gw.iter().sum::<f64>(),
+        lam.join(" "),
+        samples as f64 / seconds
+    )
+}

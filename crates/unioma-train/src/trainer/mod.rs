@@ -1,0 +1,616 @@
+//! The training loop (Algorithm 1): per batch, stage 1 (input kernels and their barycenter,
+//! on a helper thread while the encoders run) and stage 2 (the objective's loss, the embedding
+//! kernels and couplings of the GW term, AdamW); per epoch, validation and a checkpoint.
+//!
+//! The parts live beside this file: [`data`] (the dataset and its checks), [`features`]
+//! (stage-1 input features and the TCK fit), [`checkpoint`], [`log`] (JSONL, progress),
+//! [`schedule`] (learning rate). Each trainer runs its rayon work on its own pool of
+//! `optim.threads` threads, so trainers side by side in one process keep their counts.
+
+pub mod checkpoint;
+pub mod data;
+pub mod features;
+pub mod log;
+pub mod schedule;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use ndarray::{Array2, ArrayD};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use unioma_data::{ModalitySpec, Split};
+
+pub use checkpoint::TrainState;
+pub use data::{load_data, RunData};
+pub use log::{EpochRecord, PhaseTimes};
+
+use crate::config::TrainConfig;
+use crate::device::default_device;
+use crate::error::{Result, TrainError};
+use crate::loss::{add_gw_term, contrastive, LossParts, LossSettings};
+use crate::model::{BatchTensors, InputScaler, Model};
+use crate::objectives::{values, Objective, Registry};
+use crate::structure::{stage1, InputFeatures};
+
+/// Outcome of [`train`].
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// The run folder.
+    pub out: PathBuf,
+    /// Method name.
+    pub method: String,
+    /// Modalities in run order.
+    pub modalities: Vec<String>,
+    /// Steps taken in all.
+    pub steps: u64,
+    /// Per-epoch records.
+    pub epochs: Vec<EpochRecord>,
+    /// Final lambda.
+    pub lambda: Vec<f64>,
+    /// Threads of the run's solver pool (input kernels, barycenters, couplings).
+    pub threads: usize,
+}
+
+/// Mean validation losses of one pass over a split.
+#[derive(Debug, Clone, Default)]
+pub struct SplitLosses {
+    /// Mean contrastive loss.
+    pub contrastive: f64,
+    /// Mean `GW(C*, K_z^m)` per modality (computed whatever the objective).
+    pub gw: Vec<f64>,
+}
+
+/// A prepared run: data, features, model and optimiser, ready to step.
+pub struct Trainer {
+    /// Config.
+    pub cfg: TrainConfig,
+    /// Run folder.
+    pub out: PathBuf,
+    /// Data.
+    pub data: RunData,
+    features: BTreeMap<String, Vec<InputFeatures>>,
+    /// Model.
+    pub model: Model,
+    optim: ModuleOptimizer,
+    device: Device,
+    objective: Box<dyn Objective>,
+    gw: bool,
+    /// Training state.
+    pub state: TrainState,
+    settings: LossSettings,
+    scalers: Vec<InputScaler>,
+    pool: Option<Arc<rayon::ThreadPool>>,
+}
+
+fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
+    let mut c = AdamWConfig::new().with_weight_decay(cfg.optim.weight_decay as f32);
+    if cfg.optim.clip_norm > 0.0 {
+        c = c.with_grad_clipping(Some(GradientClippingConfig::Norm(
+            cfg.optim.clip_norm as f32,
+        )));
+    }
+    c.init()
+}
+
+/// Runs `f` on `pool` (or on the caller's pool when there is none).
+fn install<R: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
+    match pool {
+        Some(p) => p.install(f),
+        None => f(),
+    }
+}
+
+impl Trainer {
+    /// Checks the config against the data, builds features and the model; with `resume`, loads
+    /// the run's checkpoint. Fails before any training on every config error.
+    pub fn new(cfg: TrainConfig, out: &Path, resume: bool) -> Result<Self> {
+        Self::with_registry(cfg, out, resume, &Registry::builtin())
+    }
+
+    /// [`Trainer::new`] with the objectives of `registry`.
+    pub fn with_registry(
+        cfg: TrainConfig,
+        out: &Path,
+        resume: bool,
+        registry: &Registry,
+    ) -> Result<Self> {
+        cfg.check_with(registry)?;
+        let data = load_data(&cfg)?;
+        Self::from_data_with(cfg, data, out, resume, registry)
+    }
+
+    /// [`Trainer::new`] on data already in memory (`cfg.data.source` is then only a label).
+    pub fn from_data(cfg: TrainConfig, data: RunData, out: &Path, resume: bool) -> Result<Self> {
+        Self::from_data_with(cfg, data, out, resume, &Registry::builtin())
+    }
+
+    /// [`Trainer::from_data`] with the objectives of `registry`.
+    pub fn from_data_with(
+        cfg: TrainConfig,
+        data: RunData,
+        out: &Path,
+        resume: bool,
+        registry: &Registry,
+    ) -> Result<Self> {
+        cfg.check_with(registry)?;
+        let method = registry.method(&cfg.objective.name)?;
+        let mut objective = (method.entry.build)(cfg.objective.section(method.entry.name))?;
+        let shape = data::check_against_data(&cfg, &data)?;
+        objective.bind(&shape)?;
+        let pool = match cfg.optim.threads {
+            0 => None,
+            n => Some(Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| TrainError::invalid("optim.threads", e.to_string()))?,
+            )),
+        };
+        std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, "creating", e))?;
+        let checkpoint_path = out.join(checkpoint::FILE);
+        let config_path = out.join("config.toml");
+        if resume {
+            if !checkpoint_path.exists() {
+                return Err(TrainError::NoCheckpoint {
+                    path: checkpoint_path,
+                });
+            }
+            let text = std::fs::read_to_string(&config_path)
+                .map_err(|e| TrainError::io(&config_path, "reading", e))?;
+            let saved = TrainConfig::from_toml_with_registry(
+                &text,
+                &config_path.display().to_string(),
+                &[],
+                registry,
+            )?;
+            if saved != cfg {
+                return Err(TrainError::invalid(
+                    "--resume",
+                    "the config differs from the one the run was started with; resume with the same config and --set values",
+                ));
+            }
+        } else {
+            unioma_data::store::write_atomic(&config_path, cfg.to_toml().as_bytes())?;
+            log::RunLog::remove(out)?;
+        }
+        let features = install(pool.as_deref(), || {
+            features::input_features(&cfg, &data, out, resume)
+        })?;
+        let base = default_device();
+        base.seed(cfg.seed);
+        let device = base.autodiff();
+        let model = Model::new(
+            &data.specs,
+            &cfg.model,
+            cfg.objective.temperature,
+            objective.fuses(),
+            &device,
+        )?;
+        let optim = optimizer(&cfg);
+        let (state, model, optim) = if resume {
+            checkpoint::load(&checkpoint_path, model, optim)?
+        } else {
+            (TrainState::fresh(cfg.seed), model, optim)
+        };
+        let scalers = data
+            .specs
+            .iter()
+            .map(|s| InputScaler::fit(s, &data.splits["train"].modalities[&s.name]))
+            .collect();
+        Ok(Trainer {
+            settings: LossSettings::of(&cfg),
+            cfg,
+            out: out.to_path_buf(),
+            data,
+            features,
+            model,
+            optim,
+            device,
+            objective,
+            gw: method.gw,
+            state,
+            scalers,
+            pool,
+        })
+    }
+
+    /// Opens a run folder (its `config.toml` and `checkpoint.bin`) for evaluation or to go on.
+    pub fn open(dir: &Path) -> Result<Trainer> {
+        let path = dir.join("config.toml");
+        let text =
+            std::fs::read_to_string(&path).map_err(|e| TrainError::io(&path, "reading", e))?;
+        let cfg = TrainConfig::from_toml_with_overrides(&text, &path.display().to_string(), &[])?;
+        Trainer::new(cfg, dir, true)
+    }
+
+    /// Threads of this trainer's solver pool.
+    pub fn threads(&self) -> usize {
+        install(self.pool.as_deref(), rayon::current_num_threads)
+    }
+
+    /// The batches of `split` in epoch `epoch`'s seeded order.
+    pub fn batches(&self, split: &str, epoch: usize) -> Result<Vec<unioma_data::Batch>> {
+        let mut b = unioma_data::batches(
+            &self.data.splits[split],
+            self.cfg.optim.batch_size,
+            self.cfg.seed.wrapping_add(epoch as u64),
+            self.cfg.data.downsample.as_deref(),
+        )?;
+        // A short last batch changes N (and the step time); drop it unless it is the only one.
+        if b.len() > 1
+            && b.last()
+                .is_some_and(|l| l.indices.len() < self.cfg.optim.batch_size)
+        {
+            b.pop();
+        }
+        Ok(b)
+    }
+
+    fn steps_per_epoch(&self) -> Result<usize> {
+        Ok(self.batches("train", 0)?.len())
+    }
+
+    /// Each modality's standardised inputs of `batch` on `device`.
+    fn inputs(&self, batch: &unioma_data::Batch, device: &Device) -> Vec<burn::tensor::Tensor<2>> {
+        self.data
+            .specs
+            .iter()
+            .zip(&self.scalers)
+            .map(|(s, sc)| sc.tensor(&batch.modalities[&s.name], device))
+            .collect()
+    }
+
+    /// The batch on `device`: standardised inputs and, for a fusing objective, two augmented
+    /// views drawn from `rng`.
+    fn tensors(
+        &self,
+        batch: &unioma_data::Batch,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> BatchTensors {
+        let specs = &self.data.specs;
+        let x = self.inputs(batch, device);
+        let rows: Vec<Vec<usize>> = specs.iter().map(|s| batch.rows[&s.name].clone()).collect();
+        let views = self.objective.fuses().then(|| {
+            let make = |rng: &mut ChaCha8Rng| -> Vec<burn::tensor::Tensor<2>> {
+                specs
+                    .iter()
+                    .zip(&self.scalers)
+                    .map(|(s, sc)| {
+                        let mut a: ArrayD<f32> = batch.modalities[&s.name].clone();
+                        let n = a.shape()[0];
+                        let per = a.len() / n.max(1);
+                        let flat = a.as_slice_mut().expect("batches are contiguous");
+                        for i in 0..n {
+                            crate::augment::augment(
+                                s.kind,
+                                &s.shape,
+                                &mut flat[i * per..(i + 1) * per],
+                                rng,
+                            );
+                        }
+                        sc.tensor(&a, device)
+                    })
+                    .collect()
+            };
+            [make(rng), make(rng)]
+        });
+        BatchTensors { x, rows, views }
+    }
+
+    /// One optimiser step on `batch` at learning rate `lr`: the loss, its parts and the phase
+    /// times. Stage 1 and the coupling solves run on this trainer's pool; burn's kernels run
+    /// from the calling thread (on rayon's global pool), where their parallel sums have always
+    /// run in one order: called from a pool worker, their split depends on work stealing and
+    /// CoMM's weights then differ from run to run in the last bits.
+    pub fn step(
+        &mut self,
+        batch: &unioma_data::Batch,
+        lr: f64,
+    ) -> Result<(f64, LossParts, PhaseTimes)> {
+        let mut times = PhaseTimes::default();
+        let t_start = Instant::now();
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            self.cfg.seed ^ self.state.step.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        let device = self.device.clone();
+        let bt = self.tensors(batch, &mut rng, &device);
+        times.data = t_start.elapsed().as_secs_f64();
+        let lambda = self.model.lambda_values(self.cfg.objective.learn_lambda);
+
+        let t_fwd = Instant::now();
+        let features = &self.features["train"];
+        let (specs, settings) = (&self.data.specs, &self.settings);
+        let pool = self.pool.as_deref();
+        let (model, objective) = (&self.model, self.objective.as_ref());
+        let ((objective_batch, loss), stage1, wait) = std::thread::scope(|scope| {
+            // Stage 1 runs on its own thread while the encoders run; the join waits outside
+            // the pool, so stage 1 can use the pool's threads (all of them, with one).
+            let handle = self.gw.then(|| {
+                scope.spawn(|| {
+                    install(pool, || {
+                        stage1(features, specs, &settings.structure, batch, &lambda)
+                    })
+                })
+            });
+            let fwd = contrastive(model, objective, &bt, specs, settings, &mut rng);
+            let t_wait = Instant::now();
+            let s1 = handle.map(|h| h.join().expect("stage 1 thread does not panic"));
+            (fwd, s1, t_wait.elapsed().as_secs_f64())
+        });
+        let stage1 = stage1.transpose()?;
+        let cstar = stage1.as_ref().map(|s| &s.cstar);
+        let parts = add_gw_term(&objective_batch, loss, cstar, settings, pool);
+        drop(objective_batch);
+        let parts = parts?;
+        if let Some(s) = &stage1 {
+            times.kernels = s.kernel_seconds;
+            times.barycenter = s.barycenter_seconds;
+            times.stage1_wait = wait;
+        }
+        times.couplings = parts.coupling_seconds;
+        times.forward = t_fwd.elapsed().as_secs_f64() - times.couplings - times.stage1_wait;
+
+        let loss = values(parts.total.clone().detach())[0];
+        if !loss.is_finite() {
+            return Err(TrainError::NonFinite {
+                step: self.state.step,
+                what: "loss".into(),
+                value: loss,
+            });
+        }
+        let t_bwd = Instant::now();
+        let grads = GradientsParams::from_grads(parts.total.backward(), &self.model);
+        times.backward = t_bwd.elapsed().as_secs_f64();
+        let t_opt = Instant::now();
+        self.model = self.optim.step(lr, self.model.clone(), grads);
+        times.optimiser = t_opt.elapsed().as_secs_f64();
+        times.total = t_start.elapsed().as_secs_f64();
+        Ok((loss, parts, times))
+    }
+
+    fn save_checkpoint(&self) -> Result<()> {
+        checkpoint::save(
+            &self.out.join(checkpoint::FILE),
+            &self.state,
+            &self.model,
+            &self.optim,
+        )
+    }
+
+    /// Trains to the end of the schedule (or until `stop_after` steps in all, to simulate an
+    /// interruption), checkpointing every `log.checkpoint_every` steps and at each epoch end.
+    pub fn run(&mut self, stop_after: Option<u64>) -> Result<TrainSummary> {
+        let per_epoch = self.steps_per_epoch()?;
+        let total_steps = (per_epoch * self.cfg.optim.epochs) as u64;
+        let mut log = log::RunLog::open(&self.out)?;
+        let bar = log::progress(self.cfg.log.progress, total_steps, self.state.step);
+        while self.state.epoch < self.cfg.optim.epochs {
+            let epoch = self.state.epoch;
+            let batches = self.batches("train", epoch)?;
+            // After a resume this times only the epoch's remaining steps.
+            let t_epoch = Instant::now();
+            let mut seen_now = 0usize;
+            for batch in batches.iter().skip(self.state.batch_in_epoch) {
+                if stop_after.is_some_and(|s| self.state.step >= s) {
+                    self.save_checkpoint()?;
+                    bar.abandon();
+                    return Ok(self.summary());
+                }
+                let lr = schedule::learning_rate(&self.cfg.optim, self.state.step, total_steps);
+                let (loss, parts, times) = self.step(batch, lr)?;
+                self.state.epoch_loss_sum += loss;
+                self.state.epoch_samples += batch.indices.len();
+                seen_now += batch.indices.len();
+                log.step(self.state.step, epoch + 1, lr, loss, &parts, &times)?;
+                self.state.step += 1;
+                self.state.batch_in_epoch += 1;
+                bar.set_message(log::progress_message(
+                    loss,
+                    &parts,
+                    batch.indices.len(),
+                    times.total,
+                ));
+                bar.inc(1);
+                let every = self.cfg.log.checkpoint_every as u64;
+                if every > 0 && self.state.step.is_multiple_of(every) {
+                    self.save_checkpoint()?;
+                }
+            }
+            let seconds = t_epoch.elapsed().as_secs_f64();
+            let val = self.split_losses("val")?;
+            let record = EpochRecord {
+                epoch: epoch + 1,
+                train_loss: self.state.epoch_loss_sum / per_epoch.max(1) as f64,
+                val_contrastive: val.contrastive,
+                val_gw: val.gw,
+                lambda: self.model.lambda_values(self.cfg.objective.learn_lambda),
+                seconds,
+                samples_per_second: seen_now as f64 / seconds.max(1e-9),
+            };
+            log.epoch(&record)?;
+            self.state.epochs.push(record);
+            self.state.epoch += 1;
+            self.state.batch_in_epoch = 0;
+            self.state.epoch_loss_sum = 0.0;
+            self.state.epoch_samples = 0;
+            self.save_checkpoint()?;
+        }
+        bar.finish_and_clear();
+        let summary = self.summary();
+        let path = self.out.join("summary.json");
+        unioma_data::store::write_atomic(
+            &path,
+            serde_json::to_string_pretty(&summary)
+                .expect("summary serialises")
+                .as_bytes(),
+        )?;
+        Ok(summary)
+    }
+
+    fn summary(&self) -> TrainSummary {
+        TrainSummary {
+            out: self.out.clone(),
+            method: self.cfg.objective.name.clone(),
+            modalities: self.data.modality_names(),
+            steps: self.state.step,
+            epochs: self.state.epochs.clone(),
+            lambda: self.model.lambda_values(self.cfg.objective.learn_lambda),
+            threads: self.threads(),
+        }
+    }
+
+    /// Mean contrastive loss and `GW(C*, K_z^m)` over the batches of `split`, without
+    /// gradients; `C*` uses the current lambda.
+    pub fn split_losses(&self, split: &str) -> Result<SplitLosses> {
+        let pool = self.pool.as_deref();
+        let device = self.device.clone().inner();
+        let model = self.model.valid();
+        let batches = self.batches(split, 0)?;
+        let lambda = model.lambda_values(self.cfg.objective.learn_lambda);
+        let m = self.data.specs.len();
+        let mut out = SplitLosses {
+            contrastive: 0.0,
+            gw: vec![0.0; m],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed ^ 0x5EED_0F0A_11DA_7A00);
+        for batch in &batches {
+            let bt = self.tensors(batch, &mut rng, &device);
+            let s1 = install(pool, || {
+                stage1(
+                    &self.features[split],
+                    &self.data.specs,
+                    &self.settings.structure,
+                    batch,
+                    &lambda,
+                )
+            })?;
+            let (ob, loss) = contrastive(
+                &model,
+                self.objective.as_ref(),
+                &bt,
+                &self.data.specs,
+                &self.settings,
+                &mut rng,
+            );
+            // The GW term is measured whatever the objective.
+            let parts = add_gw_term(&ob, loss, Some(&s1.cstar), &self.settings, pool)?;
+            out.contrastive += parts.contrastive;
+            for (acc, g) in out.gw.iter_mut().zip(&parts.gw) {
+                *acc += g;
+            }
+        }
+        let b = batches.len().max(1) as f64;
+        out.contrastive /= b;
+        out.gw.iter_mut().for_each(|g| *g /= b);
+        Ok(out)
+    }
+
+    /// Embeddings `(N, d)` of every modality over a split, in batches, without gradients.
+    pub fn embed_split(&self, split: &str) -> Result<Vec<Array2<f64>>> {
+        let data = self.data.splits.get(split).ok_or_else(|| {
+            TrainError::invalid("split", format!("the dataset has no `{split}` split"))
+        })?;
+        embed_split(
+            &self.model,
+            &self.data.specs,
+            &self.scalers,
+            data,
+            self.cfg.optim.batch_size,
+            &self.device.clone().inner(),
+        )
+    }
+
+    /// The input kernels `K_x^m` and the embedding kernels `K_z^m` of the frozen encoders on
+    /// each batch of `split` (what the structure metrics of the evaluation compare).
+    pub fn split_kernels(&self, split: &str) -> Result<Vec<BatchKernels>> {
+        let device = self.device.clone().inner();
+        let model = self.model.valid();
+        let s = &self.settings.structure;
+        let feats: Vec<&InputFeatures> = self.features[split].iter().collect();
+        let mut out = Vec::new();
+        for batch in &self.batches(split, 0)? {
+            let rows = crate::structure::split_rows(&self.data.specs, batch);
+            let input = install(self.pool.as_deref(), || {
+                crate::structure::par_kernels(&feats, &rows)
+            })?;
+            let embedding = model
+                .embed(&self.inputs(batch, &device), &self.data.specs)
+                .into_iter()
+                .map(|z| {
+                    let n = z.dims()[0];
+                    let kz = crate::structure::embedding_kernel(
+                        z,
+                        s.embedding_kernel,
+                        s.embedding_gamma_max,
+                    );
+                    Array2::from_shape_vec((n, n), values(kz)).expect("square kernel")
+                })
+                .collect();
+            out.push(BatchKernels { input, embedding });
+        }
+        Ok(out)
+    }
+}
+
+/// One batch's kernels per modality, in run order.
+#[derive(Debug, Clone)]
+pub struct BatchKernels {
+    /// `K_x^m`.
+    pub input: Vec<Array2<f64>>,
+    /// `K_z^m` of the frozen encoders.
+    pub embedding: Vec<Array2<f64>>,
+}
+
+/// Embeddings of every modality over `split` with a frozen model.
+pub fn embed_split(
+    model: &Model,
+    specs: &[ModalitySpec],
+    scalers: &[InputScaler],
+    split: &Split,
+    batch: usize,
+    device: &Device,
+) -> Result<Vec<Array2<f64>>> {
+    let model = model.valid();
+    let d = model.encoders.len();
+    let mut out: Vec<Vec<f64>> = vec![Vec::new(); d];
+    let mut width = vec![0usize; d];
+    let mut start = 0;
+    while start < split.n {
+        let end = (start + batch).min(split.n);
+        let idx: Vec<usize> = (start..end).collect();
+        let x: Vec<_> = specs
+            .iter()
+            .zip(scalers)
+            .map(|(s, sc)| {
+                sc.tensor(
+                    &split.modalities[&s.name].select(ndarray::Axis(0), &idx),
+                    device,
+                )
+            })
+            .collect();
+        for (m, z) in model.embed(&x, specs).into_iter().enumerate() {
+            width[m] = z.dims()[1];
+            out[m].extend(values(z));
+        }
+        start = end;
+    }
+    Ok(out
+        .into_iter()
+        .zip(width)
+        .map(|(v, w)| Array2::from_shape_vec((split.n, w), v).expect("rows of width w"))
+        .collect())
+}
+
+/// Trains `cfg` into `out` (or resumes the run there) and returns its summary.
+pub fn train(cfg: TrainConfig, out: &Path, resume: bool) -> Result<TrainSummary> {
+    Trainer::new(cfg, out, resume)?.run(None)
+}
