@@ -3,10 +3,10 @@ smooth random joint motions, with RGB from a fixed camera, joint angles, and an 
 (MuJoCo accelerometer + gyro) on the end effector.
 
 The model's torque motors are replaced by position actuators, every body is gravity
-compensated and joints get damping (raw PD torques were not stable; benchmarks.md). Control at
-20 Hz over 500 Hz physics. Sample at step t: image (3, 64, 64), joints (6) = joint angles,
-imu (32, 6) = the last 32 accelerometer + gyro readings (physics rate); target ee_pos (3) =
-the end-effector position at t (regression), trajectory (group).
+compensated and joints get damping (raw PD torques were not stable; docs/dataset.md).
+Control at 20 Hz over 500 Hz physics. Sample at step t: image (3, 64, 64), joints (6) =
+joint angles, imu (32, 6) = the last 32 accelerometer + gyro readings (physics rate); target
+ee_pos (3) = the end-effector position at t (regression), trajectory (group).
 """
 import importlib.util
 import os

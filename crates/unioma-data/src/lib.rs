@@ -7,7 +7,8 @@
 //! or vector with their shapes; targets of kind regression, class or group; split sizes;
 //! provenance) and one safetensors file per split holding one tensor per modality and target.
 //! [`Dataset::open`] validates everything: shapes, dtypes, the NaN policy, and that no group
-//! (trajectory, object) is in two splits.
+//! (trajectory, object) is in two splits. The format, the generators and the published
+//! layouts are described in `docs/dataset.md` in the repository.
 //!
 //! ```
 //! let (manifest, splits) = unioma_data::push::generate(&unioma_data::push::PushConfig { samples: 200, ..Default::default() }).unwrap();

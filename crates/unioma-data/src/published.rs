@@ -1,4 +1,4 @@
-//! Readers of the published layouts (benchmarks.md), converted into the project's format:
+//! Readers of the published layouts (`docs/dataset.md`), converted into the project's format:
 //! the Vision&Touch (MultiBench robotics) folder of 50-step HDF5 chunks, and the MuJoCo push
 //! HDF5 trajectories of Lee et al. 2020. Splits follow trajectories.
 

@@ -1,4 +1,4 @@
-//! Evaluation of frozen representations (benchmarks.md, evaluation protocol): a ridge probe
+//! Evaluation of frozen representations (the protocol: `docs/evaluation.md`): a ridge probe
 //! for regression targets and a multinomial logistic probe for classes (penalties chosen on
 //! validation), trajectory-pair discrimination, cross-modal retrieval mAP, and PCA/CCA for
 //! linear raw-feature baselines.

@@ -1,4 +1,4 @@
-//! Evaluation of one run with frozen encoders (benchmarks.md, evaluation protocol).
+//! Evaluation of one run with frozen encoders (the protocol: `docs/evaluation.md`).
 
 use std::collections::BTreeMap;
 use std::path::Path;

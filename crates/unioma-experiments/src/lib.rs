@@ -3,7 +3,7 @@
 //! file into cells (datasets x methods x seeds) and runs them resumably, shard by shard;
 //! [`report`] aggregates the cells into Markdown/CSV tables with paired tests, and [`plots`]
 //! draws the figures (PNG and SVG); [`baseline`] measures retrieval on raw features with a
-//! linear CCA, before any training.
+//! linear CCA, before any training. The protocol: `docs/evaluation.md` in the repository.
 
 pub mod baseline;
 pub mod evaluate;

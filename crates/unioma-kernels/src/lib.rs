@@ -10,6 +10,8 @@
 //!   read from a local safetensors file;
 //! - [`metrics`]: linear CKA, k-NN overlap, GW between kernels, the trace term.
 //!
+//! Formulas, defaults and the reference test values: `docs/kernels.md` in the repository.
+//!
 //! ```
 //! use ndarray::array;
 //! use unioma_kernels::{rbf_kernel, Standardizer};

@@ -97,7 +97,8 @@ pub fn knn_overlap(k1: ArrayView2<'_, f64>, k2: ArrayView2<'_, f64>, k: usize) -
     Ok(shared as f64 / (n * k) as f64)
 }
 
-/// `tr(Kx T Ky Tᵀ)` for a coupling `T` (a diagnostic, not a distance: see method.md).
+/// `tr(Kx T Ky Tᵀ)` for a coupling `T` (a diagnostic, not a distance: see `docs/method.md`,
+/// "Why not the trace form").
 pub fn trace_term(
     kx: ArrayView2<'_, f64>,
     ky: ArrayView2<'_, f64>,

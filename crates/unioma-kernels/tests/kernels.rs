@@ -1,5 +1,5 @@
 //! Kernel values against hand computations, TCK clustering with missing data, error cases.
-// 0.707107 below is the spec's printed test value, not a stand-in for 1/sqrt(2).
+// 0.707107 below is the printed test value of docs/kernels.md, not a stand-in for 1/sqrt(2).
 #![allow(clippy::approx_constant)]
 
 use nalgebra::{DMatrix, SymmetricEigen};

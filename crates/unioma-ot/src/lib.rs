@@ -11,6 +11,9 @@
 //! - [`grad`]: GW value and gradients with the coupling held fixed;
 //! - [`batch`]: many independent problems across threads.
 //!
+//! How UniOMA uses these solvers (the barycenter of stage 1, the couplings and fixed-coupling
+//! gradients of stage 2): `docs/method.md` in the repository.
+//!
 //! Conventions follow POT (`ot.gromov`): `GW(T) = sum_{ijkl} L(C1_ik, C2_jl) T_ij T_kl`,
 //! marginals default to uniform, the solve starts from `p qᵀ`.
 //!

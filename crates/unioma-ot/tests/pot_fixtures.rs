@@ -1,4 +1,4 @@
-//! The POT 0.9.7 reference cases (copied from the shared fixtures into `tests/fixtures/pot`).
+//! The POT 0.9.7 reference cases (computed with POT 0.9.7, stored in `tests/fixtures/pot`).
 
 use std::path::PathBuf;
 
