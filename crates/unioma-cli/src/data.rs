@@ -48,6 +48,11 @@ pub struct GenerateArgs {
     /// `vfd` only: also write the Vision&Touch HDF5 chunk layout into this folder.
     #[arg(long)]
     vision_touch: Option<PathBuf>,
+    /// The MuJoCo generators' folder (the repository's `generators/`); default:
+    /// `UNIOMA_GENERATORS`, then `share/unioma/generators` beside the binary's folder, then
+    /// `./generators`.
+    #[arg(long)]
+    generators: Option<PathBuf>,
 }
 
 /// Arguments of `unioma data baseline`.
@@ -139,12 +144,8 @@ pub struct PreviewArgs {
     out: PathBuf,
 }
 
-/// Grayscale tiles, one row per image or series modality: images as they are (first channel,
-/// or the mean of three), series as heat maps (time down, variables across), each tile
-/// min-max scaled over the row and enlarged to 64 pixels.
+/// A strip of sample tiles (see `unioma_experiments::plots::sample_strip`).
 fn preview(a: PreviewArgs) -> Result<(), CliError> {
-    const TILE: usize = 64;
-    const GAP: usize = 4;
     let ds = Dataset::open(&a.dir)?;
     let split = ds.load(&a.split)?;
     let k = a.samples.min(split.n);
@@ -153,74 +154,15 @@ fn preview(a: PreviewArgs) -> Result<(), CliError> {
             "nothing to preview: --samples 0 or an empty split".into(),
         ));
     }
-    let mut rows: Vec<(String, Vec<Vec<f32>>, usize, usize)> = Vec::new();
-    for spec in &ds.manifest.modalities {
-        let t = &split.modalities[&spec.name];
-        let (h, w) = match spec.kind {
-            ModalityKind::Image => (spec.shape[1], spec.shape[2]),
-            ModalityKind::Series => (spec.shape[0], spec.shape[1]),
-            ModalityKind::Vector => continue,
-        };
-        let per = t.len() / split.n;
-        let channels = per / (h * w);
-        let tiles = (0..k)
-            .map(|i| {
-                let s = &t.as_slice().expect("standard layout")[i * per..(i + 1) * per];
-                (0..h * w)
-                    .map(|p| {
-                        let c = if spec.kind == ModalityKind::Image && channels == 3 {
-                            3
-                        } else {
-                            1
-                        };
-                        (0..c).map(|ch| s[ch * h * w + p]).sum::<f32>() / c as f32
-                    })
-                    .collect()
-            })
-            .collect();
-        rows.push((spec.name.clone(), tiles, h, w));
-    }
+    let rows = unioma_experiments::plots::preview_rows(&ds.manifest, &split, k);
     if rows.is_empty() {
         return Err(CliError::Usage(
             "the dataset has no image or series modality to draw".into(),
         ));
     }
-    let width = k * (TILE + GAP) + GAP;
-    let height = rows.len() * (TILE + GAP) + GAP;
-    let mut px = vec![255u8; width * height];
-    for (r, (_, tiles, h, w)) in rows.iter().enumerate() {
-        let vals = tiles.iter().flatten().filter(|v| v.is_finite());
-        let (lo, hi) = vals.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        });
-        let span = if hi > lo { hi - lo } else { 1.0 };
-        for (c, tile) in tiles.iter().enumerate() {
-            for y in 0..TILE {
-                for x in 0..TILE {
-                    let v = tile[(y * h / TILE) * w + x * w / TILE];
-                    let g = if v.is_finite() {
-                        (255.0 * (v - lo) / span).round() as u8
-                    } else {
-                        128
-                    };
-                    px[(GAP + r * (TILE + GAP) + y) * width + GAP + c * (TILE + GAP) + x] = g;
-                }
-            }
-        }
-    }
-    let mut bytes = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut bytes, width as u32, height as u32);
-        enc.set_color(png::ColorType::Grayscale);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc
-            .write_header()
-            .map_err(|e| CliError::Usage(format!("PNG encoding failed: {e}")))?;
-        w.write_image_data(&px)
-            .map_err(|e| CliError::Usage(format!("PNG encoding failed: {e}")))?;
-    }
+    let bytes = unioma_experiments::plots::sample_strip(&rows, &a.out.display().to_string())?;
     crate::arrays::write_atomic(&a.out, |f| std::io::Write::write_all(f, &bytes))?;
-    let names: Vec<&str> = rows.iter().map(|r| r.0.as_str()).collect();
+    let names: Vec<&str> = rows.iter().map(|r| r.name.as_str()).collect();
     println!(
         "wrote {} ({} samples of '{}'; rows: {})",
         a.out.display(),
@@ -415,24 +357,38 @@ fn split_sizes(m: &unioma_data::Manifest) -> String {
 /// Generators written in Python on MuJoCo (folder `generators/`).
 const MUJOCO_GENERATORS: [&str; 4] = ["push", "vfd", "vip", "vat"];
 
-/// The generators folder: `UNIOMA_GENERATORS`, else the source checkout this binary was built in.
-fn generators_dir() -> Result<PathBuf, CliError> {
-    let dir = std::env::var_os("UNIOMA_GENERATORS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../generators"));
-    if dir.join("setup.sh").exists() {
-        Ok(dir)
+/// The generators folder: `--generators`, `UNIOMA_GENERATORS`, an installed copy beside the
+/// binary (`<prefix>/share/unioma/generators` for `<prefix>/bin/unioma`), or `./generators`
+/// (a clone's root); the first that holds `setup.sh`.
+fn generators_dir(explicit: Option<&Path>) -> Result<PathBuf, CliError> {
+    let mut tried: Vec<PathBuf> = Vec::new();
+    if let Some(p) = explicit {
+        tried.push(p.to_path_buf());
     } else {
-        Err(CliError::Usage(format!(
-            "the MuJoCo generators are not at {}; set UNIOMA_GENERATORS to the repository's generators/ folder",
-            dir.display()
-        )))
+        if let Some(p) = std::env::var_os("UNIOMA_GENERATORS") {
+            tried.push(PathBuf::from(p));
+        }
+        if let Some(bin) = std::env::current_exe()
+            .ok()
+            .and_then(|e| e.parent().map(Path::to_path_buf))
+        {
+            tried.push(bin.join("../share/unioma/generators"));
+        }
+        tried.push(PathBuf::from("generators"));
     }
+    if let Some(dir) = tried.iter().find(|d| d.join("setup.sh").exists()) {
+        return Ok(dir.clone());
+    }
+    let list: Vec<String> = tried.iter().map(|d| d.display().to_string()).collect();
+    Err(CliError::Usage(format!(
+        "the MuJoCo generators are not in {}; pass --generators DIR or set UNIOMA_GENERATORS to the repository's generators/ folder",
+        list.join(", ")
+    )))
 }
 
 fn generate_mujoco(a: &GenerateArgs) -> Result<(), CliError> {
     use std::process::Command;
-    let dir = generators_dir()?;
+    let dir = generators_dir(a.generators.as_deref())?;
     let setup = dir.join("setup.sh");
     let out = Command::new("bash")
         .arg(&setup)

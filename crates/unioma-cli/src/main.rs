@@ -1,5 +1,7 @@
 //! `unioma`: structure-aware multimodal alignment from the command line.
 
+#![forbid(unsafe_code)]
+
 mod arrays;
 mod bench;
 mod data;

@@ -19,6 +19,9 @@
 //! # std::fs::remove_dir_all(&dir).unwrap();
 //! ```
 
+// `deny`, not `forbid`: ndarray's `s!` macro allows `unsafe_code` inside its expansion.
+#![deny(unsafe_code)]
+
 pub mod batch;
 pub mod error;
 pub mod import;

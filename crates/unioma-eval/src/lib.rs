@@ -4,6 +4,9 @@
 //! linear raw-feature baselines.
 //! Pure numerics on `ndarray`; no deep-learning dependency.
 
+// `deny`, not `forbid`: ndarray's `s!` macro allows `unsafe_code` inside its expansion.
+#![deny(unsafe_code)]
+
 pub mod cca;
 pub mod logistic;
 pub mod probe;

@@ -5,6 +5,8 @@
 //! draws the figures (PNG and SVG); [`baseline`] measures retrieval on raw features with a
 //! linear CCA, before any training. The protocol: `docs/evaluation.md` in the repository.
 
+#![forbid(unsafe_code)]
+
 pub mod baseline;
 pub mod evaluate;
 pub mod grid;

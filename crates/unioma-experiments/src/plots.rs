@@ -299,3 +299,106 @@ pub fn lines(
     .map_err(err(stem))?;
     publish(dir, stem)
 }
+
+/// One row of a sample strip: a modality's tiles, each `h x w` row-major values.
+#[derive(Debug, Clone)]
+pub struct TileRow {
+    /// Modality name.
+    pub name: String,
+    /// One tile per sample.
+    pub tiles: Vec<Vec<f32>>,
+    /// Tile height (values).
+    pub h: usize,
+    /// Tile width (values).
+    pub w: usize,
+}
+
+/// The drawable rows of a split's first `k` samples: images as they are (first channel, or
+/// the mean of three), series as heat maps (time down, variables across); vectors are skipped.
+pub fn preview_rows(
+    manifest: &unioma_data::Manifest,
+    split: &unioma_data::Split,
+    k: usize,
+) -> Vec<TileRow> {
+    use unioma_data::ModalityKind;
+    let mut rows = Vec::new();
+    for spec in &manifest.modalities {
+        let t = &split.modalities[&spec.name];
+        let (h, w) = match spec.kind {
+            ModalityKind::Image => (spec.shape[1], spec.shape[2]),
+            ModalityKind::Series => (spec.shape[0], spec.shape[1]),
+            ModalityKind::Vector => continue,
+        };
+        let per = t.len() / split.n.max(1);
+        let channels = per / (h * w).max(1);
+        let c = if spec.kind == ModalityKind::Image && channels == 3 {
+            3
+        } else {
+            1
+        };
+        let flat = t.as_slice().expect("splits are contiguous");
+        let tiles = (0..k.min(split.n))
+            .map(|i| {
+                let s = &flat[i * per..(i + 1) * per];
+                (0..h * w)
+                    .map(|p| (0..c).map(|ch| s[ch * h * w + p]).sum::<f32>() / c as f32)
+                    .collect()
+            })
+            .collect();
+        rows.push(TileRow {
+            name: spec.name.clone(),
+            tiles,
+            h,
+            w,
+        });
+    }
+    rows
+}
+
+/// A grayscale PNG of `rows`: one row of 64-pixel tiles per modality, 4-pixel gaps, each row
+/// min-max scaled over its tiles (non-finite values grey). `name` labels errors.
+pub fn sample_strip(rows: &[TileRow], name: &str) -> Result<Vec<u8>> {
+    const TILE: usize = 64;
+    const GAP: usize = 4;
+    let k = rows.iter().map(|r| r.tiles.len()).max().unwrap_or(0);
+    let width = k * (TILE + GAP) + GAP;
+    let height = rows.len() * (TILE + GAP) + GAP;
+    let mut px = vec![255u8; width * height];
+    for (r, row) in rows.iter().enumerate() {
+        let (lo, hi) = row
+            .tiles
+            .iter()
+            .flatten()
+            .filter(|v| v.is_finite())
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        for (c, tile) in row.tiles.iter().enumerate() {
+            for y in 0..TILE {
+                for x in 0..TILE {
+                    let v = tile[(y * row.h / TILE) * row.w + x * row.w / TILE];
+                    let g = if v.is_finite() {
+                        (255.0 * (v - lo) / span).round() as u8
+                    } else {
+                        128
+                    };
+                    px[(GAP + r * (TILE + GAP) + y) * width + GAP + c * (TILE + GAP) + x] = g;
+                }
+            }
+        }
+    }
+    let mut bytes = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut bytes, width as u32, height as u32);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Eight);
+        let e = |e: png::EncodingError| ExperimentError::Plot {
+            name: name.to_string(),
+            message: format!("PNG encoding failed: {e}"),
+        };
+        let mut w = enc.write_header().map_err(e)?;
+        w.write_image_data(&px).map_err(e)?;
+    }
+    Ok(bytes)
+}

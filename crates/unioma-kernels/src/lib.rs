@@ -21,6 +21,8 @@
 //! assert!(k.diag().iter().all(|&d| d == 1.0));
 //! ```
 
+#![forbid(unsafe_code)]
+
 pub mod error;
 pub mod images;
 pub mod metrics;

@@ -4,9 +4,13 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-/// Runs the `unioma` binary with `args`.
+/// Runs the `unioma` binary with `args` (the MuJoCo generators found in this checkout).
 pub fn unioma(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_unioma"))
+        .env(
+            "UNIOMA_GENERATORS",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/../../generators"),
+        )
         .args(args)
         .output()
         .expect("run unioma")
