@@ -141,10 +141,26 @@ pub struct ObjectiveConfig {
     pub learn_temperature: bool,
     /// Largest logit scale (CLIP's clamp).
     pub max_logit_scale: f64,
-    /// Weight alpha of the GW term (used when the name has `+gw`).
+    /// Weight alpha of the GW term (used when the name has `+gw`); read on the scale of
+    /// `alpha_scale`.
     pub alpha: f64,
+    /// `absolute`: the loss is `L_c + alpha sum lambda_m d_m` (the paper's alpha).
+    /// `relative`: alpha is the ratio of the GW term to the contrastive loss on the first step,
+    /// `alpha_eff = alpha L_c / sum lambda_m d_m` there, then held fixed (saved with the state),
+    /// so one value means the same strength for any dataset, M and objective.
+    pub alpha_scale: AlphaScale,
     /// Learn lambda = softmax(w); otherwise lambda stays uniform.
     pub learn_lambda: bool,
+    /// How w is updated: `sgd` (a plain gradient step, as Algorithm 1) or `adamw` (with the
+    /// encoders, at their learning rate).
+    pub lambda_optimizer: LambdaOptimizer,
+    /// SGD step size of w on the GW term per unit alpha, `sum lambda_m d_m + tau sum lambda_m
+    /// ln lambda_m`, so lambda moves at the same speed whatever alpha is.
+    pub lambda_lr: f64,
+    /// tau, the entropy weight on lambda in units of the GW distance: the term is linear in
+    /// lambda, so without it lambda runs to the vertex of the smallest `d_m`; with it the
+    /// optimum for fixed `d` is `lambda = softmax(-d / tau)`. 0 disables it.
+    pub lambda_temperature: f64,
     /// Per-objective sections by objective name; any other key is an error naming it.
     #[serde(flatten)]
     pub sections: BTreeMap<String, toml::Value>,
@@ -152,13 +168,17 @@ pub struct ObjectiveConfig {
 
 impl ObjectiveConfig {
     /// The keys of `[objective]` itself (besides the objectives' sections).
-    pub const KEYS: [&'static str; 6] = [
+    pub const KEYS: [&'static str; 10] = [
         "name",
         "temperature",
         "learn_temperature",
         "max_logit_scale",
         "alpha",
+        "alpha_scale",
         "learn_lambda",
+        "lambda_optimizer",
+        "lambda_lr",
+        "lambda_temperature",
     ];
 
     /// The section `[objective.<name>]`, if the config has one.
@@ -213,6 +233,11 @@ pub struct OptimConfig {
     pub clip_norm: f64,
     /// Threads of the GW solves and kernels (0: all cores).
     pub threads: usize,
+    /// Early stopping: stop after this many epochs without a better validation loss and keep
+    /// the best epoch's weights (0: train every epoch).
+    pub patience: usize,
+    /// The validation loss must fall by more than this to count as better.
+    pub min_delta: f64,
 }
 
 /// Logs, progress and checkpoints.
@@ -253,6 +278,26 @@ pub enum CouplingInit {
     Pairing,
     /// The product coupling `p qᵀ` (POT's start).
     Product,
+}
+
+/// The scale `objective.alpha` is read on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlphaScale {
+    /// The paper's alpha: `L_c + alpha sum lambda_m d_m`.
+    Absolute,
+    /// The GW term's share of the contrastive loss on the first step.
+    Relative,
+}
+
+/// The update of the modality weights `w` (lambda = softmax(w)).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LambdaOptimizer {
+    /// Plain gradient steps of `objective.lambda_lr` (Algorithm 1).
+    Sgd,
+    /// AdamW with the encoders, at their learning rate.
+    Adamw,
 }
 
 /// Learning-rate schedule after the linear warm-up.
@@ -296,7 +341,11 @@ impl Default for ObjectiveConfig {
             learn_temperature: true,
             max_logit_scale: 100.0,
             alpha: 1.0,
+            alpha_scale: AlphaScale::Absolute,
             learn_lambda: true,
+            lambda_optimizer: LambdaOptimizer::Adamw,
+            lambda_lr: 1.0,
+            lambda_temperature: 0.0,
             sections: BTreeMap::new(),
         }
     }
@@ -329,6 +378,8 @@ impl Default for OptimConfig {
             warmup_steps: 0,
             clip_norm: 1.0,
             threads: 0,
+            patience: 0,
+            min_delta: 0.0,
         }
     }
 }
@@ -493,6 +544,12 @@ impl TrainConfig {
             ("optim.weight_decay", self.optim.weight_decay),
             ("optim.clip_norm", self.optim.clip_norm),
             ("objective.alpha", self.objective.alpha),
+            ("objective.lambda_lr", self.objective.lambda_lr),
+            (
+                "objective.lambda_temperature",
+                self.objective.lambda_temperature,
+            ),
+            ("optim.min_delta", self.optim.min_delta),
         ];
         for (key, v) in finite_nonneg {
             if !(v.is_finite() && v >= 0.0) {

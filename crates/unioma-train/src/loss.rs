@@ -3,6 +3,7 @@
 //! (`docs/method.md`). The GW term wraps any [`Objective`]: it only reads the embeddings the
 //! objective shares through [`ObjectiveBatch`].
 
+use burn::tensor::activation::{log_softmax, softmax};
 use burn::tensor::Tensor;
 use ndarray::Array2;
 use rand_chacha::ChaCha8Rng;
@@ -23,10 +24,10 @@ pub struct LossSettings {
     pub learn_temperature: bool,
     /// Largest logit scale.
     pub max_logit_scale: f64,
-    /// Weight of the GW term.
-    pub alpha: f64,
     /// lambda = softmax(w) learned (else uniform).
     pub learn_lambda: bool,
+    /// Entropy weight on lambda in units of the GW distance (0: none).
+    pub lambda_temperature: f64,
     /// Kernels and solver options of the GW term.
     pub structure: StructureOptions,
 }
@@ -39,17 +40,20 @@ impl LossSettings {
             temperature: o.temperature,
             learn_temperature: o.learn_temperature,
             max_logit_scale: o.max_logit_scale,
-            alpha: o.alpha,
             learn_lambda: o.learn_lambda,
+            lambda_temperature: o.lambda_temperature,
             structure: StructureOptions::of(&cfg.structure),
         }
     }
 }
 
-/// The loss of one batch and its parts.
+/// The loss of one batch and its parts; [`LossParts::total`] weighs them.
 pub struct LossParts {
-    /// `L_c + alpha sum lambda_m d_m` (+ OT term), in the graph.
-    pub total: Tensor<1>,
+    /// The objective's loss (with its OT term), in the graph.
+    pub objective: Tensor<1>,
+    /// The GW term per unit alpha, `sum lambda_m d_m` (+ `tau sum lambda_m ln lambda_m`), in
+    /// the graph; `None` without the GW term.
+    pub structural: Option<Tensor<1>>,
     /// Contrastive part.
     pub contrastive: f64,
     /// Pairwise-OT term (0 unless pairwise-ot).
@@ -60,6 +64,21 @@ pub struct LossParts {
     pub lambda: Vec<f64>,
     /// Seconds spent solving the couplings.
     pub coupling_seconds: f64,
+}
+
+impl LossParts {
+    /// `L_c + alpha * structural`, in the graph.
+    pub fn total(&self, alpha: f64) -> Tensor<1> {
+        match &self.structural {
+            Some(s) => self.objective.clone() + s.clone().mul_scalar(alpha),
+            None => self.objective.clone(),
+        }
+    }
+
+    /// `sum lambda_m d_m` from the values (what `alpha_scale = relative` compares with `L_c`).
+    pub fn weighted_gw(&self) -> f64 {
+        self.gw.iter().zip(&self.lambda).map(|(d, l)| d * l).sum()
+    }
 }
 
 /// The objective's loss of a batch; returns the batch view (holding the embeddings, for the
@@ -83,7 +102,7 @@ pub fn contrastive<'a>(
     (batch, loss)
 }
 
-/// Adds `alpha sum_m lambda_m d_m` against the consensus `cstar` (when given) to the
+/// The GW term `sum_m lambda_m d_m` against the consensus `cstar` (when given) beside the
 /// objective's loss: `K_z^m` in the graph, the couplings solved on detached copies (on `pool`,
 /// else the caller's rayon pool).
 pub fn add_gw_term(
@@ -99,7 +118,7 @@ pub fn add_gw_term(
     let lambda = values(lambda_t.clone().detach());
     let mut gw = Vec::new();
     let mut coupling_seconds = 0.0;
-    let total = match cstar {
+    let structural = match cstar {
         Some(cstar) => {
             let s = &settings.structure;
             let kz: Vec<Tensor<2>> = batch
@@ -115,12 +134,22 @@ pub fn add_gw_term(
                 .map(|t| values(t.clone().detach())[0])
                 .collect();
             let d = Tensor::cat(terms, 0);
-            loss + (lambda_t * d).sum().mul_scalar(settings.alpha)
+            let term = (lambda_t * d).sum();
+            Some(
+                if settings.learn_lambda && settings.lambda_temperature > 0.0 {
+                    let w = batch.model.lambda_logits.val();
+                    let neg_entropy = (softmax(w.clone(), 0) * log_softmax(w, 0)).sum();
+                    term + neg_entropy.mul_scalar(settings.lambda_temperature)
+                } else {
+                    term
+                },
+            )
         }
-        None => loss,
+        None => None,
     };
     Ok(LossParts {
-        total,
+        objective: loss,
+        structural,
         contrastive: contrastive_value,
         ot,
         gw,

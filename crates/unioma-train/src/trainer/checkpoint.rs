@@ -17,6 +17,9 @@ use crate::model::Model;
 /// The checkpoint's name in a run folder.
 pub const FILE: &str = "checkpoint.bin";
 
+/// The best epoch's checkpoint (early stopping), same format.
+pub const BEST_FILE: &str = "best.bin";
+
 const MAGIC: &[u8; 8] = b"UNIOMAC1";
 
 /// Saved training state besides weights and optimiser moments.
@@ -37,6 +40,18 @@ pub struct TrainState {
     pub epoch_samples: usize,
     /// Per-epoch records so far.
     pub epochs: Vec<EpochRecord>,
+    /// The effective alpha once fixed (`alpha_scale = relative`: from the first step).
+    #[serde(default)]
+    pub alpha: Option<f64>,
+    /// Early stopping: the best epoch so far (1-based) and its validation loss.
+    #[serde(default)]
+    pub best: Option<(usize, f64)>,
+    /// Early stopping: epochs since the best one.
+    #[serde(default)]
+    pub stale_epochs: usize,
+    /// The run has ended (schedule done or stopped early); a resume has nothing to do.
+    #[serde(default)]
+    pub finished: bool,
 }
 
 impl TrainState {
@@ -50,6 +65,10 @@ impl TrainState {
             epoch_loss_sum: 0.0,
             epoch_samples: 0,
             epochs: Vec::new(),
+            alpha: None,
+            best: None,
+            stale_epochs: 0,
+            finished: false,
         }
     }
 }

@@ -107,6 +107,10 @@ pub struct EpochRecord {
     pub val_contrastive: f64,
     /// Mean validation `GW(C*, K_z^m)` per modality.
     pub val_gw: Vec<f64>,
+    /// The validation loss early stopping compares: `val_contrastive`, plus `alpha sum
+    /// lambda_m val_gw_m` with the GW term.
+    #[serde(default)]
+    pub val_loss: f64,
     /// lambda at the end of the epoch (the sensor importance score).
     pub lambda: Vec<f64>,
     /// Wall time of the epoch's training steps.

@@ -32,7 +32,7 @@ pub use checkpoint::TrainState;
 pub use data::{load_data, RunData};
 pub use log::{EpochRecord, PhaseTimes};
 
-use crate::config::TrainConfig;
+use crate::config::{AlphaScale, LambdaOptimizer, TrainConfig};
 use crate::device::default_device;
 use crate::error::{Result, TrainError};
 use crate::loss::{add_gw_term, contrastive, LossParts, LossSettings};
@@ -57,6 +57,10 @@ pub struct TrainSummary {
     pub lambda: Vec<f64>,
     /// Threads of the run's solver pool (input kernels, barycenters, couplings).
     pub threads: usize,
+    /// The alpha the GW term was weighed with (see `objective.alpha_scale`).
+    pub alpha: f64,
+    /// Early stopping: the epoch whose weights the run kept.
+    pub best_epoch: Option<usize>,
 }
 
 /// Mean validation losses of one pass over a split.
@@ -359,7 +363,9 @@ impl Trainer {
         times.couplings = parts.coupling_seconds;
         times.forward = t_fwd.elapsed().as_secs_f64() - times.couplings - times.stage1_wait;
 
-        let loss = values(parts.total.clone().detach())[0];
+        let alpha = self.alpha_for(&parts)?;
+        let total = parts.total(alpha);
+        let loss = values(total.clone().detach())[0];
         if !loss.is_finite() {
             return Err(TrainError::NonFinite {
                 step: self.state.step,
@@ -368,13 +374,57 @@ impl Trainer {
             });
         }
         let t_bwd = Instant::now();
-        let grads = GradientsParams::from_grads(parts.total.backward(), &self.model);
+        let mut grads = GradientsParams::from_grads(total.backward(), &self.model);
         times.backward = t_bwd.elapsed().as_secs_f64();
         let t_opt = Instant::now();
+        let o = &self.cfg.objective;
+        // Plain gradient steps on w, apart from AdamW (Algorithm 1), per unit alpha.
+        let lambda_grad = (o.lambda_optimizer == LambdaOptimizer::Sgd && alpha > 0.0)
+            .then(|| grads.remove::<1>(self.model.lambda_logits.id))
+            .flatten();
         self.model = self.optim.step(lr, self.model.clone(), grads);
+        if let Some(g) = lambda_grad {
+            let id = self.model.lambda_logits.id;
+            let w = self.model.lambda_logits.val().inner() - g.mul_scalar(o.lambda_lr / alpha);
+            self.model.lambda_logits = burn::module::Param::initialized(
+                id,
+                burn::tensor::Tensor::from_inner(w).require_grad(),
+            );
+        }
         times.optimiser = t_opt.elapsed().as_secs_f64();
         times.total = t_start.elapsed().as_secs_f64();
         Ok((loss, parts, times))
+    }
+
+    /// The alpha of this step: the configured one, or (`relative`) the one fixed on the first
+    /// step so that the GW term was `alpha` times the contrastive loss there.
+    fn alpha_for(&mut self, parts: &LossParts) -> Result<f64> {
+        let o = &self.cfg.objective;
+        if !self.gw || o.alpha_scale == AlphaScale::Absolute {
+            return Ok(o.alpha);
+        }
+        if let Some(a) = self.state.alpha {
+            return Ok(a);
+        }
+        let g = parts.weighted_gw();
+        if !(g.is_finite() && g > 0.0 && parts.contrastive.is_finite()) {
+            return Err(TrainError::invalid(
+                "objective.alpha_scale",
+                format!(
+                    "`relative` needs a positive GW term on the first step to scale by, got {g} (contrastive {})",
+                    parts.contrastive
+                ),
+            ));
+        }
+        let a = o.alpha * parts.contrastive / g;
+        self.state.alpha = Some(a);
+        Ok(a)
+    }
+
+    /// The alpha the GW term is weighed with (before the first `relative` step: the
+    /// configured value).
+    pub fn alpha(&self) -> f64 {
+        self.state.alpha.unwrap_or(self.cfg.objective.alpha)
     }
 
     fn save_checkpoint(&self) -> Result<()> {
@@ -393,7 +443,7 @@ impl Trainer {
         let total_steps = (per_epoch * self.cfg.optim.epochs) as u64;
         let mut log = log::RunLog::open(&self.out)?;
         let bar = log::progress(self.cfg.log.progress, total_steps, self.state.step);
-        while self.state.epoch < self.cfg.optim.epochs {
+        while !self.state.finished && self.state.epoch < self.cfg.optim.epochs {
             let epoch = self.state.epoch;
             let batches = self.batches("train", epoch)?;
             // After a resume this times only the epoch's remaining steps.
@@ -427,12 +477,20 @@ impl Trainer {
             }
             let seconds = t_epoch.elapsed().as_secs_f64();
             let val = self.split_losses("val")?;
+            let lambda = self.model.lambda_values(self.cfg.objective.learn_lambda);
+            let val_loss = val.contrastive
+                + if self.gw {
+                    self.alpha() * val.gw.iter().zip(&lambda).map(|(d, l)| d * l).sum::<f64>()
+                } else {
+                    0.0
+                };
             let record = EpochRecord {
                 epoch: epoch + 1,
                 train_loss: self.state.epoch_loss_sum / per_epoch.max(1) as f64,
                 val_contrastive: val.contrastive,
                 val_gw: val.gw,
-                lambda: self.model.lambda_values(self.cfg.objective.learn_lambda),
+                val_loss,
+                lambda,
                 seconds,
                 samples_per_second: seen_now as f64 / seconds.max(1e-9),
             };
@@ -442,6 +500,15 @@ impl Trainer {
             self.state.batch_in_epoch = 0;
             self.state.epoch_loss_sum = 0.0;
             self.state.epoch_samples = 0;
+            if self.cfg.optim.patience > 0 {
+                self.early_stopping(val_loss)?;
+            }
+            if self.state.epoch == self.cfg.optim.epochs {
+                self.state.finished = true;
+                if self.state.best.is_some() {
+                    self.keep_best()?;
+                }
+            }
             self.save_checkpoint()?;
         }
         bar.finish_and_clear();
@@ -456,6 +523,45 @@ impl Trainer {
         Ok(summary)
     }
 
+    /// Records the epoch's validation loss; past `optim.patience` epochs without improvement,
+    /// ends the run with the best epoch's weights.
+    fn early_stopping(&mut self, val_loss: f64) -> Result<()> {
+        let epoch = self.state.epoch;
+        let better = self
+            .state
+            .best
+            .is_none_or(|(_, b)| val_loss < b - self.cfg.optim.min_delta);
+        if better {
+            self.state.best = Some((epoch, val_loss));
+            self.state.stale_epochs = 0;
+            checkpoint::save(
+                &self.out.join(checkpoint::BEST_FILE),
+                &self.state,
+                &self.model,
+                &self.optim,
+            )?;
+        } else {
+            self.state.stale_epochs += 1;
+            if self.state.stale_epochs >= self.cfg.optim.patience {
+                self.state.finished = true;
+                self.keep_best()?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Puts the best epoch's weights (and optimiser state) back in place of the last ones.
+    fn keep_best(&mut self) -> Result<()> {
+        let (_, model, optim) = checkpoint::load(
+            &self.out.join(checkpoint::BEST_FILE),
+            self.model.clone(),
+            optimizer(&self.cfg),
+        )?;
+        self.model = model;
+        self.optim = optim;
+        Ok(())
+    }
+
     fn summary(&self) -> TrainSummary {
         TrainSummary {
             out: self.out.clone(),
@@ -465,6 +571,8 @@ impl Trainer {
             epochs: self.state.epochs.clone(),
             lambda: self.model.lambda_values(self.cfg.objective.learn_lambda),
             threads: self.threads(),
+            alpha: self.alpha(),
+            best_epoch: self.state.best.map(|(e, _)| e),
         }
     }
 
