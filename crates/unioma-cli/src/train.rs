@@ -28,6 +28,9 @@ pub struct TrainArgs {
     /// Print the effective config (defaults, file and overrides) as TOML and exit.
     #[arg(long)]
     print_config: bool,
+    /// Skip the test summary (the frozen encoders before and after training).
+    #[arg(long)]
+    no_eval: bool,
 }
 
 /// Runs `unioma train`.
@@ -56,7 +59,25 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         cfg.optim.batch_size,
         a.out.display()
     );
-    let summary = trainer::train(cfg, &a.out, a.resume)?;
+    let mut t = trainer::Trainer::new(cfg, &a.out, a.resume)?;
+    let eval = !a.no_eval && t.data.splits.contains_key("test");
+    // The untrained encoders of the same seed: what training has to beat.
+    let before = (eval && t.state.step == 0)
+        .then(|| unioma_experiments::evaluate::evaluate_trainer(&t, "test"))
+        .transpose()?;
+    let summary = t.run(None)?;
+    let after = eval
+        .then(|| unioma_experiments::evaluate::evaluate_trainer(&t, "test"))
+        .transpose()?;
+    let test_gw = if eval {
+        t.split_losses("test")?.gw
+    } else {
+        Vec::new()
+    };
+    if let Some(r) = &after {
+        let json = serde_json::to_string_pretty(r).expect("report serialises");
+        unioma_data::store::write_atomic(&a.out.join("eval-test.json"), json.as_bytes())?;
+    }
     if a.json {
         println!(
             "{}",
@@ -79,10 +100,68 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         .map(|(m, l)| format!("{m} {l:.3}"))
         .collect();
     println!("modality weights (sensor importance): {}", lam.join(", "));
+    if let Some(after) = &after {
+        println!(
+            "test split, frozen encoders{}:",
+            if before.is_some() {
+                " (untrained -> trained)"
+            } else {
+                ""
+            }
+        );
+        for line in test_lines(before.as_ref(), after) {
+            println!("  {line}");
+        }
+        let gw: Vec<String> = summary
+            .modalities
+            .iter()
+            .zip(&test_gw)
+            .map(|(m, g)| format!("{m} {g:.4}"))
+            .collect();
+        println!("  GW(C*, K_z) per modality: {}", gw.join(", "));
+    }
     println!(
         "run written to {} ({} steps)",
         summary.out.display(),
         summary.steps
     );
     Ok(())
+}
+
+/// One line per score of the test report, with the untrained value before it when known.
+fn test_lines(
+    before: Option<&unioma_experiments::evaluate::EvalReport>,
+    after: &unioma_experiments::evaluate::EvalReport,
+) -> Vec<String> {
+    let pair = |b: Option<f64>, a: f64, digits: usize| match b {
+        Some(b) => format!("{b:.digits$} -> {a:.digits$}"),
+        None => format!("{a:.digits$}"),
+    };
+    let mut out = Vec::new();
+    for (k, v) in &after.regression {
+        let b = before.and_then(|r| r.regression.get(k)).map(|x| x.mse);
+        out.push(format!(
+            "{k}: probe MSE {} (lower is better)",
+            pair(b, v.mse, 4)
+        ));
+    }
+    for (k, v) in &after.classification {
+        let b = before.and_then(|r| r.classification.get(k)).copied();
+        out.push(format!("{k}: probe accuracy {} %", pair(b, *v, 1)));
+    }
+    for (k, v) in &after.pair_discrimination {
+        let b = before.and_then(|r| r.pair_discrimination.get(k)).copied();
+        out.push(format!("{k}: same-group pairs {} %", pair(b, *v, 1)));
+    }
+    let mean_map = |r: &unioma_experiments::evaluate::EvalReport| {
+        (!r.retrieval.is_empty())
+            .then(|| r.retrieval.iter().map(|x| x.map).sum::<f64>() / r.retrieval.len() as f64)
+    };
+    if let Some(a) = mean_map(after) {
+        out.push(format!(
+            "cross-modal retrieval mAP {}",
+            pair(before.and_then(mean_map), a, 3)
+        ));
+    }
+    out
 }
