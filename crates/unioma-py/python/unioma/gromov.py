@@ -1,0 +1,376 @@
+"""POT-compatible Gromov–Wasserstein calls backed by the Rust solvers of `unioma_ot`.
+
+`from unioma import gromov` can replace `ot.gromov` (POT 0.9.x) for the supported arguments:
+the names, defaults, return conventions and the `gw_dist` entry of the `log=True` dictionary
+are POT's. Arguments unioma does not implement raise `NotImplementedError`; see the support
+table in `crates/unioma-py/README.md`. Inputs are NumPy arrays (float64 read in place in any
+memory order, float32 converted once); the GIL is released during every solve.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import _unioma
+from ._arrays import (
+    as_float,
+    check_loss,
+    check_symmetric,
+    count,
+    no_extra,
+    opt_float,
+    plan_like,
+    real,
+)
+
+__all__ = [
+    "gromov_wasserstein",
+    "gromov_wasserstein2",
+    "entropic_gromov_wasserstein",
+    "entropic_gromov_wasserstein2",
+    "gromov_barycenters",
+    "gw_pairwise",
+    "gw_batch",
+]
+
+ArrayLike = Any
+
+
+def _value_like(value: float, c1: Any) -> Any:
+    dt = np.asarray(c1).dtype
+    return np.float64(value) if dt == np.float64 else np.asarray(value).astype(dt)[()]
+
+
+def _exact(
+    C1, C2, p, q, loss_fun, symmetric, armijo, G0, max_iter, tol_rel, tol_abs, kwargs, fname
+):
+    no_extra(fname, kwargs)
+    if armijo:
+        raise NotImplementedError(
+            f"{fname}: armijo=True is not supported (unioma always uses the exact line search)"
+        )
+    loss = check_loss(loss_fun)
+    c1, c2 = as_float(C1, "C1"), as_float(C2, "C2")
+    plan, value, n_iter, converged = _unioma.gw(
+        c1,
+        c2,
+        opt_float(p, "p"),
+        opt_float(q, "q"),
+        loss,
+        check_symmetric(symmetric),
+        count(max_iter, "max_iter"),
+        real(tol_rel, "tol_rel"),
+        real(tol_abs, "tol_abs"),
+        opt_float(G0, "G0"),
+    )
+    log = {
+        "gw_dist": _value_like(value, C1),
+        "n_iter": n_iter,
+        "converged": converged,
+    }
+    return plan_like(plan, C1), log
+
+
+def gromov_wasserstein(
+    C1: ArrayLike,
+    C2: ArrayLike,
+    p: Optional[ArrayLike] = None,
+    q: Optional[ArrayLike] = None,
+    loss_fun: str = "square_loss",
+    symmetric: Optional[bool] = None,
+    log: bool = False,
+    armijo: bool = False,
+    G0: Optional[ArrayLike] = None,
+    max_iter: Union[int, float] = 1e4,
+    tol_rel: float = 1e-9,
+    tol_abs: float = 1e-9,
+    **kwargs: Any,
+):
+    """The GW coupling between `(C1, p)` and `(C2, q)` by conditional gradient from `p qᵀ`
+    (or `G0`), as `ot.gromov.gromov_wasserstein`. Returns `T`, or `(T, log)` with
+    `log["gw_dist"]`, `log["n_iter"]`, `log["converged"]`."""
+    T, lg = _exact(
+        C1, C2, p, q, loss_fun, symmetric, armijo, G0, max_iter, tol_rel, tol_abs, kwargs,
+        "gromov_wasserstein",
+    )
+    return (T, lg) if log else T
+
+
+def gromov_wasserstein2(
+    C1: ArrayLike,
+    C2: ArrayLike,
+    p: Optional[ArrayLike] = None,
+    q: Optional[ArrayLike] = None,
+    loss_fun: str = "square_loss",
+    symmetric: Optional[bool] = None,
+    log: bool = False,
+    armijo: bool = False,
+    G0: Optional[ArrayLike] = None,
+    max_iter: Union[int, float] = 1e4,
+    tol_rel: float = 1e-9,
+    tol_abs: float = 1e-9,
+    **kwargs: Any,
+):
+    """The GW value, as `ot.gromov.gromov_wasserstein2`. Returns `gw`, or `(gw, log)` with
+    `log["gw_dist"]`, `log["T"]`, `log["n_iter"]`, `log["converged"]`."""
+    T, lg = _exact(
+        C1, C2, p, q, loss_fun, symmetric, armijo, G0, max_iter, tol_rel, tol_abs, kwargs,
+        "gromov_wasserstein2",
+    )
+    lg["T"] = T
+    return (lg["gw_dist"], lg) if log else lg["gw_dist"]
+
+
+def _entropic(
+    C1, C2, p, q, loss_fun, epsilon, symmetric, G0, max_iter, tol, solver, warmstart, verbose,
+    kwargs, fname,
+):
+    no_extra(fname, kwargs)
+    if solver not in ("PGD", "PPA"):
+        raise ValueError("Unknown solver '%s'. Pick one in ['PGD', 'PPA']." % solver)
+    loss = check_loss(loss_fun)
+    if verbose:
+        raise NotImplementedError(f"{fname}: verbose=True is not supported")
+    # warmstart only changes where each Sinkhorn starts: unioma's log-domain Sinkhorn always
+    # starts from the previous step's potentials, so both values give the same fixed point.
+    del warmstart
+    c1, c2 = as_float(C1, "C1"), as_float(C2, "C2")
+    plan, value, n_iter, converged = _unioma.entropic_gw(
+        c1,
+        c2,
+        opt_float(p, "p"),
+        opt_float(q, "q"),
+        loss,
+        real(epsilon, "epsilon"),
+        check_symmetric(symmetric),
+        solver,
+        count(max_iter, "max_iter"),
+        real(tol, "tol"),
+        opt_float(G0, "G0"),
+    )
+    log = {"gw_dist": _value_like(value, C1), "n_iter": n_iter, "converged": converged}
+    return plan_like(plan, C1), log
+
+
+def entropic_gromov_wasserstein(
+    C1: ArrayLike,
+    C2: ArrayLike,
+    p: Optional[ArrayLike] = None,
+    q: Optional[ArrayLike] = None,
+    loss_fun: str = "square_loss",
+    epsilon: float = 0.1,
+    symmetric: Optional[bool] = None,
+    G0: Optional[ArrayLike] = None,
+    max_iter: Union[int, float] = 1000,
+    tol: float = 1e-9,
+    solver: str = "PGD",
+    warmstart: bool = False,
+    verbose: bool = False,
+    log: bool = False,
+    **kwargs: Any,
+):
+    """Entropic GW coupling (projected gradient `PGD` or proximal point `PPA`, log-domain
+    Sinkhorn), as `ot.gromov.entropic_gromov_wasserstein`. Returns `T` or `(T, log)`;
+    `log["gw_dist"]` is the GW objective of `T` without the entropy term, as in POT."""
+    T, lg = _entropic(
+        C1, C2, p, q, loss_fun, epsilon, symmetric, G0, max_iter, tol, solver, warmstart,
+        verbose, kwargs, "entropic_gromov_wasserstein",
+    )
+    return (T, lg) if log else T
+
+
+def entropic_gromov_wasserstein2(
+    C1: ArrayLike,
+    C2: ArrayLike,
+    p: Optional[ArrayLike] = None,
+    q: Optional[ArrayLike] = None,
+    loss_fun: str = "square_loss",
+    epsilon: float = 0.1,
+    symmetric: Optional[bool] = None,
+    G0: Optional[ArrayLike] = None,
+    max_iter: Union[int, float] = 1000,
+    tol: float = 1e-9,
+    solver: str = "PGD",
+    warmstart: bool = False,
+    verbose: bool = False,
+    log: bool = False,
+    **kwargs: Any,
+):
+    """The entropic GW value, as `ot.gromov.entropic_gromov_wasserstein2`. Returns `gw` or
+    `(gw, log)` with `log["T"]`."""
+    T, lg = _entropic(
+        C1, C2, p, q, loss_fun, epsilon, symmetric, G0, max_iter, tol, solver, warmstart,
+        verbose, kwargs, "entropic_gromov_wasserstein2",
+    )
+    lg["T"] = T
+    return (lg["gw_dist"], lg) if log else lg["gw_dist"]
+
+
+def _pot_random_init(N: int, random_state: Any) -> np.ndarray:
+    """POT's barycenter start for `init_C=None`: squared distances of `N` Gaussian points in
+    the plane, divided by their maximum, from the same random stream."""
+    if random_state is None:
+        rng = np.random.mtrand._rand
+    elif isinstance(random_state, (int, np.integer)):
+        rng = np.random.RandomState(random_state)
+    elif isinstance(random_state, np.random.RandomState):
+        rng = random_state
+    else:
+        raise ValueError(f"{random_state!r} cannot be used to seed a numpy.random.RandomState")
+    x = rng.randn(N, 2)
+    sq = (x * x).sum(axis=1)
+    c = np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0)
+    return c / c.max()
+
+
+def gromov_barycenters(
+    N: int,
+    Cs: Sequence[ArrayLike],
+    ps: Optional[Sequence[ArrayLike]] = None,
+    p: Optional[ArrayLike] = None,
+    lambdas: Optional[Sequence[float]] = None,
+    loss_fun: str = "square_loss",
+    symmetric: bool = True,
+    armijo: bool = False,
+    max_iter: Union[int, float] = 1000,
+    tol: float = 1e-9,
+    stop_criterion: str = "barycenter",
+    warmstartT: bool = False,
+    verbose: bool = False,
+    log: bool = False,
+    init_C: Optional[ArrayLike] = None,
+    random_state: Any = None,
+    threads: Optional[int] = None,
+    **kwargs: Any,
+):
+    """The weighted GW barycenter of `Cs` with `N` points, as `ot.gromov.gromov_barycenters`
+    (block coordinate descent: couplings from `p psᵀ` each iteration, or warm with
+    `warmstartT=True`, then the closed-form update). The barycenter marginal `p` must be
+    uniform. Stops when the weighted objective decreases by less than `tol` relatively
+    (unioma's rule, for either `stop_criterion`). Returns `C`, or `(C, log)` with `log["T"]`
+    (couplings at the returned `C`), `log["p"]`, `log["gw_dists"]`, `log["objective"]`,
+    `log["n_iter"]`, `log["converged"]`. `threads` (unioma's) spreads the inputs' couplings."""
+    no_extra("gromov_barycenters", kwargs)
+    if stop_criterion not in ["barycenter", "loss"]:
+        raise ValueError(
+            f"Unknown `stop_criterion='{stop_criterion}'`. Use one of: {{'barycenter', 'loss'}}."
+        )
+    if armijo:
+        raise NotImplementedError("gromov_barycenters: armijo=True is not supported")
+    if verbose:
+        raise NotImplementedError("gromov_barycenters: verbose=True is not supported")
+    check_symmetric(symmetric)
+    loss = check_loss(loss_fun)
+    N = count(N, "N")
+    if len(Cs) == 0:
+        raise ValueError("Cs is empty")
+    if isinstance(Cs[0], list):
+        raise ValueError(
+            "Deprecated feature in POT 0.9.4: structures Cs[i] are lists and should be arrays "
+            "from a supported backend (e.g numpy)."
+        )
+    cs = [as_float(c, f"Cs[{i}]") for i, c in enumerate(Cs)]
+    pss = None
+    if ps is not None:
+        if len(ps) > 0 and isinstance(ps[0], list):
+            raise ValueError(
+                "Deprecated feature in POT 0.9.4: weights ps[i] are lists and should be arrays "
+                "from a supported backend (e.g numpy)."
+            )
+        pss = [as_float(x, f"ps[{i}]") for i, x in enumerate(ps)]
+    if p is not None:
+        pb = as_float(p, "p", ndim=1)
+        if pb.shape != (N,) or not np.allclose(pb, 1.0 / N, rtol=0, atol=1e-12):
+            raise NotImplementedError(
+                "gromov_barycenters: only the uniform barycenter marginal p is supported"
+            )
+    S = len(cs)
+    weights = [1.0 / S] * S if lambdas is None else [real(w, "lambdas") for w in lambdas]
+    init = _pot_random_init(N, random_state) if init_C is None else as_float(init_C, "init_C")
+    C, objective, values, couplings, n_iter, converged = _unioma.barycenter(
+        cs,
+        pss,
+        weights,
+        N,
+        init,
+        loss,
+        count(max_iter, "max_iter"),
+        real(tol, "tol"),
+        bool(warmstartT),
+        threads,
+    )
+    if not log:
+        return C
+    lg: Dict[str, Any] = {
+        "T": couplings,
+        "p": np.full(N, 1.0 / N),
+        "gw_dists": values,
+        "objective": objective,
+        "n_iter": n_iter,
+        "converged": converged,
+    }
+    return C, lg
+
+
+def gw_pairwise(
+    Cs: Sequence[ArrayLike],
+    ps: Optional[Sequence[Optional[ArrayLike]]] = None,
+    threads: Optional[int] = None,
+    loss_fun: str = "square_loss",
+    symmetric: Optional[bool] = None,
+    max_iter: Union[int, float] = 1e4,
+    tol_rel: float = 1e-9,
+    tol_abs: float = 1e-9,
+) -> np.ndarray:
+    """All-pairs GW values of the structures `Cs` (`len(Cs) x len(Cs)`, symmetric, zero
+    diagonal): `D[i, j] = gromov_wasserstein2(Cs[i], Cs[j], ps[i], ps[j])` solved once per
+    unordered pair `i < j` across `threads` threads (default: all cores)."""
+    cs = [as_float(c, f"Cs[{i}]") for i, c in enumerate(Cs)]
+    pss = None if ps is None else [opt_float(x, f"ps[{i}]") for i, x in enumerate(ps)]
+    return _unioma.gw_pairwise(
+        cs,
+        pss,
+        check_loss(loss_fun),
+        check_symmetric(symmetric),
+        count(max_iter, "max_iter"),
+        real(tol_rel, "tol_rel"),
+        real(tol_abs, "tol_abs"),
+        None if threads is None else count(threads, "threads"),
+    )
+
+
+def gw_batch(
+    pairs: Sequence[Tuple[ArrayLike, ...]],
+    threads: Optional[int] = None,
+    loss_fun: str = "square_loss",
+    symmetric: Optional[bool] = None,
+    max_iter: Union[int, float] = 1e4,
+    tol_rel: float = 1e-9,
+    tol_abs: float = 1e-9,
+    return_plans: bool = False,
+) -> Union[np.ndarray, Tuple[np.ndarray, List[np.ndarray]]]:
+    """GW of every `(C1, C2)` or `(C1, C2, p, q)` in `pairs` across `threads` threads.
+    Returns the values (an array in input order), and the plans too with `return_plans`."""
+    items = []
+    for k, pr in enumerate(pairs):
+        if not isinstance(pr, (tuple, list)) or len(pr) not in (2, 4):
+            raise ValueError(f"pairs[{k}] must be a tuple (C1, C2) or (C1, C2, p, q)")
+        conv = [as_float(pr[0], f"pairs[{k}] C1"), as_float(pr[1], f"pairs[{k}] C2")]
+        if len(pr) == 4:
+            conv += [opt_float(pr[2], f"pairs[{k}] p"), opt_float(pr[3], f"pairs[{k}] q")]
+        items.append(tuple(conv))
+    out = _unioma.gw_batch(
+        items,
+        check_loss(loss_fun),
+        check_symmetric(symmetric),
+        count(max_iter, "max_iter"),
+        real(tol_rel, "tol_rel"),
+        real(tol_abs, "tol_abs"),
+        None if threads is None else count(threads, "threads"),
+    )
+    values = np.array([v for v, _ in out], dtype=np.float64)
+    if return_plans:
+        return values, [t for _, t in out]
+    return values

@@ -1,0 +1,717 @@
+//! `unioma._unioma`: the compiled core of the `unioma` Python package.
+//!
+//! Every function here is a thin adapter: it borrows the NumPy arrays (float64 views as they
+//! are, C- or Fortran-ordered; float32 converted once), releases the GIL, calls `unioma_ot` /
+//! `unioma_kernels`, and maps their typed errors to `ValueError` with the Rust message. The
+//! POT-compatible argument handling lives in the Python layer (`python/unioma/gromov.py`).
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use ndarray::{Array2, ArrayView1, ArrayView2, ArrayView3, CowArray, Ix1, Ix2, Ix3};
+use numpy::{IntoPyArray, PyArray2, PyReadonlyArray, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyList;
+use rayon::prelude::*;
+use unioma_kernels::{Tck, TckOptions};
+use unioma_ot::{
+    BarycenterInput, BarycenterOptions, CouplingStart, EntropicOptions, EntropicScheme, GwOptions,
+    GwResult, GwSolver, Loss, Symmetry,
+};
+
+// ---------------------------------------------------------------------------------------------
+// Arrays in, arrays out.
+
+/// A borrowed float64 array, or a float32 one converted to float64 (the core is f64).
+enum Input<'py, D: ndarray::Dimension> {
+    F64(PyReadonlyArray<'py, f64, D>),
+    F32(ndarray::Array<f64, D>),
+}
+
+impl<'py, D: ndarray::Dimension> Input<'py, D> {
+    fn view(&self) -> ndarray::ArrayView<'_, f64, D> {
+        match self {
+            Input::F64(a) => a.as_array(),
+            Input::F32(a) => a.view(),
+        }
+    }
+}
+
+fn input<'py, D: ndarray::Dimension>(
+    name: &str,
+    obj: &Bound<'py, PyAny>,
+) -> PyResult<Input<'py, D>> {
+    if let Ok(a) = obj.extract::<PyReadonlyArray<'py, f64, D>>() {
+        return Ok(Input::F64(a));
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArray<'py, f32, D>>() {
+        return Ok(Input::F32(a.as_array().mapv(f64::from)));
+    }
+    let what = match obj.cast::<numpy::PyUntypedArray>() {
+        Ok(a) => format!(
+            "a {}-d array of dtype {}",
+            a.ndim(),
+            a.dtype().str().map(|s| s.to_string()).unwrap_or_default()
+        ),
+        Err(_) => format!("{}", obj.get_type().name()?),
+    };
+    Err(PyTypeError::new_err(format!(
+        "{name} must be a {}-d float32 or float64 numpy array, got {what}",
+        D::NDIM.unwrap_or(0)
+    )))
+}
+
+fn input2<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Input<'py, Ix2>> {
+    input::<Ix2>(name, obj)
+}
+
+fn opt_input<'py, D: ndarray::Dimension>(
+    name: &str,
+    obj: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Option<Input<'py, D>>> {
+    match obj {
+        Some(o) if !o.is_none() => Ok(Some(input::<D>(name, o)?)),
+        _ => Ok(None),
+    }
+}
+
+fn value_err(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// Runs `f` without the GIL; a panic becomes a `RuntimeError` instead of unwinding into Python.
+fn solve<T: Send, F: Send + FnOnce() -> T>(py: Python<'_>, f: F) -> PyResult<T> {
+    py.detach(|| catch_unwind(AssertUnwindSafe(f)))
+        .map_err(|p| {
+            let msg = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown panic".into());
+            PyRuntimeError::new_err(format!("internal error in the unioma solver: {msg}"))
+        })
+}
+
+fn loss_of(name: &str) -> PyResult<Loss> {
+    name.parse().map_err(value_err)
+}
+
+fn symmetry_of(symmetric: Option<bool>) -> Symmetry {
+    match symmetric {
+        None => Symmetry::Auto,
+        Some(true) => Symmetry::Symmetric,
+        Some(false) => Symmetry::Asymmetric,
+    }
+}
+
+fn gw_options(
+    loss: &str,
+    symmetric: Option<bool>,
+    max_iter: usize,
+    tol_rel: f64,
+    tol_abs: f64,
+) -> PyResult<GwOptions> {
+    Ok(GwOptions {
+        loss: loss_of(loss)?,
+        symmetry: symmetry_of(symmetric),
+        max_iter,
+        tol_rel,
+        tol_abs,
+    })
+}
+
+fn thread_pool(threads: Option<usize>) -> PyResult<rayon::ThreadPool> {
+    if threads == Some(0) {
+        return Err(PyValueError::new_err("threads must be at least 1 (or None)"));
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .build()
+        .map_err(|e| PyRuntimeError::new_err(format!("cannot start threads: {e}")))
+}
+
+type SolveOut<'py> = (Bound<'py, PyArray2<f64>>, f64, usize, bool);
+
+fn solve_out(py: Python<'_>, r: GwResult) -> SolveOut<'_> {
+    (r.plan.into_pyarray(py), r.value, r.iterations, r.converged)
+}
+
+/// Problems up to this many plan cells reuse the thread's solver scratch (as
+/// `unioma_ot::gromov_wasserstein` does): the per-call cost of small solves is allocation.
+const KEEP_CELLS: usize = 1 << 16;
+
+fn gw_one(
+    c1: ArrayView2<'_, f64>,
+    c2: ArrayView2<'_, f64>,
+    p: Option<ArrayView1<'_, f64>>,
+    q: Option<ArrayView1<'_, f64>>,
+    init: Option<ArrayView2<'_, f64>>,
+    opts: &GwOptions,
+) -> unioma_ot::Result<GwResult> {
+    thread_local! {
+        static SOLVER: std::cell::RefCell<GwSolver> = std::cell::RefCell::new(GwSolver::new());
+    }
+    if c1.nrows() * c2.nrows() > KEEP_CELLS {
+        return GwSolver::new().solve(c1, c2, p, q, init, opts);
+    }
+    SOLVER.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut s) => s.solve(c1, c2, p, q, init, opts),
+        Err(_) => GwSolver::new().solve(c1, c2, p, q, init, opts),
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Gromov–Wasserstein.
+
+/// Exact GW by conditional gradient. Returns `(plan, value, iterations, converged)`.
+#[pyfunction]
+#[pyo3(signature = (c1, c2, p=None, q=None, loss="square_loss", symmetric=None, max_iter=10_000, tol_rel=1e-9, tol_abs=1e-9, g0=None))]
+#[allow(clippy::too_many_arguments)]
+fn gw<'py>(
+    py: Python<'py>,
+    c1: &Bound<'py, PyAny>,
+    c2: &Bound<'py, PyAny>,
+    p: Option<&Bound<'py, PyAny>>,
+    q: Option<&Bound<'py, PyAny>>,
+    loss: &str,
+    symmetric: Option<bool>,
+    max_iter: usize,
+    tol_rel: f64,
+    tol_abs: f64,
+    g0: Option<&Bound<'py, PyAny>>,
+) -> PyResult<SolveOut<'py>> {
+    let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
+    let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    let (p, q) = (opt_input::<Ix1>("p", p)?, opt_input::<Ix1>("q", q)?);
+    let g0 = opt_input::<Ix2>("G0", g0)?;
+    let (c1v, c2v) = (c1.view(), c2.view());
+    let (pv, qv) = (p.as_ref().map(|a| a.view()), q.as_ref().map(|a| a.view()));
+    let g0v = g0.as_ref().map(|a| a.view());
+    let r = solve(py, || gw_one(c1v, c2v, pv, qv, g0v, &opts))?.map_err(value_err)?;
+    Ok(solve_out(py, r))
+}
+
+/// Entropic (PGD) or proximal-point (PPA) GW. Returns `(plan, value, iterations, converged)`.
+#[pyfunction]
+#[pyo3(signature = (c1, c2, p=None, q=None, loss="square_loss", epsilon=0.1, symmetric=None, solver="PGD", max_iter=1000, tol=1e-9, g0=None))]
+#[allow(clippy::too_many_arguments)]
+fn entropic_gw<'py>(
+    py: Python<'py>,
+    c1: &Bound<'py, PyAny>,
+    c2: &Bound<'py, PyAny>,
+    p: Option<&Bound<'py, PyAny>>,
+    q: Option<&Bound<'py, PyAny>>,
+    loss: &str,
+    epsilon: f64,
+    symmetric: Option<bool>,
+    solver: &str,
+    max_iter: usize,
+    tol: f64,
+    g0: Option<&Bound<'py, PyAny>>,
+) -> PyResult<SolveOut<'py>> {
+    let scheme = match solver {
+        "PGD" => EntropicScheme::ProjectedGradient,
+        "PPA" => EntropicScheme::ProximalPoint,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown solver '{other}' (expected 'PGD' or 'PPA')"
+            )))
+        }
+    };
+    if !(tol.is_finite() && tol >= 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "invalid option tol: must be finite and >= 0, got {tol}"
+        )));
+    }
+    let opts = EntropicOptions {
+        epsilon,
+        loss: loss_of(loss)?,
+        symmetry: symmetry_of(symmetric),
+        scheme,
+        max_iter,
+        tol,
+        ..EntropicOptions::default()
+    };
+    let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    let (p, q) = (opt_input::<Ix1>("p", p)?, opt_input::<Ix1>("q", q)?);
+    let g0 = opt_input::<Ix2>("G0", g0)?;
+    let (c1v, c2v) = (c1.view(), c2.view());
+    let (pv, qv) = (p.as_ref().map(|a| a.view()), q.as_ref().map(|a| a.view()));
+    let g0v = g0.as_ref().map(|a| a.view());
+    let r = solve(py, || {
+        unioma_ot::entropic_gromov_wasserstein(c1v, c2v, pv, qv, g0v, &opts)
+    })?
+    .map_err(value_err)?;
+    Ok(solve_out(py, r))
+}
+
+/// Weighted GW barycenter. Returns `(C, objective, values, couplings, iterations, converged)`.
+#[pyfunction]
+#[pyo3(signature = (cs, ps, weights, size, init, loss="square_loss", max_iter=1000, tol=1e-9, warm=false, threads=None))]
+#[allow(clippy::too_many_arguments)]
+#[allow(clippy::type_complexity)]
+fn barycenter<'py>(
+    py: Python<'py>,
+    cs: Vec<Bound<'py, PyAny>>,
+    ps: Option<Vec<Bound<'py, PyAny>>>,
+    weights: Vec<f64>,
+    size: usize,
+    init: Option<&Bound<'py, PyAny>>,
+    loss: &str,
+    max_iter: usize,
+    tol: f64,
+    warm: bool,
+    threads: Option<usize>,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    f64,
+    Vec<f64>,
+    Vec<Bound<'py, PyArray2<f64>>>,
+    usize,
+    bool,
+)> {
+    let cs: Vec<Input<'py, Ix2>> = cs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| input2(&format!("Cs[{i}]"), c))
+        .collect::<PyResult<_>>()?;
+    let ps: Option<Vec<Input<'py, Ix1>>> = ps
+        .map(|ps| {
+            ps.iter()
+                .enumerate()
+                .map(|(i, p)| input::<Ix1>(&format!("ps[{i}]"), p))
+                .collect::<PyResult<_>>()
+        })
+        .transpose()?;
+    if let Some(ps) = &ps {
+        if ps.len() != cs.len() {
+            return Err(PyValueError::new_err(format!(
+                "ps has {} marginals for {} structures",
+                ps.len(),
+                cs.len()
+            )));
+        }
+    }
+    let init = opt_input::<Ix2>("init_C", init)?;
+    let inputs: Vec<BarycenterInput<'_>> = cs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| BarycenterInput {
+            c: c.view(),
+            p: ps.as_ref().map(|ps| ps[i].view()),
+        })
+        .collect();
+    let opts = BarycenterOptions {
+        loss: loss_of(loss)?,
+        max_iter,
+        tol_rel: tol,
+        start: if warm {
+            CouplingStart::Warm
+        } else {
+            CouplingStart::Cold
+        },
+        parallel: threads != Some(1),
+        ..BarycenterOptions::default()
+    };
+    let pool = thread_pool(threads)?;
+    let initv = init.as_ref().map(|a| a.view());
+    let r = solve(py, || {
+        pool.install(|| unioma_ot::gw_barycenter(&inputs, &weights, size, initv, &opts))
+    })?
+    .map_err(value_err)?;
+    let couplings = r.couplings.into_iter().map(|t| t.into_pyarray(py)).collect();
+    Ok((
+        r.c.into_pyarray(py),
+        r.objective,
+        r.values,
+        couplings,
+        r.iterations,
+        r.converged,
+    ))
+}
+
+/// The consensus `C*` as the trainer builds it: the weighted barycenter of the input kernels
+/// (uniform marginals, warm-started couplings, `iters` outer iterations).
+#[pyfunction]
+#[pyo3(signature = (kernels, weights, size, iters=5, gw_max_iter=10_000, threads=None))]
+fn consensus<'py>(
+    py: Python<'py>,
+    kernels: Vec<Bound<'py, PyAny>>,
+    weights: Vec<f64>,
+    size: usize,
+    iters: usize,
+    gw_max_iter: usize,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let ks: Vec<Input<'py, Ix2>> = kernels
+        .iter()
+        .enumerate()
+        .map(|(i, c)| input2(&format!("kernels[{i}]"), c))
+        .collect::<PyResult<_>>()?;
+    let inputs: Vec<BarycenterInput<'_>> = ks
+        .iter()
+        .map(|k| BarycenterInput {
+            c: k.view(),
+            p: None,
+        })
+        .collect();
+    let opts = BarycenterOptions {
+        max_iter: iters,
+        gw: GwOptions {
+            max_iter: gw_max_iter,
+            symmetry: Symmetry::Symmetric,
+            ..GwOptions::default()
+        },
+        start: CouplingStart::Warm,
+        final_cold_restart: false,
+        parallel: threads != Some(1),
+        ..BarycenterOptions::default()
+    };
+    let pool = thread_pool(threads)?;
+    let r = solve(py, || {
+        pool.install(|| unioma_ot::gw_barycenter(&inputs, &weights, size, None, &opts))
+    })?
+    .map_err(value_err)?;
+    Ok(r.c.into_pyarray(py))
+}
+
+/// One problem of a batch, borrowed.
+struct Pair<'a> {
+    c1: ArrayView2<'a, f64>,
+    c2: ArrayView2<'a, f64>,
+    p: Option<ArrayView1<'a, f64>>,
+    q: Option<ArrayView1<'a, f64>>,
+}
+
+fn batch_solve(
+    py: Python<'_>,
+    pairs: &[Pair<'_>],
+    opts: &GwOptions,
+    threads: Option<usize>,
+) -> PyResult<Vec<unioma_ot::Result<GwResult>>> {
+    let pool = thread_pool(threads)?;
+    solve(py, || {
+        pool.install(|| {
+            pairs
+                .par_iter()
+                .map_init(GwSolver::new, |s, pb| {
+                    s.solve(pb.c1, pb.c2, pb.p, pb.q, None, opts)
+                })
+                .collect()
+        })
+    })
+}
+
+/// All-pairs GW values of `cs` (with marginals `ps`), `len(cs) x len(cs)`, zero diagonal.
+/// Each unordered pair is solved once (`GW(C_i, C_j)` for `i < j`) and mirrored.
+#[pyfunction]
+#[pyo3(signature = (cs, ps=None, loss="square_loss", symmetric=None, max_iter=10_000, tol_rel=1e-9, tol_abs=1e-9, threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn gw_pairwise<'py>(
+    py: Python<'py>,
+    cs: Vec<Bound<'py, PyAny>>,
+    ps: Option<Vec<Option<Bound<'py, PyAny>>>>,
+    loss: &str,
+    symmetric: Option<bool>,
+    max_iter: usize,
+    tol_rel: f64,
+    tol_abs: f64,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
+    let cs: Vec<Input<'py, Ix2>> = cs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| input2(&format!("Cs[{i}]"), c))
+        .collect::<PyResult<_>>()?;
+    let n = cs.len();
+    let ps: Vec<Option<Input<'py, Ix1>>> = match ps {
+        None => (0..n).map(|_| None).collect(),
+        Some(ps) => {
+            if ps.len() != n {
+                return Err(PyValueError::new_err(format!(
+                    "ps has {} marginals for {n} structures",
+                    ps.len()
+                )));
+            }
+            ps.iter()
+                .enumerate()
+                .map(|(i, p)| opt_input::<Ix1>(&format!("ps[{i}]"), p.as_ref()))
+                .collect::<PyResult<_>>()?
+        }
+    };
+    let mut index = Vec::with_capacity(n * n.saturating_sub(1) / 2);
+    let mut pairs = Vec::with_capacity(index.capacity());
+    for i in 0..n {
+        for j in i + 1..n {
+            index.push((i, j));
+            pairs.push(Pair {
+                c1: cs[i].view(),
+                c2: cs[j].view(),
+                p: ps[i].as_ref().map(|a| a.view()),
+                q: ps[j].as_ref().map(|a| a.view()),
+            });
+        }
+    }
+    let out = batch_solve(py, &pairs, &opts, threads)?;
+    let mut d = Array2::<f64>::zeros((n, n));
+    for ((i, j), r) in index.into_iter().zip(out) {
+        let r = r.map_err(|e| PyValueError::new_err(format!("pair ({i}, {j}): {e}")))?;
+        d[[i, j]] = r.value;
+        d[[j, i]] = r.value;
+    }
+    Ok(d.into_pyarray(py))
+}
+
+/// GW of every `(C1, C2[, p, q])` of `pairs`. Returns a list of `(value, plan)`.
+#[pyfunction]
+#[pyo3(signature = (pairs, loss="square_loss", symmetric=None, max_iter=10_000, tol_rel=1e-9, tol_abs=1e-9, threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn gw_batch<'py>(
+    py: Python<'py>,
+    pairs: &Bound<'py, PyList>,
+    loss: &str,
+    symmetric: Option<bool>,
+    max_iter: usize,
+    tol_rel: f64,
+    tol_abs: f64,
+    threads: Option<usize>,
+) -> PyResult<Vec<(f64, Bound<'py, PyArray2<f64>>)>> {
+    let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
+    type Held<'py> = (
+        Input<'py, Ix2>,
+        Input<'py, Ix2>,
+        Option<Input<'py, Ix1>>,
+        Option<Input<'py, Ix1>>,
+    );
+    let mut held: Vec<Held<'py>> = Vec::with_capacity(pairs.len());
+    for (k, item) in pairs.iter().enumerate() {
+        let parts: Vec<Bound<'py, PyAny>> = item.extract().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "pairs[{k}] must be a tuple (C1, C2) or (C1, C2, p, q)"
+            ))
+        })?;
+        if parts.len() != 2 && parts.len() != 4 {
+            return Err(PyValueError::new_err(format!(
+                "pairs[{k}] has {} items; expected (C1, C2) or (C1, C2, p, q)",
+                parts.len()
+            )));
+        }
+        let c1 = input2(&format!("pairs[{k}] C1"), &parts[0])?;
+        let c2 = input2(&format!("pairs[{k}] C2"), &parts[1])?;
+        let (p, q) = if parts.len() == 4 {
+            (
+                opt_input::<Ix1>(&format!("pairs[{k}] p"), Some(&parts[2]))?,
+                opt_input::<Ix1>(&format!("pairs[{k}] q"), Some(&parts[3]))?,
+            )
+        } else {
+            (None, None)
+        };
+        held.push((c1, c2, p, q));
+    }
+    let problems: Vec<Pair<'_>> = held
+        .iter()
+        .map(|(c1, c2, p, q)| Pair {
+            c1: c1.view(),
+            c2: c2.view(),
+            p: p.as_ref().map(|a| a.view()),
+            q: q.as_ref().map(|a| a.view()),
+        })
+        .collect();
+    let out = batch_solve(py, &problems, &opts, threads)?;
+    out.into_iter()
+        .enumerate()
+        .map(|(k, r)| {
+            let r = r.map_err(|e| PyValueError::new_err(format!("pairs[{k}]: {e}")))?;
+            Ok((r.value, r.plan.into_pyarray(py)))
+        })
+        .collect()
+}
+
+/// GW value and gradients w.r.t. `C1` and `C2` at a fixed plan. Returns `(value, dC1, dC2)`.
+#[pyfunction]
+#[pyo3(signature = (c1, c2, plan, loss="square_loss"))]
+#[allow(clippy::type_complexity)]
+fn fixed_plan_gradients<'py>(
+    py: Python<'py>,
+    c1: &Bound<'py, PyAny>,
+    c2: &Bound<'py, PyAny>,
+    plan: &Bound<'py, PyAny>,
+    loss: &str,
+) -> PyResult<(f64, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let loss = loss_of(loss)?;
+    let (c1, c2, t) = (input2("C1", c1)?, input2("C2", c2)?, input2("T", plan)?);
+    let (c1v, c2v, tv) = (c1.view(), c2.view(), t.view());
+    let g = solve(py, || unioma_ot::fixed_plan_gradients(c1v, c2v, tv, loss))?
+        .map_err(value_err)?;
+    Ok((g.value, g.grad_c1.into_pyarray(py), g.grad_c2.into_pyarray(py)))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Kernels.
+
+/// `exp(-gamma |x_i - x_j|²)` of the rows of `x` (standardised per dimension first when
+/// `standardize`); gamma by the median heuristic when `None`. Returns `(K, gamma)`.
+#[pyfunction]
+#[pyo3(signature = (x, gamma=None, standardize=false))]
+fn rbf<'py>(
+    py: Python<'py>,
+    x: &Bound<'py, PyAny>,
+    gamma: Option<f64>,
+    standardize: bool,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+    let x = input2("X", x)?;
+    let xv = x.view();
+    let (k, g) = solve(py, || -> unioma_kernels::Result<(Array2<f64>, f64)> {
+        let z: CowArray<'_, f64, Ix2> = if standardize {
+            let st = unioma_kernels::Standardizer::fit(xv)?;
+            st.transform(xv)?.into()
+        } else {
+            xv.into()
+        };
+        unioma_kernels::rbf_kernel(z.view(), gamma)
+    })?
+    .map_err(value_err)?;
+    Ok((k.into_pyarray(py), g))
+}
+
+/// Linear CKA between two kernels of the same samples.
+#[pyfunction]
+fn cka(py: Python<'_>, k1: &Bound<'_, PyAny>, k2: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let (a, b) = (input2("K1", k1)?, input2("K2", k2)?);
+    let (av, bv) = (a.view(), b.view());
+    solve(py, || unioma_kernels::cka(av, bv))?.map_err(value_err)
+}
+
+/// Mean fraction of shared `k` nearest neighbours (largest similarity) of two kernels.
+#[pyfunction]
+#[pyo3(signature = (k1, k2, k=10))]
+fn knn_overlap(
+    py: Python<'_>,
+    k1: &Bound<'_, PyAny>,
+    k2: &Bound<'_, PyAny>,
+    k: usize,
+) -> PyResult<f64> {
+    let (a, b) = (input2("K1", k1)?, input2("K2", k2)?);
+    let (av, bv) = (a.view(), b.view());
+    solve(py, || unioma_kernels::knn_overlap(av, bv, k))?.map_err(value_err)
+}
+
+/// A fitted Time Series Cluster Kernel (the Python class `unioma.kernels.Tck` wraps it).
+#[pyclass(module = "unioma._unioma", name = "TckModel", frozen)]
+struct TckModel {
+    model: Tck,
+}
+
+fn series<'py>(x: &Bound<'py, PyAny>) -> PyResult<Input<'py, Ix3>> {
+    input::<Ix3>("X", x)
+}
+
+#[pymethods]
+impl TckModel {
+    /// Fits on `(N, T, V)` series (NaN = missing). Returns `(model, features)`.
+    #[staticmethod]
+    #[pyo3(signature = (x, components=None, randomisations=30, min_n=0.8, min_v=None, max_v=None, min_t=6, max_t=None, iterations=20, seed=0))]
+    #[allow(clippy::too_many_arguments)]
+    fn fit<'py>(
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        components: Option<usize>,
+        randomisations: usize,
+        min_n: f64,
+        min_v: Option<usize>,
+        max_v: Option<usize>,
+        min_t: usize,
+        max_t: Option<usize>,
+        iterations: usize,
+        seed: u64,
+    ) -> PyResult<(TckModel, Bound<'py, PyArray2<f64>>)> {
+        let opts = TckOptions {
+            components,
+            randomisations,
+            min_n,
+            min_v,
+            max_v,
+            min_t,
+            max_t,
+            iterations,
+            seed,
+        };
+        let x = series(x)?;
+        let xv: ArrayView3<'_, f64> = x.view();
+        let (model, f) = solve(py, || Tck::fit(xv, &opts))?.map_err(value_err)?;
+        Ok((TckModel { model }, f.into_pyarray(py)))
+    }
+
+    /// Normalised posterior features `(N, width)` of series shaped like the training ones.
+    fn features<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let x = series(x)?;
+        let xv = x.view();
+        let f = solve(py, || self.model.features(xv))?.map_err(value_err)?;
+        Ok(f.into_pyarray(py))
+    }
+
+    /// Number of mixtures (the diagonal of the unnormalised kernel).
+    #[getter]
+    fn ensemble_size(&self) -> usize {
+        self.model.ensemble_size()
+    }
+
+    /// Width of the feature vectors.
+    #[getter]
+    fn width(&self) -> usize {
+        self.model.width()
+    }
+
+    /// `(T, V)` of the series the model was fitted on.
+    #[getter]
+    fn shape(&self) -> (usize, usize) {
+        (self.model.t, self.model.v)
+    }
+
+    fn to_json(&self) -> String {
+        self.model.to_json()
+    }
+
+    #[staticmethod]
+    fn from_json(s: &str) -> PyResult<TckModel> {
+        Ok(TckModel {
+            model: Tck::from_json(s).map_err(value_err)?,
+        })
+    }
+}
+
+/// Whether `a` is a borrowed view (no copy) when passed as a structure matrix: float64 of any
+/// memory order is read in place; float32 is converted.
+#[pyfunction]
+fn _borrows(a: &Bound<'_, PyAny>) -> PyResult<bool> {
+    Ok(matches!(input2("a", a)?, Input::F64(_)))
+}
+
+#[pyfunction]
+fn _marginal_tol() -> f64 {
+    unioma_ot::MARGINAL_SUM_TOL
+}
+
+#[pymodule]
+fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(gw, m)?)?;
+    m.add_function(wrap_pyfunction!(entropic_gw, m)?)?;
+    m.add_function(wrap_pyfunction!(barycenter, m)?)?;
+    m.add_function(wrap_pyfunction!(consensus, m)?)?;
+    m.add_function(wrap_pyfunction!(gw_pairwise, m)?)?;
+    m.add_function(wrap_pyfunction!(gw_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(fixed_plan_gradients, m)?)?;
+    m.add_function(wrap_pyfunction!(rbf, m)?)?;
+    m.add_function(wrap_pyfunction!(cka, m)?)?;
+    m.add_function(wrap_pyfunction!(knn_overlap, m)?)?;
+    m.add_function(wrap_pyfunction!(_borrows, m)?)?;
+    m.add_function(wrap_pyfunction!(_marginal_tol, m)?)?;
+    m.add_class::<TckModel>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
