@@ -425,6 +425,14 @@ fn gw_pairwise<'py>(
         .map(|(i, c)| input2(&format!("Cs[{i}]"), c))
         .collect::<PyResult<_>>()?;
     let n = cs.len();
+    for (i, c) in cs.iter().enumerate() {
+        let (r, k) = c.view().dim();
+        if r == 0 || r != k {
+            return Err(PyValueError::new_err(format!(
+                "Cs[{i}] must be a non-empty square matrix, got shape ({r}, {k})"
+            )));
+        }
+    }
     let ps: Vec<Option<Input<'py, Ix1>>> = match ps {
         None => (0..n).map(|_| None).collect(),
         Some(ps) => {

@@ -38,9 +38,15 @@ __all__ = [
 ArrayLike = Any
 
 
-def _value_like(value: float, c1: Any) -> Any:
+def _value_like(value: float, c1: Any, zero_d: bool) -> Any:
+    """POT's value type: `np.float64` for float64 inputs; otherwise C1's dtype, as a 0-d array
+    (exact solver: `nx.from_numpy(value, type_as=C1)`) or a scalar (entropic: computed in C1's
+    dtype)."""
     dt = np.asarray(c1).dtype
-    return np.float64(value) if dt == np.float64 else np.asarray(value).astype(dt)[()]
+    if dt == np.float64:
+        return np.float64(value)
+    v = np.asarray(value).astype(dt)
+    return v if zero_d else v[()]
 
 
 def _exact(
@@ -66,7 +72,7 @@ def _exact(
         opt_float(G0, "G0"),
     )
     log = {
-        "gw_dist": _value_like(value, C1),
+        "gw_dist": _value_like(value, C1, True),
         "n_iter": n_iter,
         "converged": converged,
     }
@@ -150,7 +156,7 @@ def _entropic(
         real(tol, "tol"),
         opt_float(G0, "G0"),
     )
-    log = {"gw_dist": _value_like(value, C1), "n_iter": n_iter, "converged": converged}
+    log = {"gw_dist": _value_like(value, C1, False), "n_iter": n_iter, "converged": converged}
     return plan_like(plan, C1), log
 
 
