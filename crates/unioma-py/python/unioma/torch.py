@@ -78,8 +78,9 @@ def solve_coupling(
     marginals, solved by the Rust solver on detached float64 CPU copies (both symmetrised:
     float32 products on a GPU are symmetric only up to round-off)."""
     c, k = _cpu64(C, "C"), _cpu64(K, "K")
-    if c.ndim != 2 or k.ndim != 2:
-        raise ValueError("C and K must be square matrices")
+    for name, m in (("C", c), ("K", k)):
+        if m.ndim != 2 or m.shape[0] != m.shape[1]:
+            raise ValueError(f"{name} must be a square matrix, got shape {m.shape}")
     c, k = 0.5 * (c + c.T), 0.5 * (k + k.T)
     g0 = None if G0 is None else _cpu64(G0, "G0")
     plan, _, _, _ = _unioma.gw(
@@ -146,10 +147,16 @@ def consensus(
 ) -> torch.Tensor:
     """The consensus `C*`: the weighted GW barycenter of the input kernels (tensors or arrays),
     as the trainer's stage 1 (uniform marginals, warm-started couplings, `iters` outer
-    iterations). `weights` may be a tensor (e.g. learned modality weights; detached).
+    iterations). `weights` may be a tensor (e.g. learned modality weights; detached; a
+    float32/float16 tensor summing to 1 within 1e-5 is renormalised in float64).
     Returns a float64 CPU tensor."""
     ks = [_cpu64(k, f"kernels[{i}]") for i, k in enumerate(kernels)]
     if isinstance(weights, torch.Tensor):
-        weights = weights.detach().cpu().double().tolist()
+        w = weights.detach().cpu().double()
+        # A float32 softmax sums to 1 only to ~1e-7: renormalise such tensors in float64
+        # (a sum farther off is passed on, and refused, as given).
+        if weights.dtype != torch.float64 and abs(float(w.sum()) - 1.0) < 1e-5:
+            w = w / w.sum()
+        weights = w.tolist()
     c = _kernels.consensus(ks, weights, size=size, iters=iters, gw_max_iter=gw_max_iter, threads=threads)
     return torch.from_numpy(c)
