@@ -122,7 +122,9 @@ fn gw_options(
 
 fn thread_pool(threads: Option<usize>) -> PyResult<rayon::ThreadPool> {
     if threads == Some(0) {
-        return Err(PyValueError::new_err("threads must be at least 1 (or None)"));
+        return Err(PyValueError::new_err(
+            "threads must be at least 1 (or None)",
+        ));
     }
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads.unwrap_or(0))
@@ -319,7 +321,11 @@ fn barycenter<'py>(
         pool.install(|| unioma_ot::gw_barycenter(&inputs, &weights, size, initv, &opts))
     })?
     .map_err(value_err)?;
-    let couplings = r.couplings.into_iter().map(|t| t.into_pyarray(py)).collect();
+    let couplings = r
+        .couplings
+        .into_iter()
+        .map(|t| t.into_pyarray(py))
+        .collect();
     Ok((
         r.c.into_pyarray(py),
         r.objective,
@@ -550,9 +556,13 @@ fn fixed_plan_gradients<'py>(
     let loss = loss_of(loss)?;
     let (c1, c2, t) = (input2("C1", c1)?, input2("C2", c2)?, input2("T", plan)?);
     let (c1v, c2v, tv) = (c1.view(), c2.view(), t.view());
-    let g = solve(py, || unioma_ot::fixed_plan_gradients(c1v, c2v, tv, loss))?
-        .map_err(value_err)?;
-    Ok((g.value, g.grad_c1.into_pyarray(py), g.grad_c2.into_pyarray(py)))
+    let g =
+        solve(py, || unioma_ot::fixed_plan_gradients(c1v, c2v, tv, loss))?.map_err(value_err)?;
+    Ok((
+        g.value,
+        g.grad_c1.into_pyarray(py),
+        g.grad_c2.into_pyarray(py),
+    ))
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -188,7 +188,9 @@ def test_return_types_match_pot():
         assert type(Tu) is type(Tp) and Tu.dtype == Tp.dtype and Tu.shape == Tp.shape
         vp, vu = ot.gromov.gromov_wasserstein2(a, b), gromov.gromov_wasserstein2(a, b)
         assert type(vu) is type(vp)
-        vpe = ot.gromov.entropic_gromov_wasserstein2(a, b)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # POT's Sinkhorn in float32 hits its cap
+            vpe = ot.gromov.entropic_gromov_wasserstein2(a, b)
         vue = gromov.entropic_gromov_wasserstein2(a, b)
         assert type(vue) is type(vpe)
     T, log = gromov.gromov_wasserstein(C1, C2, log=True)

@@ -101,7 +101,7 @@ def test_gradient_matches_pot_gromov_wasserstein2_with_plan_fixed():
     gw, log = ot.gromov.gromov_wasserstein2(c, K2, G0=T, symmetric=True, log=True)
     np.testing.assert_allclose(log["T"].detach().numpy(), T.numpy(), atol=1e-12)
     gw.backward()
-    assert abs(float(gw) - float(loss(c, z))) <= 1e-12
+    assert abs(gw.item() - loss(c, z).item()) <= 1e-12
     np.testing.assert_allclose(z1.grad.numpy(), z2.grad.numpy(), rtol=1e-9, atol=1e-12)
 
 

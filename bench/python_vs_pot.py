@@ -1,0 +1,107 @@
+"""POT 0.9.7.post1 against unioma through Python, on the same inputs in one run:
+
+  1. one exact GW call (`gromov_wasserstein2`) at N = 32 .. 512;
+  2. 1000 calls at N = 64 (20 distinct pairs, cycled: the per-call overhead counts);
+  3. the 100 x 100 all-pairs GW matrix at N = 50 (4950 solves; POT in a Python loop, unioma
+     in one `gw_pairwise` call with 1 thread, then with every core).
+
+BLAS is pinned to one thread before NumPy loads, so POT and unioma's single calls each use one
+core. Every unioma value is also checked against POT's (<= POT + 1e-9).
+
+    python bench/python_vs_pot.py [--sizes 32,64,128,256,512] [--repeats 3] [--json OUT]
+"""
+
+import os
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import ot  # noqa: E402
+
+from unioma import gromov  # noqa: E402
+
+
+def cloud(rng, n, d=2):
+    x = rng.normal(size=(n, d))
+    c = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
+    return c / c.max()
+
+
+def timed(f, repeats):
+    out, ts = None, []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = f()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts), out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="32,64,128,256,512")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--calls", type=int, default=1000)
+    ap.add_argument("--shapes", type=int, default=100)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    rows, worst = [], -np.inf
+
+    print(f"POT {ot.__version__}, numpy {np.__version__}, cores {os.cpu_count()}")
+    print(f"{'workload':<34} {'POT s':>10} {'unioma s':>10} {'ratio':>7}")
+
+    def report(name, tp, tu):
+        rows.append({"workload": name, "pot_s": tp, "unioma_s": tu, "ratio": tp / tu})
+        print(f"{name:<34} {tp:>10.4f} {tu:>10.4f} {tp / tu:>6.1f}x", flush=True)
+
+    for n in [int(s) for s in args.sizes.split(",")]:
+        a, b = cloud(rng, n), cloud(rng, n)
+        tp, vp = timed(lambda: float(ot.gromov.gromov_wasserstein2(a, b)), args.repeats)
+        tu, vu = timed(lambda: float(gromov.gromov_wasserstein2(a, b)), args.repeats)
+        worst = max(worst, vu - vp)
+        report(f"one call, N = {n}", tp, tu)
+
+    pairs = [(cloud(rng, 64), cloud(rng, 64)) for _ in range(20)]
+    k = args.calls
+
+    def loop(f):
+        return [float(f(*pairs[i % 20])) for i in range(k)]
+
+    tp, vp = timed(lambda: loop(ot.gromov.gromov_wasserstein2), 1)
+    tu, vu = timed(lambda: loop(gromov.gromov_wasserstein2), 1)
+    worst = max(worst, max(u - p for u, p in zip(vu, vp)))
+    report(f"{k} calls, N = 64", tp, tu)
+
+    s = args.shapes
+    shapes = [cloud(rng, 50) for _ in range(s)]
+
+    def pot_pairwise():
+        d = np.zeros((s, s))
+        for i in range(s):
+            for j in range(i + 1, s):
+                d[i, j] = d[j, i] = float(ot.gromov.gromov_wasserstein2(shapes[i], shapes[j]))
+        return d
+
+    tp, dp = timed(pot_pairwise, 1)
+    tu1, du = timed(lambda: gromov.gw_pairwise(shapes, threads=1), 1)
+    tua, du2 = timed(lambda: gromov.gw_pairwise(shapes), 1)
+    assert np.array_equal(du, du2)
+    worst = max(worst, float((du - dp).max()))
+    report(f"{s}x{s} all-pairs, N = 50, 1 thread", tp, tu1)
+    report(f"{s}x{s} all-pairs, N = 50, {os.cpu_count()} threads", tp, tua)
+
+    ok = worst <= 1e-9
+    print(f"largest unioma - POT value difference: {worst:.3e} ({'ok' if ok else 'ABOVE 1e-9'})")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"rows": rows, "worst_value_diff": worst}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
