@@ -1,6 +1,8 @@
 """POT 0.9.7.post1 against unioma through Python, on the same inputs in one run:
 
-  1. one exact GW call (`gromov_wasserstein2`) at N = 32 .. 512;
+  1. one exact GW call (`gromov_wasserstein2`) at N = 32 .. 512: `--instances` problems per N
+     (N points in the plane against N points in 3-d, distances divided by their maximum, as
+     `unioma bench gw`), each timed `--repeats` times; the time is the median per call;
   2. 1000 calls at N = 64 (20 distinct pairs, cycled: the per-call overhead counts);
   3. the 100 x 100 all-pairs GW matrix at N = 50 (4950 solves; POT in a Python loop, unioma
      in one `gw_pairwise` call with 1 thread, then with every core).
@@ -46,6 +48,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="32,64,128,256,512")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--instances", type=int, default=5)
     ap.add_argument("--calls", type=int, default=1000)
     ap.add_argument("--shapes", type=int, default=100)
     ap.add_argument("--json", default=None)
@@ -60,12 +63,20 @@ def main():
         rows.append({"workload": name, "pot_s": tp, "unioma_s": tu, "ratio": tp / tu})
         print(f"{name:<34} {tp:>10.4f} {tu:>10.4f} {tp / tu:>6.1f}x", flush=True)
 
+    # One untimed warm-up call each.
+    w = cloud(rng, 16)
+    ot.gromov.gromov_wasserstein2(w, w)
+    gromov.gromov_wasserstein2(w, w)
     for n in [int(s) for s in args.sizes.split(",")]:
-        a, b = cloud(rng, n), cloud(rng, n)
-        tp, vp = timed(lambda: float(ot.gromov.gromov_wasserstein2(a, b)), args.repeats)
-        tu, vu = timed(lambda: float(gromov.gromov_wasserstein2(a, b)), args.repeats)
-        worst = max(worst, vu - vp)
-        report(f"one call, N = {n}", tp, tu)
+        tps, tus = [], []
+        for _ in range(args.instances):
+            a, b = cloud(rng, n), cloud(rng, n, d=3)
+            tp, vp = timed(lambda: float(ot.gromov.gromov_wasserstein2(a, b)), args.repeats)
+            tu, vu = timed(lambda: float(gromov.gromov_wasserstein2(a, b)), args.repeats)
+            tps.append(tp)
+            tus.append(tu)
+            worst = max(worst, vu - vp)
+        report(f"one call, N = {n}", statistics.median(tps), statistics.median(tus))
 
     pairs = [(cloud(rng, 64), cloud(rng, 64)) for _ in range(20)]
     k = args.calls

@@ -10,3 +10,5 @@ features="unioma-cli/hdf5"
 cargo fmt --all -- --check
 cargo clippy --all-targets --release --features "$features" -- -D warnings
 cargo test --release --features "$features"
+# The Python package: its crate's fmt and clippy, the wheel, pytest (its own venv).
+./scripts/test_python.sh
