@@ -120,16 +120,27 @@ fn gw_options(
     })
 }
 
-fn thread_pool(threads: Option<usize>) -> PyResult<rayon::ThreadPool> {
-    if threads == Some(0) {
-        return Err(PyValueError::new_err(
+/// A pool of `threads` threads, or `None` for rayon's global pool (every core).
+fn thread_pool(threads: Option<usize>) -> PyResult<Option<rayon::ThreadPool>> {
+    match threads {
+        None => Ok(None),
+        Some(0) => Err(PyValueError::new_err(
             "threads must be at least 1 (or None)",
-        ));
+        )),
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map(Some)
+            .map_err(|e| PyRuntimeError::new_err(format!("cannot start threads: {e}"))),
     }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.unwrap_or(0))
-        .build()
-        .map_err(|e| PyRuntimeError::new_err(format!("cannot start threads: {e}")))
+}
+
+/// Runs `f` on `pool` (or the global pool).
+fn on<T: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> T + Send) -> T {
+    match pool {
+        Some(p) => p.install(f),
+        None => f(),
+    }
 }
 
 type SolveOut<'py> = (Bound<'py, PyArray2<f64>>, f64, usize, bool);
@@ -318,7 +329,9 @@ fn barycenter<'py>(
     let pool = thread_pool(threads)?;
     let initv = init.as_ref().map(|a| a.view());
     let r = solve(py, || {
-        pool.install(|| unioma_ot::gw_barycenter(&inputs, &weights, size, initv, &opts))
+        on(&pool, || {
+            unioma_ot::gw_barycenter(&inputs, &weights, size, initv, &opts)
+        })
     })?
     .map_err(value_err)?;
     let couplings = r
@@ -375,7 +388,9 @@ fn consensus<'py>(
     };
     let pool = thread_pool(threads)?;
     let r = solve(py, || {
-        pool.install(|| unioma_ot::gw_barycenter(&inputs, &weights, size, None, &opts))
+        on(&pool, || {
+            unioma_ot::gw_barycenter(&inputs, &weights, size, None, &opts)
+        })
     })?
     .map_err(value_err)?;
     Ok(r.c.into_pyarray(py))
@@ -397,7 +412,7 @@ fn batch_solve(
 ) -> PyResult<Vec<unioma_ot::Result<GwResult>>> {
     let pool = thread_pool(threads)?;
     solve(py, || {
-        pool.install(|| {
+        on(&pool, || {
             pairs
                 .par_iter()
                 .map_init(GwSolver::new, |s, pb| {
