@@ -68,9 +68,9 @@ def main(argv=None):
         opt.zero_grad()
         loss.backward()
         opt.step()
-        history.append((float(l_clip), float(l_gw)))
+        history.append((l_clip.item(), l_gw.item()))
         if step % 10 == 0 or step == args.steps - 1:
-            print(f"step {step:3d}  clip {float(l_clip):.4f}  gw {float(l_gw):.5f}")
+            print(f"step {step:3d}  clip {l_clip.item():.4f}  gw {l_gw.item():.5f}")
     return history
 
 

@@ -126,7 +126,7 @@ def test_float32_any_device_and_cstar_gradient(device):
     assert torch.isfinite(z.grad).all() and torch.isfinite(c.grad).all()
     # Numpy C* is accepted too.
     d2 = GWStructureLoss()(c.detach().cpu().numpy(), z)
-    assert abs(float(d2) - float(d)) < 1e-6
+    assert abs(d2.item() - d.item()) < 1e-6
 
 
 def test_consensus_matches_numpy_and_accepts_tensors():

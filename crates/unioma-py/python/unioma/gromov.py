@@ -305,7 +305,7 @@ def gromov_barycenters(
         count(max_iter, "max_iter"),
         real(tol, "tol"),
         bool(warmstartT),
-        threads,
+        None if threads is None else count(threads, "threads"),
     )
     if not log:
         return C
