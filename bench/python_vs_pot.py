@@ -2,13 +2,15 @@
 
   1. one exact GW call (`gromov_wasserstein2`) at N = 32 .. 512: `--instances` problems per N
      (N points in the plane against N points in 3-d, distances divided by their maximum, as
-     `unioma bench gw`), each timed `--repeats` times; the time is the median per call;
+     `unioma bench gw`); the time is the median over the instances;
   2. 1000 calls at N = 64 (20 distinct pairs, cycled: the per-call overhead counts);
   3. the 100 x 100 all-pairs GW matrix at N = 50 (4950 solves; POT in a Python loop, unioma
      in one `gw_pairwise` call with 1 thread, then with every core).
 
 BLAS is pinned to one thread before NumPy loads, so POT and unioma's single calls each use one
-core. Every unioma value is also checked against POT's (<= POT + 1e-9).
+core. POT and unioma run in turn `--repeats` times on each workload and the fastest run of
+each is kept (the machine is shared). Every unioma value is also checked against POT's
+(<= POT + 1e-9).
 
     python bench/python_vs_pot.py [--sizes 32,64,128,256,512] [--repeats 3] [--json OUT]
 """
@@ -36,18 +38,31 @@ def cloud(rng, n, d=2):
 
 
 def timed(f, repeats):
+    """Fastest of `repeats` runs (the least disturbed by other load) and the last result."""
     out, ts = None, []
     for _ in range(repeats):
         t = time.perf_counter()
         out = f()
         ts.append(time.perf_counter() - t)
-    return statistics.median(ts), out
+    return min(ts), out
+
+
+def alternating(fa, fb, repeats):
+    """`fa` and `fb` run in turn `repeats` times each, so that both see the same load; the
+    fastest run of each."""
+    ta, tb, ra, rb = [], [], None, None
+    for _ in range(repeats):
+        t, ra = timed(fa, 1)
+        ta.append(t)
+        t, rb = timed(fb, 1)
+        tb.append(t)
+    return min(ta), ra, min(tb), rb
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="32,64,128,256,512")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each timing (fastest kept)")
     ap.add_argument("--instances", type=int, default=5)
     ap.add_argument("--calls", type=int, default=1000)
     ap.add_argument("--shapes", type=int, default=100)
@@ -71,8 +86,11 @@ def main():
         tps, tus = [], []
         for _ in range(args.instances):
             a, b = cloud(rng, n), cloud(rng, n, d=3)
-            tp, vp = timed(lambda: float(ot.gromov.gromov_wasserstein2(a, b)), args.repeats)
-            tu, vu = timed(lambda: float(gromov.gromov_wasserstein2(a, b)), args.repeats)
+            tp, vp, tu, vu = alternating(
+                lambda: float(ot.gromov.gromov_wasserstein2(a, b)),
+                lambda: float(gromov.gromov_wasserstein2(a, b)),
+                args.repeats,
+            )
             tps.append(tp)
             tus.append(tu)
             worst = max(worst, vu - vp)
@@ -84,8 +102,9 @@ def main():
     def loop(f):
         return [float(f(*pairs[i % 20])) for i in range(k)]
 
-    tp, vp = timed(lambda: loop(ot.gromov.gromov_wasserstein2), 1)
-    tu, vu = timed(lambda: loop(gromov.gromov_wasserstein2), 1)
+    tp, vp, tu, vu = alternating(
+        lambda: loop(ot.gromov.gromov_wasserstein2), lambda: loop(gromov.gromov_wasserstein2), args.repeats
+    )
     worst = max(worst, max(u - p for u, p in zip(vu, vp)))
     report(f"{k} calls, N = 64", tp, tu)
 
@@ -99,9 +118,10 @@ def main():
                 d[i, j] = d[j, i] = float(ot.gromov.gromov_wasserstein2(shapes[i], shapes[j]))
         return d
 
-    tp, dp = timed(pot_pairwise, 1)
-    tu1, du = timed(lambda: gromov.gw_pairwise(shapes, threads=1), 1)
-    tua, du2 = timed(lambda: gromov.gw_pairwise(shapes), 1)
+    tp, dp, tu1, du = alternating(
+        pot_pairwise, lambda: gromov.gw_pairwise(shapes, threads=1), args.repeats
+    )
+    tua, du2 = timed(lambda: gromov.gw_pairwise(shapes), args.repeats)
     assert np.array_equal(du, du2)
     worst = max(worst, float((du - dp).max()))
     report(f"{s}x{s} all-pairs, N = 50, 1 thread", tp, tu1)
