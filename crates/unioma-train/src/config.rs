@@ -207,6 +207,10 @@ pub struct StructureConfig {
     /// Start of the alignment couplings: `pairing` (sample i of the batch to row i of the
     /// modality; the samples are paired) or `product` (`p qᵀ`, POT's start).
     pub coupling_start: CouplingInit,
+    /// `solved`: each `T_m = argmin GW(C*, K_z^m)` (exact Frank–Wolfe; GW is blind to which
+    /// sample is which, so it compares shapes only). `pairing`: `T_m` held at the pairing of
+    /// samples, so `d_m` also asks that sample i sit where C* puts sample i.
+    pub couplings: Couplings,
     /// Outer iterations of the barycenter (paper: 5).
     pub barycenter_iters: usize,
     /// Frank–Wolfe iteration cap of every GW solve.
@@ -300,6 +304,16 @@ pub enum LambdaOptimizer {
     Adamw,
 }
 
+/// How the couplings of `GW(C*, K_z^m)` are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Couplings {
+    /// Solved exactly (Frank–Wolfe from `coupling_start`).
+    Solved,
+    /// Held at the pairing of samples (no solve).
+    Pairing,
+}
+
 /// Learning-rate schedule after the linear warm-up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -361,6 +375,7 @@ impl Default for StructureConfig {
             embedding_kernel: EmbeddingKernel::Rbf,
             embedding_gamma_max: 16.0,
             coupling_start: CouplingInit::Pairing,
+            couplings: Couplings::Solved,
             barycenter_iters: 5,
             gw_max_iter: 1000,
         }

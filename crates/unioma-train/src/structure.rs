@@ -13,7 +13,7 @@ use unioma_ot::{
 
 use burn::tensor::Tensor;
 
-use crate::config::{CouplingInit, EmbeddingKernel, SeriesKernel, StructureConfig};
+use crate::config::{CouplingInit, Couplings, EmbeddingKernel, SeriesKernel, StructureConfig};
 use crate::error::{Result, TrainError};
 use crate::objectives::{constant, l2_normalise, values};
 
@@ -257,6 +257,8 @@ pub struct StructureOptions {
     pub embedding_gamma_max: f64,
     /// Start of the alignment couplings: the pairing of samples or `p qᵀ`.
     pub coupling_start: CouplingInit,
+    /// Couplings solved (exact GW) or held at the pairing of samples.
+    pub couplings: Couplings,
 }
 
 impl StructureOptions {
@@ -268,6 +270,7 @@ impl StructureOptions {
             embedding_kernel: c.embedding_kernel,
             embedding_gamma_max: c.embedding_gamma_max,
             coupling_start: c.coupling_start,
+            couplings: c.couplings,
         }
     }
 
@@ -373,29 +376,53 @@ pub fn gw_terms(
             ..GwProblem::new(cstar.view(), k.view())
         })
         .collect();
-    let gw_opts = opts.gw_options();
-    let solved = match pool {
-        Some(p) => p.install(|| unioma_ot::solve_batch(&problems, &gw_opts)),
-        None => unioma_ot::solve_batch(&problems, &gw_opts),
-    };
+    let solved: Vec<std::result::Result<(Array2<f64>, f64), unioma_ot::OtError>> =
+        match opts.couplings {
+            Couplings::Solved => {
+                let gw_opts = opts.gw_options();
+                let batch = match pool {
+                    Some(p) => p.install(|| unioma_ot::solve_batch(&problems, &gw_opts)),
+                    None => unioma_ot::solve_batch(&problems, &gw_opts),
+                };
+                batch
+                    .into_iter()
+                    .map(|r| r.map(|r| (r.plan, r.value)))
+                    .collect()
+            }
+            Couplings::Pairing => detached
+                .iter()
+                .zip(rows)
+                .map(|(k, r)| {
+                    let plan = pairing_coupling(n, r).ok_or_else(|| unioma_ot::OtError::InvalidOption {
+                        name: "structure.couplings",
+                        reason: format!(
+                            "`pairing` needs each modality's rows spread evenly over the batch ({} of {n})",
+                            r.len()
+                        ),
+                    })?;
+                    let value = unioma_ot::gw_value(cstar.view(), k.view(), plan.view(), unioma_ot::Loss::Square)?;
+                    Ok((plan, value))
+                })
+                .collect(),
+        };
     let p = 1.0 / n as f64;
     let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() * p * p;
     let mut terms = Vec::with_capacity(kz.len());
     let mut solver_values = Vec::with_capacity(kz.len());
     for (m, (r, k)) in solved.into_iter().zip(kz).enumerate() {
-        let r = r.map_err(|source| TrainError::Ot {
+        let (plan, value) = r.map_err(|source| TrainError::Ot {
             stage: format!("GW coupling of modality {m}"),
             source,
         })?;
         let nm = k.dims()[0];
         let q = 1.0 / nm as f64;
         // G = Tᵀ C* T, computed outside the graph.
-        let g = r.plan.t().dot(cstar).dot(&r.plan);
+        let g = plan.t().dot(cstar).dot(&plan);
         let g = constant(g.iter().copied().collect(), [nm, nm], k);
         let d = k.clone().square().sum().mul_scalar(q * q) - (k.clone() * g).sum().mul_scalar(2.0)
             + c_term;
         terms.push(d);
-        solver_values.push(r.value);
+        solver_values.push(value);
     }
     Ok((terms, solver_values))
 }
@@ -473,6 +500,7 @@ mod tests {
             embedding_kernel: EmbeddingKernel::Rbf,
             embedding_gamma_max: 1e12,
             coupling_start: CouplingInit::Product,
+            couplings: Couplings::Solved,
         }
     }
 
@@ -542,6 +570,38 @@ mod tests {
                 "entry {idx}: fd {fd} vs autodiff {an}"
             );
         }
+    }
+
+    #[test]
+    fn held_pairing_couplings_give_the_entrywise_distance() {
+        let device = Device::flex();
+        let n = 10;
+        let cstar = rbf_kernel(cloud(n, 3, 4).view(), None).unwrap().0;
+        let k = rbf_kernel(cloud(n, 2, 5).view(), None).unwrap().0;
+        let kz = Tensor::<2>::from_data(
+            TensorData::new(k.iter().copied().collect::<Vec<_>>(), [n, n]),
+            (&device, DType::F64),
+        );
+        let all: Vec<usize> = (0..n).collect();
+        let held = StructureOptions {
+            couplings: Couplings::Pairing,
+            ..opts()
+        };
+        let (terms, vals) = gw_terms(
+            &cstar,
+            std::slice::from_ref(&kz),
+            std::slice::from_ref(&all),
+            &held,
+            None,
+        )
+        .unwrap();
+        // T = I / n: d = sum_ik (C*_ik - K_ik)^2 / n^2.
+        let want = (&cstar - &k).mapv(|d| d * d).sum() / (n * n) as f64;
+        assert!((vals[0] - want).abs() < 1e-12, "{} vs {want}", vals[0]);
+        assert!((values(terms[0].clone())[0] - want).abs() < 1e-10);
+        // The solved coupling can only do better.
+        let (_, solved) = gw_terms(&cstar, &[kz], &[all], &opts(), None).unwrap();
+        assert!(solved[0] <= want + 1e-12, "{} vs {want}", solved[0]);
     }
 
     #[test]
