@@ -1,0 +1,186 @@
+//! Atomic writes: a temporary file in the same folder, flushed and synced, then renamed over
+//! the target, so an interrupted or failed write never leaves a half-written file where a good
+//! one was. The temporary file is removed on every failure, a panic of the writer included.
+//!
+//! ```
+//! let dir = tempfile::tempdir().unwrap();
+//! let path = dir.path().join("out.txt");
+//! unioma_io::write_atomic(&path, b"hello").unwrap();
+//! assert_eq!(std::fs::read(&path).unwrap(), b"hello");
+//! // A failing writer leaves the old contents and no temporary file.
+//! let err = unioma_io::write_atomic_with(&path, |_| Err(std::io::Error::other("disk full")));
+//! assert!(err.is_err());
+//! assert_eq!(std::fs::read(&path).unwrap(), b"hello");
+//! assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+//! ```
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::error::{IoError, Result};
+
+/// Distinguishes temporary files of concurrent writers in one process.
+static COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Removes the temporary file when dropped before [`TempGuard::keep`].
+struct TempGuard {
+    path: PathBuf,
+    armed: bool,
+}
+
+impl TempGuard {
+    fn keep(mut self) {
+        self.armed = false;
+    }
+}
+
+impl Drop for TempGuard {
+    fn drop(&mut self) {
+        if self.armed {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+/// The temporary file used for `path`: hidden, in the same folder (so the rename stays on one
+/// file system), unique per process and call.
+pub fn temp_path(path: &Path) -> PathBuf {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    dir.join(format!(
+        ".{}.tmp{}-{}",
+        path.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ))
+}
+
+/// Writes `path` atomically; `write` streams the contents.
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<()> {
+    let tmp = temp_path(path);
+    let file =
+        File::create(&tmp).map_err(|e| IoError::io(path, "create a temporary file for", e))?;
+    let guard = TempGuard {
+        path: tmp.clone(),
+        armed: true,
+    };
+    let mut w = BufWriter::new(file);
+    write(&mut w)
+        .and_then(|()| w.flush())
+        .and_then(|()| w.get_ref().sync_all())
+        .map_err(|e| IoError::io(path, "write", e))?;
+    drop(w);
+    std::fs::rename(&tmp, path).map_err(|e| IoError::io(path, "rename into", e))?;
+    guard.keep();
+    Ok(())
+}
+
+/// [`write_atomic_with`] for bytes in memory.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_with(path, |w| w.write_all(bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entries(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn replaces_the_old_contents() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.bin");
+        write_atomic(&p, b"one").unwrap();
+        write_atomic(&p, b"two").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"two");
+        assert_eq!(entries(dir.path()), vec!["a.bin"]);
+    }
+
+    #[test]
+    fn a_failed_write_removes_the_temporary_file_and_keeps_the_old_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.bin");
+        write_atomic(&p, b"good").unwrap();
+        let e = write_atomic_with(&p, |w| {
+            w.write_all(b"half")?;
+            Err(std::io::Error::other("disk full"))
+        })
+        .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                IoError::Io {
+                    action: "write",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("a.bin") && e.to_string().contains("disk full"));
+        assert_eq!(std::fs::read(&p).unwrap(), b"good");
+        assert_eq!(entries(dir.path()), vec!["a.bin"]);
+    }
+
+    #[test]
+    fn a_panicking_writer_removes_the_temporary_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.bin");
+        let r = std::panic::catch_unwind(|| {
+            let _ = write_atomic_with(&p, |_| panic!("writer bug"));
+        });
+        assert!(r.is_err());
+        assert!(entries(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn a_failed_rename_removes_the_temporary_file() {
+        let dir = tempfile::tempdir().unwrap();
+        // The target is a non-empty folder: the rename fails after the write succeeded.
+        let p = dir.path().join("taken");
+        std::fs::create_dir(&p).unwrap();
+        std::fs::write(p.join("x"), b"x").unwrap();
+        let e = write_atomic(&p, b"data").unwrap_err();
+        assert!(
+            matches!(
+                e,
+                IoError::Io {
+                    action: "rename into",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert_eq!(entries(dir.path()), vec!["taken"]);
+    }
+
+    #[test]
+    fn a_missing_folder_is_a_typed_error_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("no/such/a.bin");
+        let e = write_atomic(&p, b"x").unwrap_err();
+        assert!(e.to_string().contains("no/such/a.bin"), "{e}");
+    }
+
+    #[test]
+    fn temporary_names_are_unique() {
+        let p = Path::new("/x/y.json");
+        assert_ne!(temp_path(p), temp_path(p));
+        assert_eq!(temp_path(p).parent(), Some(Path::new("/x")));
+    }
+}

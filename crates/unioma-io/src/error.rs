@@ -1,0 +1,78 @@
+//! The typed error of this crate: every variant names the file, option or name at fault and
+//! what failed.
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+/// Everything the helpers of this crate refuse.
+#[derive(Debug, Error)]
+pub enum IoError {
+    /// A file could not be read, written, renamed or created.
+    #[error("cannot {action} {path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// "read", "write", "rename into", ...
+        action: &'static str,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A name that would become a path component is unsafe or malformed.
+    #[error("invalid {kind} name {name:?}: {reason}")]
+    Name {
+        /// What the name names ("modality", "dataset", ...).
+        kind: &'static str,
+        /// The name as given.
+        name: String,
+        /// Which rule it breaks.
+        reason: String,
+    },
+    /// An allocation that a header, option or file asks for exceeds the memory budget.
+    #[error("{what} needs {} but the memory budget is {} (set {} or --memory-budget to raise it)", crate::budget::human(*bytes), crate::budget::human(*budget), crate::budget::ENV_VAR)]
+    Budget {
+        /// What would be allocated, with the file or option it comes from.
+        what: String,
+        /// Bytes asked for (saturated at `u128::MAX` when the size itself overflows).
+        bytes: u128,
+        /// The budget in bytes.
+        budget: u128,
+    },
+    /// The memory budget itself is malformed (`UNIOMA_MEMORY_BUDGET` or `--memory-budget`).
+    #[error("invalid memory budget {value:?}: {reason}")]
+    BudgetSpec {
+        /// The value given.
+        value: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A checksummed file failed its checks (magic, version, length or checksum).
+    #[error("{path}: {reason}")]
+    Envelope {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
+    },
+    /// An `.npy` header is unreadable or declares more data than the file or the budget holds.
+    #[error("{path}: {reason}")]
+    Npy {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        reason: String,
+    },
+}
+
+impl IoError {
+    pub(crate) fn io(path: &std::path::Path, action: &'static str, source: std::io::Error) -> Self {
+        IoError::Io {
+            path: path.to_path_buf(),
+            action,
+            source,
+        }
+    }
+}
+
+/// Result alias for this crate.
+pub type Result<T> = std::result::Result<T, IoError>;
