@@ -20,6 +20,9 @@ pub enum DataError {
     /// A split file is not a readable safetensors file (truncated, corrupt).
     #[error("{path}: not a readable safetensors file ({reason})")]
     Corrupt { path: PathBuf, reason: String },
+    /// A split file's bytes do not match the checksum its manifest records.
+    #[error("{path}: {reason}")]
+    Checksum { path: PathBuf, reason: String },
     /// A split file disagrees with the manifest.
     #[error("{path}: field '{field}': {reason}")]
     Field {
@@ -42,6 +45,10 @@ pub enum DataError {
         name: String,
         known: String,
     },
+    /// A file check of the shared I/O layer failed: an unsafe name, the memory budget, a
+    /// damaged or oversized file, a failed atomic write.
+    #[error(transparent)]
+    File(#[from] unioma_io::IoError),
     /// An invalid option value.
     #[error("invalid option {name}: {reason}")]
     InvalidOption { name: &'static str, reason: String },

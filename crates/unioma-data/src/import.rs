@@ -15,6 +15,7 @@ use crate::manifest::{
     Manifest, ModalityKind, ModalitySpec, Provenance, TargetKind, TargetSpec, FORMAT,
 };
 use crate::store::{Split, TargetData};
+use unioma_io::NameKind;
 
 /// One input file and the kind it is read as (`None`: inferred from the array's rank).
 #[derive(Debug, Clone, PartialEq)]
@@ -82,6 +83,9 @@ fn read_npy(path: &Path) -> Result<Loaded> {
         field: "(file)".into(),
         reason: format!("not a readable .npy array ({e})"),
     };
+    // The header's shape against the file's length and the memory budget, before the reader
+    // allocates what the header declares.
+    unioma_io::npy::check_npy(path)?;
     // Try the element types in turn; only a descriptor mismatch moves on to the next one, so a
     // truncated or corrupt file reports its own error.
     match ArrayD::<f64>::read_npy(open()?) {
@@ -114,6 +118,15 @@ fn read_csv(path: &Path) -> Result<Loaded> {
         field: "(file)".into(),
         reason,
     };
+    // At most one number per two bytes of text, 8 bytes each in memory (x2 for the copy).
+    let len = std::fs::metadata(path)
+        .map_err(|e| DataError::Io {
+            path: path.to_path_buf(),
+            action: "read",
+            source: e,
+        })?
+        .len();
+    unioma_io::budget::check(format!("{} (CSV values)", path.display()), 8 * len as u128)?;
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(false)
         .trim(csv::Trim::All)
@@ -232,6 +245,29 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
             name: "modality",
             reason: "give at least one --modality NAME=PATH".into(),
         });
+    }
+    // Names become tensor names and file names downstream: the one rule, before reading
+    // anything; a name may be used once across modalities and targets.
+    unioma_io::validate_name(NameKind::Dataset, &spec.name)?;
+    for m in &spec.modalities {
+        unioma_io::validate_name(NameKind::Modality, &m.name)?;
+    }
+    for t in &spec.targets {
+        unioma_io::validate_name(NameKind::Target, &t.name)?;
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for n in spec
+        .modalities
+        .iter()
+        .map(|m| &m.name)
+        .chain(spec.targets.iter().map(|t| &t.name))
+    {
+        if !seen.insert(n.as_str()) {
+            return Err(DataError::InvalidOption {
+                name: "modality/target",
+                reason: format!("the name '{n}' is given twice"),
+            });
+        }
     }
     let mut n: Option<(usize, PathBuf)> = None;
     let mut modalities = Vec::new();

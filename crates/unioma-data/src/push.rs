@@ -59,6 +59,9 @@ impl Default for PushConfig {
     }
 }
 
+/// Bytes of one sample in memory: image, force window, proprio, object_next (f32), two labels.
+const SAMPLE_BYTES: usize = 4 * (IMAGE * IMAGE + FORCE_WINDOW * 6 + 4 + 2) + 2 * 8;
+
 /// One sample before splitting.
 struct Sample {
     image: Vec<f32>,
@@ -143,7 +146,24 @@ pub fn generate(config: &PushConfig) -> Result<(Manifest, BTreeMap<String, Split
     // The first sample is the step whose readings complete the force window.
     let warm = FORCE_WINDOW / SUBSTEPS - 1;
     let per_traj = config.steps - warm - 1;
-    let trajectories = config.samples.div_ceil(per_traj).max(3);
+    // Three trajectories at least (one per split): fewer samples are refused, not silently
+    // raised to that minimum.
+    let min = 3 * per_traj;
+    if config.samples < min {
+        return Err(DataError::InvalidOption {
+            name: "samples",
+            reason: format!(
+                "{} samples cannot fill three splits: the generator needs at least {min} (3 trajectories of {per_traj})",
+                config.samples
+            ),
+        });
+    }
+    let trajectories = config.samples.div_ceil(per_traj);
+    // Every sample is held twice (generated, then split) before it is written.
+    unioma_io::budget::check(
+        format!("push-builtin with {} samples", config.samples),
+        (trajectories as u128 * per_traj as u128).saturating_mul(2 * SAMPLE_BYTES as u128),
+    )?;
     let mut samples = Vec::with_capacity(trajectories * per_traj);
     for k in 0..trajectories {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);

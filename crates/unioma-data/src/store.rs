@@ -3,15 +3,17 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use ndarray::{Array1, ArrayD, Axis, IxDyn};
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
 
 use crate::error::{DataError, Result};
 use crate::manifest::{Manifest, TargetKind, FORMAT};
+use unioma_io::NameKind;
 
 /// Values of one target over a split.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,43 +60,18 @@ fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -
     }
 }
 
-/// Writes `path` through a temporary file in the same folder and a rename, so an interrupted
-/// or failed write never leaves a half-written file where a good one was. `write` streams the
-/// contents.
+/// Writes `path` atomically (see [`unioma_io::write_atomic_with`], the one implementation);
+/// kept here, with this crate's error type, for callers not yet moved to `unioma_io`.
 pub fn write_atomic_with(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        path.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default(),
-        std::process::id()
-    ));
-    let result = (|| {
-        let mut w = BufWriter::new(File::create(&tmp)?);
-        write(&mut w)?;
-        w.flush()?;
-        w.get_ref().sync_all()
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(path, "write")(e));
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(path, "rename into")(e)
-    })
+    Ok(unioma_io::write_atomic_with(path, write)?)
 }
 
 /// [`write_atomic_with`] for bytes in memory.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic_with(path, |w| w.write_all(bytes))
+    Ok(unioma_io::write_atomic(path, bytes)?)
 }
 
 /// Checks the manifest itself: per-sample ranks by kind (image (C, H, W), series (T, V),
@@ -106,6 +83,19 @@ fn check_manifest(m: &Manifest, path: &Path) -> Result<()> {
     };
     if m.format != FORMAT {
         return Err(bad(format!("format '{}', expected '{FORMAT}'", m.format)));
+    }
+    // Names become path parts (split files, encoder and TCK files, experiment folders): one
+    // rule for all of them, before anything else uses them.
+    let name_err = |e: unioma_io::IoError| bad(e.to_string());
+    unioma_io::validate_name(NameKind::Dataset, &m.name).map_err(name_err)?;
+    for spec in &m.modalities {
+        unioma_io::validate_name(NameKind::Modality, &spec.name).map_err(name_err)?;
+    }
+    for spec in &m.targets {
+        unioma_io::validate_name(NameKind::Target, &spec.name).map_err(name_err)?;
+    }
+    for split in m.splits.keys() {
+        unioma_io::validate_name(NameKind::Split, split).map_err(name_err)?;
     }
     let mut names = std::collections::HashSet::new();
     for spec in &m.modalities {
@@ -274,6 +264,48 @@ fn check_groups(m: &Manifest, splits: &[(String, BTreeMap<String, Array1<i64>>)]
     Ok(())
 }
 
+/// The checksums a manifest written by [`write_dataset`] carries under its `integrity` key:
+/// CRC-32 of each split file's bytes, and of the manifest itself (its canonical compact JSON
+/// without this key, followed by the split checksums). Manifests written by other tools may
+/// lack the key; their files are then checked for structure only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Integrity {
+    /// Always `crc32`.
+    algorithm: String,
+    /// Checksum of the manifest, 8 hex digits.
+    manifest: String,
+    /// Checksum of each split file, 8 hex digits.
+    splits: BTreeMap<String, String>,
+}
+
+/// The only checksum algorithm written and read.
+const ALGORITHM: &str = "crc32";
+
+fn manifest_checksum(m: &Manifest, splits: &BTreeMap<String, String>) -> String {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&serde_json::to_vec(m).expect("manifest serialises"));
+    for (k, v) in splits {
+        h.update(k.as_bytes());
+        h.update(b"=");
+        h.update(v.as_bytes());
+        h.update(b"\n");
+    }
+    format!("{:08x}", h.finalize())
+}
+
+fn file_checksum(bytes: &[u8]) -> String {
+    format!("{:08x}", crc32fast::hash(bytes))
+}
+
+/// The manifest file as written: the manifest's fields, then `integrity`.
+#[derive(Serialize)]
+struct Stored<'a> {
+    #[serde(flatten)]
+    manifest: &'a Manifest,
+    integrity: &'a Integrity,
+}
+
 fn split_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.safetensors"))
 }
@@ -314,6 +346,7 @@ pub fn write_dataset(
         .collect();
     check_groups(manifest, &groups)?;
     std::fs::create_dir_all(dir).map_err(io(dir, "create"))?;
+    let mut checksums = BTreeMap::new();
     for (name, split) in splits {
         let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (k, t) in &split.modalities {
@@ -354,9 +387,19 @@ pub fn write_dataset(
             field: "(file)".into(),
             reason: e.to_string(),
         })?;
+        checksums.insert(name.clone(), file_checksum(&bytes));
         write_atomic(&split_path(dir, name), &bytes)?;
     }
-    let json = serde_json::to_vec_pretty(manifest).expect("manifest serialises");
+    let integrity = Integrity {
+        algorithm: ALGORITHM.into(),
+        manifest: manifest_checksum(manifest, &checksums),
+        splits: checksums,
+    };
+    let json = serde_json::to_vec_pretty(&Stored {
+        manifest,
+        integrity: &integrity,
+    })
+    .expect("manifest serialises");
     write_atomic(&dir.join("manifest.json"), &json)
 }
 
@@ -367,21 +410,51 @@ pub struct Dataset {
     pub dir: PathBuf,
     /// Its manifest.
     pub manifest: Manifest,
+    /// CRC-32 of each split file, when the manifest carries them.
+    checksums: Option<BTreeMap<String, String>>,
 }
 
 impl Dataset {
     /// Opens and validates every split (shapes, dtypes, NaN policy, group disjointness).
     pub fn open(dir: &Path) -> Result<Dataset> {
         let mpath = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&mpath).map_err(io(&mpath, "read"))?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| DataError::Manifest {
+        let text = unioma_io::read_bounded_to_string(&mpath)?;
+        let bad = |reason: String| DataError::Manifest {
             path: mpath.clone(),
-            reason: e.to_string(),
-        })?;
+            reason,
+        };
+        let mut value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let integrity = value
+            .as_object_mut()
+            .and_then(|o| o.remove("integrity"))
+            .map(|v| serde_json::from_value::<Integrity>(v))
+            .transpose()
+            .map_err(|e| bad(format!("integrity: {e}")))?;
+        let manifest: Manifest = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;
         check_manifest(&manifest, &mpath)?;
+        if let Some(i) = &integrity {
+            if i.algorithm != ALGORITHM {
+                return Err(bad(format!(
+                    "integrity algorithm '{}', expected '{ALGORITHM}'",
+                    i.algorithm
+                )));
+            }
+            let want = manifest_checksum(&manifest, &i.splits);
+            if want != i.manifest {
+                return Err(bad(format!(
+                    "checksum mismatch (stored {}, computed {want}): the manifest is damaged or was edited",
+                    i.manifest
+                )));
+            }
+            if !i.splits.keys().eq(manifest.splits.keys()) {
+                return Err(bad("integrity lists other splits than the manifest".into()));
+            }
+        }
         let ds = Dataset {
             dir: dir.to_path_buf(),
             manifest,
+            checksums: integrity.map(|i| i.splits),
         };
         let mut groups = Vec::new();
         for name in ds.manifest.splits.keys() {
@@ -416,7 +489,18 @@ impl Dataset {
             });
         }
         let path = split_path(&self.dir, name);
-        let bytes = std::fs::read(&path).map_err(io(&path, "read"))?;
+        let bytes = unioma_io::read_bounded(&path)?;
+        if let Some(want) = self.checksums.as_ref().and_then(|c| c.get(name)) {
+            let got = file_checksum(&bytes);
+            if &got != want {
+                return Err(DataError::Checksum {
+                    path: path.clone(),
+                    reason: format!(
+                        "checksum mismatch (manifest says {want}, file has {got}): the file is damaged or was replaced"
+                    ),
+                });
+            }
+        }
         let st = SafeTensors::deserialize(&bytes).map_err(|e| DataError::Corrupt {
             path: path.clone(),
             reason: e.to_string(),
@@ -447,7 +531,12 @@ impl Dataset {
                         .collect(),
                     d => return Err(field(&tname, format!("dtype {d:?}, expected F32 or F64"))),
                 };
-                Ok(ArrayD::from_shape_vec(IxDyn(&shape), v).expect("safetensors checked the size"))
+                ArrayD::from_shape_vec(IxDyn(&shape), v).map_err(|e| {
+                    field(
+                        &tname,
+                        format!("shape {shape:?} does not fit its data ({e})"),
+                    )
+                })
             };
             if self.manifest.modality(&tname).is_some() {
                 split.modalities.insert(tname.clone(), floats()?);
