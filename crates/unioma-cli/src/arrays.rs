@@ -26,6 +26,9 @@ fn read<D: Dimension>(path: &Path, what: &str) -> Result<Array<f64, D>, CliError
         path: path.to_path_buf(),
         reason: format!("not a {what} of float64/float32 ({e})"),
     };
+    // The header's shape against the file's real length and the memory budget, before the
+    // reader allocates what the header declares.
+    unioma_io::npy::check_npy(path)?;
     // Only a wrong element type moves on to float32: a truncated or corrupt file reports its
     // own error.
     match Array::<f64, D>::read_npy(open(path)?) {
@@ -52,13 +55,25 @@ pub fn read_vector(path: &Path) -> Result<Array1<f64>, CliError> {
     read(path, "1-D array")
 }
 
-/// Writes through a temporary file and a rename (see `unioma_data::store::write_atomic_with`),
-/// so a failed write never destroys the previous result.
+/// Writes through a temporary file and a rename ([`unioma_io::write_atomic_with`]), so a
+/// failed write never destroys the previous result nor leaves a temporary file.
 pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<(), CliError> {
-    Ok(unioma_data::store::write_atomic_with(path, write)?)
+    Ok(unioma_io::write_atomic_with(path, write)?)
+}
+
+/// Refuses a computation whose arrays would need more than the memory budget; `what` names
+/// the option or files it follows from.
+pub fn check_budget(what: impl Into<String>, bytes: u128) -> Result<(), CliError> {
+    Ok(unioma_io::budget::check(what, bytes)?)
+}
+
+/// The side of a square `.npy` matrix, from its header alone (checked like a read).
+pub fn square_side(path: &Path) -> Result<usize, CliError> {
+    let h = unioma_io::npy::check_npy(path)?;
+    Ok(h.shape.first().copied().unwrap_or(0))
 }
 
 /// Writes an array as `.npy`, atomically.

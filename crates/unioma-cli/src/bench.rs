@@ -206,7 +206,7 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
     }
     let _ = std::fs::remove_dir_all(&scratch);
     if let Some(p) = a.json_out {
-        unioma_data::store::write_atomic(
+        unioma_io::write_atomic(
             &p,
             serde_json::to_string_pretty(&rows)
                 .expect("rows serialise")

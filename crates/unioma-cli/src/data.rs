@@ -496,6 +496,11 @@ fn generate_mujoco(a: &GenerateArgs) -> Result<(), CliError> {
 pub fn run(which: DataCommand) -> Result<(), CliError> {
     match which {
         DataCommand::Generate(a) => {
+            if a.samples == 0 {
+                return Err(CliError::Usage(
+                    "--samples 0: a dataset needs samples in each of its three splits".into(),
+                ));
+            }
             if MUJOCO_GENERATORS.contains(&a.name.as_str()) {
                 return generate_mujoco(&a);
             }

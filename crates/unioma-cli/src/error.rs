@@ -27,6 +27,10 @@ pub enum CliError {
         context: String,
         source: unioma_kernels::KernelError,
     },
+    /// A check of the shared I/O layer failed: an unsafe name, the memory budget, a damaged
+    /// or oversized file, a failed atomic write.
+    #[error(transparent)]
+    File(#[from] unioma_io::IoError),
     /// The data layer refused its input.
     #[error(transparent)]
     Data(#[from] unioma_data::DataError),

@@ -31,7 +31,7 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
     let out = a
         .out
         .unwrap_or_else(|| a.run.join(format!("eval-{}.json", a.split)));
-    unioma_data::store::write_atomic(&out, json.as_bytes())?;
+    unioma_io::write_atomic(&out, json.as_bytes())?;
     if a.json {
         println!("{json}");
     } else {
@@ -88,7 +88,7 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
             .unwrap_or_else(|_| "unioma".into());
         let script = slurm_script(&a.file, &out, cells.len(), a.seeds, &bin);
         let path = out.join("slurm.sh");
-        unioma_data::store::write_atomic(&path, script.as_bytes())?;
+        unioma_io::write_atomic(&path, script.as_bytes())?;
         println!(
             "{} cells; submit with: sbatch {}",
             cells.len(),
@@ -118,6 +118,7 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
             &out.join("report"),
             &format!("Experiment {}", spec.name),
         )?;
+        warn_incomplete(&w);
         println!(
             "report: {} ({} figures)",
             w.markdown.display(),
@@ -125,6 +126,20 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
+}
+
+/// Says on stderr which cells the tables leave out for want of an `eval.json`.
+fn warn_incomplete(w: &report::Written) {
+    if !w.incomplete.is_empty() {
+        eprintln!(
+            "warning: {} cell folders have no eval.json and are left out of the tables (listed in {}):",
+            w.incomplete.len(),
+            w.markdown.display()
+        );
+        for p in &w.incomplete {
+            eprintln!("  {}", p.display());
+        }
+    }
 }
 
 /// Arguments of `unioma report`.
@@ -144,6 +159,7 @@ pub struct ReportArgs {
 pub fn report_cmd(a: ReportArgs) -> Result<(), CliError> {
     let out = a.out.unwrap_or_else(|| a.dir.join("report"));
     let w = report::report(&a.dir, &out, &a.title)?;
+    warn_incomplete(&w);
     println!("tables: {} and {}", w.markdown.display(), w.csv.display());
     for f in &w.figures {
         println!("figure: {} (+ .svg)", f.display());

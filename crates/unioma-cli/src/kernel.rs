@@ -71,6 +71,17 @@ pub struct KernelArgs {
 
 /// Runs `unioma kernel`.
 pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
+    // The N x N kernel (and the distance and Gram matrices it is made from) from the header,
+    // before reading.
+    let n = unioma_io::npy::check_npy(&a.input)?
+        .shape
+        .first()
+        .copied()
+        .unwrap_or(0) as u128;
+    crate::arrays::check_budget(
+        format!("the kernel of {n} samples of {}", a.input.display()),
+        3 * 8 * n * n,
+    )?;
     let x = read_any(&a.input)?;
     let ndim = x.ndim();
     let input = a.input.display().to_string();
@@ -85,11 +96,7 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
         })?;
         let model = match &a.model {
             Some(path) => {
-                let text = std::fs::read_to_string(path).map_err(|e| CliError::Io {
-                    path: path.clone(),
-                    action: "read",
-                    source: e,
-                })?;
+                let text = unioma_io::read_bounded_to_string(path)?;
                 Tck::from_json(&text).map_err(CliError::kernel(path.display().to_string()))?
             }
             None => {
@@ -116,6 +123,15 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
             .map_err(CliError::kernel(input.clone()))?;
         let other = match &a.against {
             Some(path) => {
+                let m = unioma_io::npy::check_npy(path)?
+                    .shape
+                    .first()
+                    .copied()
+                    .unwrap_or(0) as u128;
+                crate::arrays::check_budget(
+                    format!("the kernel of {n} x {m} samples against {}", path.display()),
+                    8 * n * m,
+                )?;
                 let y = read_any(path)?.into_dimensionality::<Ix3>().map_err(|_| {
                     CliError::Usage(format!(
                         "{}: series must have shape (N, T, V)",

@@ -18,6 +18,10 @@ use clap::{Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "unioma", version, about)]
 struct Cli {
+    /// Memory budget for arrays sized by files or options (bytes, or with K/M/G/T; default
+    /// 8G, or UNIOMA_MEMORY_BUDGET): larger inputs and sizes are refused before allocating.
+    #[arg(long, global = true, value_name = "BYTES")]
+    memory_budget: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -55,6 +59,18 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(b) = &cli.memory_budget {
+        match unioma_io::budget::parse_bytes(b) {
+            Ok(bytes) => unioma_io::budget::set_budget(bytes),
+            Err(e) => {
+                eprintln!("error: --memory-budget: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    } else if let Err(e) = unioma_io::budget::budget() {
+        eprintln!("error: {}: {e}", unioma_io::budget::ENV_VAR);
+        return ExitCode::from(2);
+    }
     let result = match cli.command {
         Command::Gw(a) => solve::gw(a),
         Command::Barycenter(a) => solve::barycenter(a),

@@ -11,7 +11,9 @@ use unioma_ot::{
     EntropicOptions, EntropicScheme, GwOptions, GwSolver, Loss, OtError, Symmetry,
 };
 
-use crate::arrays::{read_matrix, read_vector, write_array, write_atomic};
+use crate::arrays::{
+    check_budget, read_matrix, read_vector, square_side, write_array, write_atomic,
+};
 use crate::error::CliError;
 use crate::examples::cloud_distances;
 
@@ -112,6 +114,17 @@ fn read_opt_vector(p: &Option<PathBuf>) -> Result<Option<Array1<f64>>, CliError>
 
 /// Runs `unioma gw`.
 pub fn gw(a: GwArgs) -> Result<(), CliError> {
+    // The solver's working set from the headers, before reading: copies of both structures
+    // and a few n1 x n2 arrays (plan, gradient, LP state).
+    let (n1, n2) = (square_side(&a.c1)? as u128, square_side(&a.c2)? as u128);
+    check_budget(
+        format!(
+            "gw between {} ({n1} points) and {} ({n2} points)",
+            a.c1.display(),
+            a.c2.display()
+        ),
+        8 * (2 * n1 * n1 + 2 * n2 * n2 + 6 * n1 * n2),
+    )?;
     let c1 = read_matrix(&a.c1)?;
     let c2 = read_matrix(&a.c2)?;
     let p = read_opt_vector(&a.p)?;
@@ -296,6 +309,19 @@ pub fn barycenter(a: BarycenterArgs) -> Result<(), CliError> {
             a.inputs.len()
         )));
     }
+    // The working set from --size and the headers, before reading anything: the barycenter
+    // and its update (size^2 each, a few), each input's couplings and gradients
+    // (size x n_s) and its structure.
+    let size = a.size as u128;
+    let mut bytes = 4 * size * size;
+    for p in &a.inputs {
+        let n = square_side(p)? as u128;
+        bytes = bytes.saturating_add(6 * size * n + 2 * n * n);
+    }
+    check_budget(
+        format!("barycenter --size {} of {} inputs", a.size, a.inputs.len()),
+        bytes.saturating_mul(8),
+    )?;
     let cs: Vec<Array2<f64>> = a
         .inputs
         .iter()

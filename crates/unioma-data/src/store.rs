@@ -428,7 +428,7 @@ impl Dataset {
         let integrity = value
             .as_object_mut()
             .and_then(|o| o.remove("integrity"))
-            .map(|v| serde_json::from_value::<Integrity>(v))
+            .map(serde_json::from_value::<Integrity>)
             .transpose()
             .map_err(|e| bad(format!("integrity: {e}")))?;
         let manifest: Manifest = serde_json::from_value(value).map_err(|e| bad(e.to_string()))?;

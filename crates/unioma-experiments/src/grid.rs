@@ -77,30 +77,73 @@ impl Cell {
     /// Folder of the cell under the experiment's output folder.
     pub fn dir(&self, out: &Path) -> PathBuf {
         out.join(&self.dataset)
-            .join(self.method.replace('+', "_plus_"))
+            .join(method_dir(&self.method))
             .join(format!("seed-{}", self.seed))
     }
+}
+
+/// The folder name of a method (`+` is spelled out).
+pub fn method_dir(method: &str) -> String {
+    method.replace('+', "_plus_")
 }
 
 impl ExperimentSpec {
     /// Reads an experiment file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, "reading", e))?;
+        let text = unioma_io::read_bounded_to_string(path)?;
         let spec: ExperimentSpec = toml::from_str(&text)
             .map_err(|e| ExperimentError::spec(path.display().to_string(), e.message()))?;
-        if spec.methods.is_empty() || spec.datasets.is_empty() {
-            return Err(ExperimentError::spec(
-                path.display().to_string(),
-                "needs at least one method and one dataset",
-            ));
-        }
+        spec.check()
+            .map_err(|e| ExperimentError::spec(path.display().to_string(), e))?;
         Ok(spec)
+    }
+
+    /// The rules every experiment follows before any cell is made: at least one method, one
+    /// dataset and one seed; names that are safe folder names (the one rule of
+    /// [`unioma_io::validate_name`]: a cell folder never leaves the output folder); no
+    /// dataset or method twice (they would share cell folders).
+    pub fn check(&self) -> std::result::Result<(), String> {
+        use unioma_io::NameKind;
+        if self.methods.is_empty() || self.datasets.is_empty() {
+            return Err("needs at least one method and one dataset".into());
+        }
+        if self.seeds == 0 {
+            return Err("seeds = 0 makes no cells; give at least 1".into());
+        }
+        let name_err = |e: unioma_io::IoError| e.to_string();
+        unioma_io::validate_name(NameKind::Experiment, &self.name).map_err(name_err)?;
+        unioma_io::validate_unique_names(
+            NameKind::Dataset,
+            self.datasets.iter().map(|d| d.name.as_str()),
+        )
+        .map_err(name_err)?;
+        unioma_io::validate_unique_names(NameKind::Method, self.methods.iter().map(String::as_str))
+            .map_err(name_err)?;
+        // Two spellings of one folder ("a+b" and "a_plus_b") would share it too.
+        unioma_io::validate_unique_names(
+            NameKind::Method,
+            self.methods
+                .iter()
+                .map(|m| method_dir(m))
+                .collect::<Vec<_>>()
+                .iter()
+                .map(String::as_str),
+        )
+        .map_err(|e| format!("{} (as a folder name)", name_err(e)))?;
+        Ok(())
     }
 
     /// Every cell, in a fixed order (dataset, method, seed); every config is checked here, so
     /// a typo fails before the first run.
     pub fn cells(&self, seeds: Option<u64>, extra: &[String]) -> Result<Vec<Cell>> {
+        if seeds == Some(0) {
+            return Err(ExperimentError::spec(
+                "--seeds",
+                "0 seeds make no cells; give at least 1",
+            ));
+        }
+        self.check()
+            .map_err(|e| ExperimentError::spec(format!("experiment `{}`", self.name), e))?;
         let base = toml::to_string(&self.train).expect("a table serialises");
         let mut out = Vec::new();
         for d in &self.datasets {
@@ -187,7 +230,7 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<EvalReport> {
     let report = evaluate_trainer(&t, "test")?;
     let json = serde_json::to_string_pretty(&report).expect("report serialises");
     // Written last, atomically: its presence marks the cell finished.
-    unioma_data::store::write_atomic(&dir.join("eval.json"), json.as_bytes())?;
+    unioma_io::write_atomic(&dir.join("eval.json"), json.as_bytes())?;
     Ok(report)
 }
 

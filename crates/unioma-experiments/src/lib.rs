@@ -23,6 +23,10 @@ pub enum ExperimentError {
     /// The data layer refused its input.
     #[error(transparent)]
     Data(#[from] unioma_data::DataError),
+    /// A check of the shared I/O layer failed (an unsafe name, the memory budget, a failed
+    /// atomic write).
+    #[error(transparent)]
+    File(#[from] unioma_io::IoError),
     /// An experiment file or option is wrong.
     #[error("{origin}: {message}")]
     Spec {

@@ -185,6 +185,35 @@ pub struct Written {
     pub csv: PathBuf,
     /// PNG figures (each with an SVG twin).
     pub figures: Vec<PathBuf>,
+    /// Cell folders without an `eval.json` (unfinished or failed): left out of the tables and
+    /// listed on the page.
+    pub incomplete: Vec<PathBuf>,
+}
+
+/// Cell folders (`seed-*`) under `dir` that have no `eval.json`, sorted.
+pub fn incomplete(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let entries = std::fs::read_dir(&d).map_err(|e| ExperimentError::io(&d, "reading", e))?;
+        for p in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+            if !p.is_dir() {
+                continue;
+            }
+            let is_cell = p
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("seed-"));
+            if is_cell {
+                if !p.join("eval.json").is_file() {
+                    out.push(p);
+                }
+            } else {
+                stack.push(p);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
 }
 
 fn methods_of(found: &[&Found]) -> Vec<String> {
@@ -200,10 +229,18 @@ fn methods_of(found: &[&Found]) -> Vec<String> {
 /// Writes `results.md`, `results.csv` and the figures of the cells under `dir` into `out`.
 pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
     let found = collect(dir)?;
+    let missing = incomplete(dir)?;
     if found.is_empty() {
         return Err(ExperimentError::spec(
             dir.display().to_string(),
-            "no finished cells (eval.json) under this folder",
+            format!(
+                "no finished cells (eval.json) under this folder{}",
+                if missing.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({} cell folders without one)", missing.len())
+                }
+            ),
         ));
     }
     std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, "creating", e))?;
@@ -500,13 +537,25 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
         }
         written.figures.push(out.join("time-per-epoch.png"));
     }
+    if !missing.is_empty() {
+        let _ = write!(
+            md,
+            "\n## Cells without results\n\n{} cell folders have no `eval.json` (unfinished or failed) and are not in the tables above:\n\n",
+            missing.len()
+        );
+        for p in &missing {
+            let rel = p.strip_prefix(dir).unwrap_or(p);
+            let _ = writeln!(md, "- `{}`", rel.display());
+        }
+    }
+    written.incomplete = missing;
     let md_path = out.join("results.md");
     let csv_path = out.join("results.csv");
-    unioma_data::store::write_atomic(&md_path, md.as_bytes())?;
+    unioma_io::write_atomic(&md_path, md.as_bytes())?;
     let bytes = csv
         .into_inner()
         .map_err(|e| ExperimentError::io(&csv_path, "writing", e))?;
-    unioma_data::store::write_atomic(&csv_path, &bytes)?;
+    unioma_io::write_atomic(&csv_path, &bytes)?;
     written.markdown = md_path;
     written.csv = csv_path;
     Ok(written)

@@ -183,7 +183,7 @@ pub fn check_npy_with(budget: u64, path: &Path) -> Result<NpyHeader> {
     let available = (len - data_offset) as u128;
     if declared > available {
         return Err(bad(format!(
-            "the header declares shape {shape:?} of {descr} ({}), but the file holds only {available} bytes of data",
+            "the header declares shape {shape:?} of {descr}, {}, but the file holds only {available} bytes of data",
             crate::budget::human(declared)
         )));
     }

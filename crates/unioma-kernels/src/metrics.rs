@@ -4,7 +4,7 @@
 use ndarray::{Array2, ArrayView2};
 use unioma_ot::{gromov_wasserstein, GwOptions};
 
-use crate::error::{check_finite, KernelError, Result};
+use crate::error::{check_finite, max_abs, pow2_scale, KernelError, Result};
 
 fn square(name: &'static str, k: ArrayView2<'_, f64>) -> Result<usize> {
     let (r, c) = k.dim();
@@ -51,9 +51,20 @@ fn centre(k: ArrayView2<'_, f64>) -> Array2<f64> {
 /// let k = array![[1.0, 0.2, 0.1], [0.2, 1.0, 0.5], [0.1, 0.5, 1.0]];
 /// assert!((unioma_kernels::cka(k.view(), k.view()).unwrap() - 1.0).abs() < 1e-12);
 /// ```
+///
+/// CKA does not change when a kernel is scaled, so kernels of extreme magnitude are divided
+/// by a power of two first and their products stay within `f64`.
 pub fn cka(k1: ArrayView2<'_, f64>, k2: ArrayView2<'_, f64>) -> Result<f64> {
     same_size(k1, k2)?;
-    let (a, b) = (centre(k1), centre(k2));
+    let rescale = |k: ArrayView2<'_, f64>| {
+        let s = pow2_scale(max_abs(k.iter().copied()));
+        if s == 1.0 {
+            centre(k)
+        } else {
+            centre(k.mapv(|v| v / s).view())
+        }
+    };
+    let (a, b) = (rescale(k1), rescale(k2));
     let ab = (&a * &b).sum();
     let (aa, bb) = ((&a * &a).sum(), (&b * &b).sum());
     if aa <= 0.0 || bb <= 0.0 {
@@ -112,7 +123,18 @@ pub fn trace_term(
             expected: format!("({n}, {m})"),
         });
     }
-    Ok((&kx.dot(&t).dot(&ky) * &t).sum())
+    let v = (&kx.dot(&t).dot(&ky) * &t).sum();
+    if !v.is_finite() {
+        return Err(KernelError::Range {
+            name: "trace term",
+            reason: format!(
+                "tr(Kx T Ky Tᵀ) exceeds f64's range (kernel entries reach {:e} and {:e}); rescale the kernels",
+                max_abs(kx.iter().copied()),
+                max_abs(ky.iter().copied())
+            ),
+        });
+    }
+    Ok(v)
 }
 
 /// Exact square-loss GW between two kernels with uniform marginals.

@@ -182,6 +182,40 @@ fn validate(x: &ArrayView3<'_, f64>) -> Result<(Vec<f64>, usize, usize, usize)> 
     Ok((data, n, t, v))
 }
 
+/// Refuses a fit that degenerated because of the series' scale: non-finite posteriors (the
+/// moments of values near `f64::MAX` overflow), or every training series getting the same
+/// posteriors although the series differ (values so spread that every Gaussian density falls
+/// below the density floor). Both name the scale and the remedy.
+fn check_fit(data: &[f64], n: usize, features: &Array2<f64>) -> Result<()> {
+    let reach = crate::error::max_abs(data.iter().copied());
+    if features.iter().any(|v| !v.is_finite()) {
+        return Err(KernelError::Range {
+            name: "series",
+            reason: format!(
+                "the TCK fit broke down numerically (non-finite posteriors) although every value is finite; the series reach {reach:e} — z-score each variable first"
+            ),
+        });
+    }
+    let per = data.len() / n.max(1);
+    let same_bits = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+    let series_differ = (1..n).any(|i| !same_bits(&data[..per], &data[i * per..(i + 1) * per]));
+    let row0 = features.row(0);
+    let constant = features.rows().into_iter().all(|r| {
+        r.iter()
+            .zip(row0.iter())
+            .all(|(a, b)| (a - b).abs() <= 1e-12)
+    });
+    if series_differ && constant {
+        return Err(KernelError::Range {
+            name: "series",
+            reason: format!(
+                "every training series got the same TCK posteriors although the series differ: at their scale (values up to {reach:e}) every Gaussian density is below the TCK's density floor, so the kernel would be constant; z-score each variable first"
+            ),
+        });
+    }
+    Ok(())
+}
+
 impl Tck {
     /// Fits the ensemble on training series `x` of shape `(N, T, V)` (NaN = missing).
     /// Returns the model and the normalised posterior features of the training series.
@@ -251,6 +285,7 @@ impl Tck {
             gmms,
         };
         let features = model.features_of(&series, n);
+        check_fit(&data, n, &features)?;
         Ok((model, features))
     }
 
@@ -271,7 +306,18 @@ impl Tck {
                 got_v: v,
             });
         }
-        Ok(self.features_of(&Series { data: &data, t, v }, n))
+        let f = self.features_of(&Series { data: &data, t, v }, n);
+        if let Some(k) = f.iter().position(|v| !v.is_finite()) {
+            return Err(KernelError::Range {
+                name: "series",
+                reason: format!(
+                    "the TCK posteriors broke down (a non-finite feature in series {}) although the series are finite; they reach {:e} — z-score the series like the training ones",
+                    k / f.ncols().max(1),
+                    crate::error::max_abs(data.iter().copied())
+                ),
+            });
+        }
+        Ok(f)
     }
 
     fn features_of(&self, x: &Series<'_>, n: usize) -> Array2<f64> {

@@ -4,7 +4,7 @@
 use ndarray::{Array1, Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{check_finite, KernelError, Result};
+use crate::error::{check_finite, max_abs, pow2_scale, KernelError, Result};
 
 /// Per-dimension standardisation, fitted on a training split and applied to any split.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -16,32 +16,39 @@ pub struct Standardizer {
 }
 
 impl Standardizer {
-    /// Fits on `x` (N×D, finite).
+    /// Fits on `x` (N×D, finite). Columns of extreme magnitude (beyond about 1e120 or below
+    /// 1e-120) are measured in a scaled domain (divided by a power of two, exactly), so their
+    /// mean and deviation are right instead of overflowing; a deviation beyond `f64::MAX` is
+    /// refused.
     pub fn fit(x: ArrayView2<'_, f64>) -> Result<Self> {
         check_features("X", x)?;
-        let mean = x.mean_axis(Axis(0)).expect("non-empty");
         let n = x.nrows() as f64;
-        let std: Vec<f64> = (0..x.ncols())
-            .map(|d| {
-                let var = x
-                    .column(d)
-                    .iter()
-                    .map(|v| (v - mean[d]).powi(2))
-                    .sum::<f64>()
-                    / (n - 1.0).max(1.0);
-                // A constant column (up to round-off of its mean) is left unscaled.
-                let sd = var.sqrt();
-                if sd > 1e-12 * mean[d].abs().max(1.0) {
-                    sd
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        Ok(Standardizer {
-            mean: mean.to_vec(),
-            std,
-        })
+        let mut mean = Vec::with_capacity(x.ncols());
+        let mut std = Vec::with_capacity(x.ncols());
+        for (d, col) in x.columns().into_iter().enumerate() {
+            let s = pow2_scale(max_abs(col.iter().copied()));
+            let m = col.iter().map(|v| v / s).sum::<f64>() / n;
+            let var = col.iter().map(|v| (v / s - m).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+            // A constant column (up to round-off of its mean) is left unscaled.
+            let sd = var.sqrt();
+            let sd = if sd > 1e-12 * m.abs().max(1.0) {
+                sd * s
+            } else {
+                1.0
+            };
+            if !sd.is_finite() {
+                return Err(KernelError::Range {
+                    name: "X",
+                    reason: format!(
+                        "column {d}: the standard deviation exceeds f64's range (values up to {:e}); rescale the features",
+                        max_abs(col.iter().copied())
+                    ),
+                });
+            }
+            mean.push(m * s);
+            std.push(sd);
+        }
+        Ok(Standardizer { mean, std })
     }
 
     /// `(x - mean) / std`, checking the dimension count.
@@ -57,7 +64,14 @@ impl Standardizer {
         let mut out = x.to_owned();
         for mut row in out.rows_mut() {
             for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
-                *v = (*v - m) / s;
+                let d = *v - m;
+                // Halving both terms is exact and keeps the difference of two values near
+                // f64::MAX finite.
+                *v = if d.is_finite() {
+                    d / s
+                } else {
+                    (*v / 2.0 - m / 2.0) / (s / 2.0)
+                };
             }
         }
         Ok(out)
@@ -73,8 +87,28 @@ fn check_features(name: &'static str, x: ArrayView2<'_, f64>) -> Result<()> {
 
 /// Squared Euclidean distances between the rows of `x`. Columns are centred first: distances
 /// do not change, and the Gram-matrix form no longer cancels catastrophically on features with
-/// a large offset.
+/// a large offset. Distances beyond `f64::MAX` are `inf` (see [`rbf_kernel`], which works in
+/// a scaled domain instead).
 pub fn squared_distances(x: ArrayView2<'_, f64>) -> Array2<f64> {
+    let (d2, s) = scaled_squared_distances(x);
+    if s == 1.0 {
+        d2
+    } else {
+        d2.mapv(|v| v * s * s)
+    }
+}
+
+/// Squared distances of `x / s` and the power of two `s` (1 for ordinary magnitudes).
+fn scaled_squared_distances(x: ArrayView2<'_, f64>) -> (Array2<f64>, f64) {
+    let s = pow2_scale(max_abs(x.iter().copied()));
+    if s == 1.0 {
+        (unscaled_squared_distances(x), 1.0)
+    } else {
+        (unscaled_squared_distances(x.mapv(|v| v / s).view()), s)
+    }
+}
+
+fn unscaled_squared_distances(x: ArrayView2<'_, f64>) -> Array2<f64> {
     let mean = x
         .mean_axis(Axis(0))
         .unwrap_or_else(|| Array1::zeros(x.ncols()));
@@ -120,6 +154,11 @@ pub fn median_gamma(d2: &Array2<f64>) -> Result<f64> {
 /// `exp(-gamma ||x_i - x_j||²)` on rows of `x` as given (standardise first where wanted);
 /// `gamma` by the median heuristic when `None`. Returns the kernel and the gamma used.
 ///
+/// Inputs of extreme magnitude (beyond about 1e120 or below 1e-120) are handled in a scaled
+/// domain, where the kernel is computed exactly as for ordinary inputs; when the median
+/// heuristic's gamma itself is outside `f64`'s normal range in the input's units, the kernel
+/// is refused with [`KernelError::Range`] (standardise the features instead).
+///
 /// ```
 /// use ndarray::array;
 /// let x = array![[0.0], [1.0], [3.0]];
@@ -137,17 +176,58 @@ pub fn rbf_kernel(x: ArrayView2<'_, f64>, gamma: Option<f64>) -> Result<(Array2<
             });
         }
     }
-    let d2 = squared_distances(x);
-    let gamma = match gamma {
-        Some(g) => g,
-        None => median_gamma(&d2)?,
+    let (d2, s) = scaled_squared_distances(x);
+    if s == 1.0 {
+        let gamma = match gamma {
+            Some(g) => g,
+            None => median_gamma(&d2)?,
+        };
+        return Ok((d2.mapv(|d| (-gamma * d).exp()), gamma));
+    }
+    // gamma ||x_i - x_j||² = (gamma s²) ||x_i/s - x_j/s||².
+    let (gamma_s, gamma) = match gamma {
+        Some(g) => (g * s * s, g),
+        None => {
+            let gs = median_gamma(&d2)?;
+            let g = gs / s / s;
+            if !g.is_normal() {
+                return Err(KernelError::Range {
+                    name: "X",
+                    reason: format!(
+                        "features reach {:e}: the median-heuristic gamma ({gs:e} / {s:e}²) is outside f64's range; standardise the features (no --raw) or pass a gamma",
+                        max_abs(x.iter().copied())
+                    ),
+                });
+            }
+            (gs, g)
+        }
     };
-    Ok((d2.mapv(|d| (-gamma * d).exp()), gamma))
+    let k = d2.mapv(|d| if d == 0.0 { 1.0 } else { (-gamma_s * d).exp() });
+    Ok((k, gamma))
 }
 
 /// Cosine similarity `<x_i, x_j> / (|x_i| |x_j|)`; a zero row is similar only to itself.
+///
+/// Rows of extreme magnitude are rescaled by a power of two first (the cosine does not change),
+/// so their norms do not overflow or underflow.
 pub fn cosine_kernel(x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
     check_features("X", x)?;
+    let scales: Vec<f64> = x
+        .rows()
+        .into_iter()
+        .map(|r| pow2_scale(max_abs(r.iter().copied())))
+        .collect();
+    let scaled;
+    let x = if scales.iter().all(|&s| s == 1.0) {
+        x
+    } else {
+        let mut y = x.to_owned();
+        for (mut r, s) in y.rows_mut().into_iter().zip(&scales) {
+            r.mapv_inplace(|v| v / s);
+        }
+        scaled = y;
+        scaled.view()
+    };
     let norms: Array1<f64> = x.rows().into_iter().map(|r| r.dot(&r).sqrt()).collect();
     let g = x.dot(&x.t());
     let n = x.nrows();
@@ -162,10 +242,21 @@ pub fn cosine_kernel(x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
     }))
 }
 
-/// Linear kernel `<x_i, x_j>`.
+/// Linear kernel `<x_i, x_j>`; refused with [`KernelError::Range`] when an inner product of
+/// the (finite) inputs exceeds `f64`'s range.
 pub fn linear_kernel(x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
     check_features("X", x)?;
-    Ok(x.dot(&x.t()))
+    let k = x.dot(&x.t());
+    if k.iter().any(|v| !v.is_finite()) {
+        return Err(KernelError::Range {
+            name: "X",
+            reason: format!(
+                "the linear kernel's inner products exceed f64's range (features reach {:e}); rescale or standardise the features",
+                max_abs(x.iter().copied())
+            ),
+        });
+    }
+    Ok(k)
 }
 
 /// `K_ij / sqrt(K_ii K_jj)`, so the diagonal is 1 (entries with a non-positive diagonal are 0).

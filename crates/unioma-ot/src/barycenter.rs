@@ -112,7 +112,67 @@ struct Input {
 /// let r = gw_barycenter(&inputs, &[0.5, 0.5], 2, None, &BarycenterOptions::default()).unwrap();
 /// assert!((r.c[[0, 1]] - 2.0).abs() < 1e-9);
 /// ```
+///
+/// Inputs of extreme magnitude (beyond about 1e120 or below 1e-120) are solved divided by a
+/// common power of two and the result scaled back; a result beyond `f64`'s range is refused.
 pub fn gw_barycenter(
+    inputs: &[BarycenterInput<'_>],
+    weights: &[f64],
+    size: usize,
+    init: Option<ArrayView2<'_, f64>>,
+    opts: &BarycenterOptions,
+) -> Result<BarycenterResult> {
+    if size
+        .checked_mul(size)
+        .is_none_or(|c| c > isize::MAX as usize / 8)
+    {
+        return Err(OtError::InvalidOption {
+            name: "size",
+            reason: format!("{size} points make a barycenter larger than memory can address"),
+        });
+    }
+    let reach = validate::max_abs(inputs.iter().map(|i| i.c).chain(init));
+    let scale = validate::pow2_scale(reach);
+    // As in GwSolver::solve: square losses whose terms overflow are refused by the solver.
+    if scale == 1.0 || (opts.loss == Loss::Square && !(reach * reach).is_finite()) {
+        return barycenter_in_range(inputs, weights, size, init, opts);
+    }
+    let cs: Vec<Array2<f64>> = inputs.iter().map(|i| i.c.mapv(|v| v / scale)).collect();
+    let scaled: Vec<BarycenterInput<'_>> = cs
+        .iter()
+        .zip(inputs)
+        .map(|(c, i)| BarycenterInput {
+            c: c.view(),
+            p: i.p,
+        })
+        .collect();
+    let init = init.map(|c| c.mapv(|v| v / scale));
+    let mut r = barycenter_in_range(
+        &scaled,
+        weights,
+        size,
+        init.as_ref().map(|c| c.view()),
+        opts,
+    )?;
+    let f = match opts.loss {
+        Loss::Square => scale * scale,
+        Loss::Kl => scale,
+    };
+    r.c.mapv_inplace(|v| v * scale);
+    r.objective *= f;
+    r.values.iter_mut().for_each(|v| *v *= f);
+    if !(r.objective.is_finite() && r.c.iter().all(|v| v.is_finite())) {
+        return Err(OtError::Numerical {
+            stage: "barycenter",
+            reason: format!(
+                "the result exceeds f64's range once scaled back from entries divided by {scale:e}; rescale the inputs"
+            ),
+        });
+    }
+    Ok(r)
+}
+
+fn barycenter_in_range(
     inputs: &[BarycenterInput<'_>],
     weights: &[f64],
     size: usize,

@@ -236,9 +236,17 @@ pub fn entropic_gromov_wasserstein(
             *tv = nv;
         }
         if !t.iter().all(|v| v.is_finite()) {
+            let reach = cost
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold(0.0f64, |a, v| a.max(v.abs()));
             return Err(OtError::Numerical {
                 stage: "entropic GW",
-                reason: "Sinkhorn produced a non-finite plan".into(),
+                reason: format!(
+                    "Sinkhorn produced a non-finite plan: the linearised costs reach {reach:e}, {:e} times epsilon ({}); raise epsilon to the scale of the costs or rescale C1 and C2 (square-loss costs scale with the square of the entries)",
+                    reach / opts.epsilon,
+                    opts.epsilon
+                ),
             });
         }
         if diff.sqrt() < opts.tol {

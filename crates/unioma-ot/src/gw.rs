@@ -332,6 +332,30 @@ impl GwSolver {
         opts: &GwOptions,
     ) -> Result<GwResult> {
         opts.check()?;
+        // Entries of extreme magnitude: solve (C1/s, C2/s) for a power of two s, whose optimal
+        // plans are those of (C1, C2); the value scales by s² (square loss) or s (KL). Square
+        // losses whose terms themselves overflow (entries beyond about 1.3e154) are refused
+        // below, as before: their value is not representable.
+        let reach = validate::max_abs([c1, c2]);
+        let scale = validate::pow2_scale(reach);
+        if scale != 1.0 && (opts.loss == Loss::Kl || (reach * reach).is_finite()) {
+            let (a, b) = (c1.mapv(|v| v / scale), c2.mapv(|v| v / scale));
+            let mut r = self.solve(a.view(), b.view(), p, q, init, opts)?;
+            let scaled = r.value;
+            r.value = match opts.loss {
+                Loss::Square => scaled * scale * scale,
+                Loss::Kl => scaled * scale,
+            };
+            if !r.value.is_finite() {
+                return Err(OtError::Numerical {
+                    stage: "GW",
+                    reason: format!(
+                        "the value ({scaled:e} at entries divided by {scale:e}) exceeds f64's range once scaled back; rescale C1 and C2 (the square-loss GW scales with the square of the entries)"
+                    ),
+                });
+            }
+            return Ok(r);
+        }
         let s = Structures::from_views(c1, c2, p, q, opts.loss, opts.symmetry)?;
         let init = init.map(|t0| s.check_plan(t0)).transpose()?;
         let r = self.solve_prepared(&s, init.as_deref(), opts);

@@ -7,6 +7,32 @@ use crate::error::{OtError, Result};
 /// Tolerance on `|sum(p) - 1|` for a marginal to count as normalised.
 pub const MARGINAL_SUM_TOL: f64 = 1e-8;
 
+/// Magnitudes beyond `2^400` (about 1e120) or below `2^-400` are solved in a scaled domain.
+const SAFE_EXP: i32 = 400;
+
+/// A power of two to divide structures of largest magnitude `max_abs` by: 1 in the safe range
+/// (ordinary inputs are solved exactly as given), else about `max_abs`. Dividing by a power of
+/// two is exact, and the exact solvers' plans do not change under a common scaling.
+pub(crate) fn pow2_scale(max_abs: f64) -> f64 {
+    if !(max_abs.is_finite() && max_abs > 0.0) {
+        return 1.0;
+    }
+    let e = max_abs.log2().floor() as i32;
+    if (-SAFE_EXP..=SAFE_EXP).contains(&e) {
+        1.0
+    } else {
+        2f64.powi(e.clamp(-1022, 1023))
+    }
+}
+
+/// Largest finite magnitude over matrices (0 when none).
+pub(crate) fn max_abs<'a>(ms: impl IntoIterator<Item = ArrayView2<'a, f64>>) -> f64 {
+    ms.into_iter()
+        .flat_map(|m| m.into_iter().copied())
+        .filter(|v| v.is_finite())
+        .fold(0.0, |a, v| a.max(v.abs()))
+}
+
 /// A square structure matrix copied to contiguous row-major storage, checked finite.
 pub(crate) fn square_matrix(
     name: &'static str,

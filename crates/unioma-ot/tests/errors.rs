@@ -330,3 +330,95 @@ fn review_cases_symmetry_scale_overflow_and_barycenter_inputs() {
         })
     ));
 }
+
+/// Entries of extreme but representable magnitude are solved in a scaled domain: the plan is
+/// that of the ordinary-scale problem and the value scales by s² (square) or s (KL); below
+/// 1e-120 the unscaled solver would see all-zero gradients and stop at p qᵀ.
+#[test]
+fn extreme_scales_are_solved_in_a_scaled_domain() {
+    let a = ndarray::array![
+        [0.0, 1.0, 2.0, 4.0],
+        [1.0, 0.0, 1.5, 3.0],
+        [2.0, 1.5, 0.0, 1.0],
+        [4.0, 3.0, 1.0, 0.0]
+    ];
+    let b = ndarray::array![
+        [0.0, 3.0, 1.0, 2.0],
+        [3.0, 0.0, 2.5, 1.0],
+        [1.0, 2.5, 0.0, 2.0],
+        [2.0, 1.0, 2.0, 0.0]
+    ];
+    let base = gromov_wasserstein(a.view(), b.view(), None, None, &GwOptions::default()).unwrap();
+    assert!(base.value > 0.0);
+    for s in [1e-150, 1e-130, 1e130, 1e150] {
+        let r = gromov_wasserstein(
+            (&a * s).view(),
+            (&b * s).view(),
+            None,
+            None,
+            &GwOptions::default(),
+        )
+        .unwrap();
+        assert_eq!(r.plan, base.plan, "scale {s}");
+        assert!(
+            (r.value / (s * s) / base.value - 1.0).abs() < 1e-9,
+            "scale {s}: {}",
+            r.value
+        );
+    }
+    // 1e-200: the value (about 1e-400) underflows to 0, but the plan is still the optimum.
+    let r = gromov_wasserstein(
+        (&a * 1e-200).view(),
+        (&b * 1e-200).view(),
+        None,
+        None,
+        &GwOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(r.plan, base.plan);
+    let inputs = [
+        BarycenterInput {
+            c: a.view(),
+            p: None,
+        },
+        BarycenterInput {
+            c: b.view(),
+            p: None,
+        },
+    ];
+    let bary = gw_barycenter(&inputs, &[0.5, 0.5], 4, None, &BarycenterOptions::default()).unwrap();
+    // A power of two (2^470, about 3e141), so the scaled problem is the ordinary one exactly.
+    let big_s = 2f64.powi(470);
+    let (sa, sb) = (&a * big_s, &b * big_s);
+    let big = [
+        BarycenterInput {
+            c: sa.view(),
+            p: None,
+        },
+        BarycenterInput {
+            c: sb.view(),
+            p: None,
+        },
+    ];
+    let r = gw_barycenter(&big, &[0.5, 0.5], 4, None, &BarycenterOptions::default()).unwrap();
+    for (x, y) in r.c.iter().zip(&bary.c) {
+        assert!(
+            (x / big_s - y).abs() < 1e-9 * y.abs().max(1.0),
+            "{x} vs {y}"
+        );
+    }
+    assert!((r.objective / big_s / big_s / bary.objective - 1.0).abs() < 1e-9);
+    // Absurd sizes are refused before any allocation.
+    let e = gw_barycenter(
+        &inputs,
+        &[0.5, 0.5],
+        usize::MAX / 2,
+        None,
+        &BarycenterOptions::default(),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e, OtError::InvalidOption { name: "size", .. }),
+        "{e}"
+    );
+}
