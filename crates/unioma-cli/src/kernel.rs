@@ -167,8 +167,10 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
         let x = features(x, a.pool, &input)?;
         let x = match &a.encoder {
             Some(path) => {
-                let enc =
-                    MlpEncoder::load(path).map_err(CliError::kernel(path.display().to_string()))?;
+                // Read within the budget, then parsed (safetensors checks its own offsets).
+                let bytes = unioma_io::read_bounded(path)?;
+                let enc = MlpEncoder::from_bytes(&bytes, &path.display().to_string())
+                    .map_err(CliError::kernel(path.display().to_string()))?;
                 enc.encode(x.view())
                     .map_err(CliError::kernel(input.clone()))?
             }

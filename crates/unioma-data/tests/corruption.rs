@@ -160,12 +160,12 @@ fn sweep(dir: &Path, file: &str, original: &str, changed_ok: &dyn Fn(usize) -> b
         f.seek(SeekFrom::Start(k as u64)).unwrap();
         f.write_all(&[b]).unwrap();
     };
-    for k in 0..good.len() {
+    for (k, &byte) in good.iter().enumerate() {
         for mask in [1u8, 2, 4, 8, 16, 32, 64, 128, 255] {
-            put(k, good[k] ^ mask);
+            put(k, byte ^ mask);
             classify(k, &mut counts);
         }
-        put(k, good[k]);
+        put(k, byte);
     }
     for cut in 0..good.len() {
         std::fs::write(&path, &good[..cut]).unwrap();

@@ -96,6 +96,71 @@ fn interrupted_grid_completes_without_redoing_cells_and_reports() {
         md.contains("pairwise+gw − pairwise") && md.contains("**"),
         "{md}"
     );
+    // A cell without eval.json is not silently left out: it is listed on the page and in
+    // the outcome (the CLI prints it as a warning).
+    std::fs::remove_file(cells[3].dir(&out).join("eval.json")).unwrap();
+    let w = report(&out, &out.join("report-2"), "tiny").unwrap();
+    assert_eq!(w.incomplete, vec![cells[3].dir(&out)]);
+    let md = std::fs::read_to_string(&w.markdown).unwrap();
+    assert!(
+        md.contains("## Cells without results") && md.contains("seed-1"),
+        "{md}"
+    );
+}
+
+/// Names that become folders follow the one rule, datasets and methods are unique, and there
+/// is at least one seed: refused when the file is read, before any cell folder exists.
+#[test]
+fn hostile_or_duplicate_names_and_zero_seeds_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    let cases = [
+        (
+            SPEC.replace("name = \"push\"", "name = \"../../../escaped\""),
+            "invalid dataset name",
+        ),
+        (
+            SPEC.replace("name = \"push\"", "name = \"/tmp/abs\""),
+            "invalid dataset name",
+        ),
+        (
+            SPEC.replace("name = \"tiny\"", "name = \"/etc\""),
+            "invalid experiment name",
+        ),
+        (
+            SPEC.replace("name = \"tiny\"", "name = \"..\""),
+            "invalid experiment name",
+        ),
+        (
+            SPEC.replace("\"pairwise+gw\"]", "\"pairwise\"]"),
+            "given twice",
+        ),
+        (
+            format!("{SPEC}[[datasets]]\nname = \"push\"\n"),
+            "given twice",
+        ),
+        (SPEC.replace("seeds = 2", "seeds = 0"), "seeds = 0"),
+    ];
+    for (text, needle) in cases {
+        std::fs::write(&path, &text).unwrap();
+        let e = ExperimentSpec::load(&path).unwrap_err().to_string();
+        assert!(
+            e.contains(needle) && e.contains("bad.toml"),
+            "{needle}: {e}"
+        );
+    }
+    let spec = spec(dir.path());
+    let e = spec.cells(Some(0), &[]).unwrap_err().to_string();
+    assert!(e.contains("--seeds") && e.contains("no cells"), "{e}");
+    // Accepted names keep every cell folder below the output folder.
+    let out = dir.path().join("out");
+    for c in spec.cells(None, &[]).unwrap() {
+        assert!(c.dir(&out).starts_with(&out));
+        assert_eq!(
+            c.dir(&out).strip_prefix(&out).unwrap().components().count(),
+            3
+        );
+    }
 }
 
 #[test]
