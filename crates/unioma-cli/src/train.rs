@@ -1,6 +1,6 @@
 //! `unioma train`: one run of the trainer into a run folder.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 use unioma_train::{trainer, TrainConfig};
@@ -22,6 +22,9 @@ pub struct TrainArgs {
     /// Continue the run in `--out` from its checkpoint (same config required).
     #[arg(long)]
     resume: bool,
+    /// Replace a run in `--out` that was made with a different config (refused without it).
+    #[arg(long)]
+    force: bool,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -30,12 +33,41 @@ pub struct TrainArgs {
     print_config: bool,
 }
 
+/// Refuses to start a fresh run in a folder that holds a run (its `config.toml`) made with
+/// another config: that run's weights, log and summary would be replaced. The same config
+/// (a rerun) is allowed; `--force` replaces, `--resume` continues.
+fn refuse_overwrite(out: &Path, cfg: &TrainConfig) -> Result<(), CliError> {
+    let path = out.join("config.toml");
+    if !path.exists() {
+        return Ok(());
+    }
+    let text = unioma_io::read_bounded_to_string(&path)?;
+    let same = TrainConfig::from_toml_with_overrides(&text, &path.display().to_string(), &[])
+        .is_ok_and(|saved| &saved == cfg);
+    if same {
+        return Ok(());
+    }
+    let what = if out.join("summary.json").exists() {
+        "a finished run"
+    } else {
+        "a run"
+    };
+    Err(CliError::Usage(format!(
+        "--out {}: holds {what} with a different config ({}); pass --force to replace it, or --resume with its config to continue it",
+        out.display(),
+        path.display()
+    )))
+}
+
 /// Runs `unioma train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
     let cfg = TrainConfig::load(a.config.as_deref(), &a.sets)?;
     if a.print_config {
         print!("{}", cfg.to_toml());
         return Ok(());
+    }
+    if !a.resume && !a.force {
+        refuse_overwrite(&a.out, &cfg)?;
     }
     let (kind, gw) = cfg.objective.method()?;
     eprintln!(

@@ -344,3 +344,25 @@ fn extreme_magnitudes_are_solved_scaled_or_refused_saying_why() {
         "exceed f64's range",
     );
 }
+
+#[test]
+fn train_refuses_to_replace_a_run_with_another_config_without_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    let cfg = unioma(&["train", "--print-config", "--set", "seed=5"]);
+    assert!(cfg.status.success());
+    std::fs::write(run.join("config.toml"), &cfg.stdout).unwrap();
+    std::fs::write(run.join("summary.json"), "{}").unwrap();
+    let e = refused(
+        &["train", "--out", s(&run), "--set", "seed=6"],
+        "different config",
+    );
+    assert!(e.contains("finished run") && e.contains("--force"), "{e}");
+    // Nothing was touched.
+    assert_eq!(std::fs::read(run.join("config.toml")).unwrap(), cfg.stdout);
+    assert_eq!(
+        std::fs::read_to_string(run.join("summary.json")).unwrap(),
+        "{}"
+    );
+}

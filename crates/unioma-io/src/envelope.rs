@@ -142,6 +142,10 @@ mod tests {
         longer.push(0);
         assert!(open(p, &longer, M, &[1]).is_err());
         assert_eq!(refused, bytes.len() * 9);
+        println!(
+            "corruption sweep: envelope ({} bytes): {refused} corruptions (every bit flip, every truncation), {refused} refused",
+            bytes.len()
+        );
     }
 
     #[test]
