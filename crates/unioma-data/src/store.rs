@@ -2,8 +2,6 @@
 //! manifest on open (shapes, dtypes, NaN policy, split disjointness by group).
 
 use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use ndarray::{Array1, ArrayD, Axis, IxDyn};
@@ -58,20 +56,6 @@ fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -
         action,
         source,
     }
-}
-
-/// Writes `path` atomically (see [`unioma_io::write_atomic_with`], the one implementation);
-/// kept here, with this crate's error type, for callers not yet moved to `unioma_io`.
-pub fn write_atomic_with(
-    path: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
-) -> Result<()> {
-    Ok(unioma_io::write_atomic_with(path, write)?)
-}
-
-/// [`write_atomic_with`] for bytes in memory.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    Ok(unioma_io::write_atomic(path, bytes)?)
 }
 
 /// Checks the manifest itself: per-sample ranks by kind (image (C, H, W), series (T, V),
@@ -388,7 +372,7 @@ pub fn write_dataset(
             reason: e.to_string(),
         })?;
         checksums.insert(name.clone(), file_checksum(&bytes));
-        write_atomic(&split_path(dir, name), &bytes)?;
+        unioma_io::write_atomic(&split_path(dir, name), &bytes)?;
     }
     let integrity = Integrity {
         algorithm: ALGORITHM.into(),
@@ -400,7 +384,7 @@ pub fn write_dataset(
         integrity: &integrity,
     })
     .expect("manifest serialises");
-    write_atomic(&dir.join("manifest.json"), &json)
+    Ok(unioma_io::write_atomic(&dir.join("manifest.json"), &json)?)
 }
 
 /// A dataset folder, validated on open; splits are read on demand.

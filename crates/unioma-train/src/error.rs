@@ -59,6 +59,10 @@ pub enum TrainError {
         /// What is wrong with it.
         what: String,
     },
+    /// A check of the shared I/O layer failed (an unsafe name, the memory budget, a failed
+    /// atomic write).
+    #[error(transparent)]
+    File(#[from] unioma_io::IoError),
     /// Reading or writing a run file failed.
     #[error("{action} {}: {message}", path.display())]
     Io {

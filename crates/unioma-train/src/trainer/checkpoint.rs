@@ -1,8 +1,14 @@
 //! The checkpoint file: the training state (JSON), the model weights and the AdamW moments
 //! (burn's binary records) in one file, written to a temporary file and renamed.
 //!
-//! Layout: the magic `UNIOMAC1`, then three parts, each a little-endian `u64` length and its
-//! bytes: state, weights, optimiser.
+//! Layout (format version 2): a [`unioma_io::envelope`] — magic `UNIOMACK`, the format
+//! version, the payload length and a CRC-32 of all of it — around three parts, each a
+//! little-endian `u64` length and its bytes: state, weights, optimiser. Reading verifies the
+//! envelope first (one flipped byte or a truncation anywhere is refused), then parses; burn's
+//! record loaders run under `catch_unwind`, so a record that does not fit the model is a
+//! [`TrainError::Corrupt`], not a panic; the state is then checked against the config and the
+//! data ([`check_state`]). Version-1 files (`UNIOMAC1`, no checksum) are refused with a
+//! message saying so.
 
 use std::path::Path;
 
@@ -17,7 +23,13 @@ use crate::model::Model;
 /// The checkpoint's name in a run folder.
 pub const FILE: &str = "checkpoint.bin";
 
-const MAGIC: &[u8; 8] = b"UNIOMAC1";
+const MAGIC: &[u8; 8] = b"UNIOMACK";
+
+/// The magic of format version 1, which had no checksum.
+const LEGACY_MAGIC: &[u8; 8] = b"UNIOMAC1";
+
+/// The format version written and read.
+pub const VERSION: u32 = 2;
 
 /// Saved training state besides weights and optimiser moments.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -65,14 +77,21 @@ pub fn save(path: &Path, state: &TrainState, model: &Model, optim: &ModuleOptimi
     let optim_bytes = optim
         .into_bytes()
         .map_err(|e| TrainError::io(path, "serialising optimiser for", e))?;
-    let mut buf = Vec::with_capacity(state_json.len() + weights.len() + optim_bytes.len() + 32);
-    buf.extend_from_slice(MAGIC);
+    let mut buf = Vec::with_capacity(state_json.len() + weights.len() + optim_bytes.len() + 24);
     for part in [&state_json[..], &weights[..], &optim_bytes[..]] {
         buf.extend_from_slice(&(part.len() as u64).to_le_bytes());
         buf.extend_from_slice(part);
     }
-    unioma_data::store::write_atomic(path, &buf)?;
+    unioma_io::envelope::write_sealed(path, MAGIC, VERSION, &buf)?;
     Ok(())
+}
+
+/// The message of a caught panic.
+fn panic_text(p: Box<dyn std::any::Any + Send>) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 /// Reads a checkpoint into a model and optimiser of the same architecture.
@@ -86,36 +105,137 @@ pub fn load(
             path: path.to_path_buf(),
         });
     }
-    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, "reading", e))?;
+    let bytes = unioma_io::read_bounded(path)?;
+    load_bytes(path, &bytes, model, optim)
+}
+
+/// [`load`] on the bytes of a checkpoint file (`path` names it in errors).
+pub fn load_bytes(
+    path: &Path,
+    bytes: &[u8],
+    model: Model,
+    optim: ModuleOptimizer,
+) -> Result<(TrainState, Model, ModuleOptimizer)> {
     let corrupt = |what: String| TrainError::Corrupt {
         path: path.to_path_buf(),
         what,
     };
-    if bytes.len() < 8 || &bytes[..8] != MAGIC {
-        return Err(corrupt("not a unioma checkpoint (bad magic)".into()));
+    if bytes.starts_with(LEGACY_MAGIC) {
+        return Err(corrupt(format!(
+            "checkpoint format 1 carries no checksum and is no longer read (this build reads version {VERSION}); train the run again"
+        )));
     }
-    let mut parts = Vec::new();
-    let mut at = 8usize;
+    let (_, payload) =
+        unioma_io::envelope::open(path, bytes, MAGIC, &[VERSION]).map_err(|e| match e {
+            unioma_io::IoError::Envelope { reason, .. } => corrupt(reason),
+            other => TrainError::File(other),
+        })?;
+    let mut parts: Vec<&[u8]> = Vec::new();
+    let mut at = 0usize;
     for name in ["state", "weights", "optimiser"] {
         let truncated = || corrupt(format!("truncated in the {name} part"));
-        let len = bytes
+        let len = payload
             .get(at..at + 8)
-            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
             .ok_or_else(truncated)?;
         at += 8;
-        let end = at.checked_add(len).ok_or_else(truncated)?;
-        parts.push(bytes.get(at..end).ok_or_else(truncated)?.to_vec());
+        let end = usize::try_from(len)
+            .ok()
+            .and_then(|l| at.checked_add(l))
+            .ok_or_else(truncated)?;
+        parts.push(payload.get(at..end).ok_or_else(truncated)?);
         at = end;
     }
+    if at != payload.len() {
+        return Err(corrupt(format!(
+            "{} bytes after the optimiser part",
+            payload.len() - at
+        )));
+    }
     let state: TrainState =
-        serde_json::from_slice(&parts[0]).map_err(|e| corrupt(format!("state: {e}")))?;
-    let record = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(
-        parts[1].clone(),
-    ))
-    .map_err(|e| corrupt(format!("weights: {e}")))?;
-    let model = model.load_record(record);
-    let optim = optim
-        .from_bytes(burn::tensor::Bytes::from_bytes_vec(parts[2].clone()))
-        .map_err(|e| corrupt(format!("optimiser: {e}")))?;
+        serde_json::from_slice(parts[0]).map_err(|e| corrupt(format!("state: {e}")))?;
+    let (weights, moments) = (parts[1].to_vec(), parts[2].to_vec());
+    // burn's loaders panic on records that do not fit ("Missing tensors"): catch that.
+    let model = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let record =
+            burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(weights))
+                .map_err(|e| format!("weights: {e}"))?;
+        Ok::<_, String>(model.load_record(record))
+    }))
+    .map_err(|p| corrupt(format!("weights do not fit the model ({})", panic_text(p))))?
+    .map_err(corrupt)?;
+    let optim = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        optim.from_bytes(burn::tensor::Bytes::from_bytes_vec(moments))
+    }))
+    .map_err(|p| {
+        corrupt(format!(
+            "optimiser moments do not fit the model ({})",
+            panic_text(p)
+        ))
+    })?
+    .map_err(|e| corrupt(format!("optimiser: {e}")))?;
     Ok((state, model, optim))
+}
+
+/// Checks a loaded state against the run: its seed, and a position within the schedule
+/// (`epochs` epochs of `steps_per_epoch` steps) consistent with its step count and records.
+/// A state that fails (an edited `epoch = 99`, a step beyond the schedule) is refused rather
+/// than resumed or declared finished.
+pub fn check_state(
+    path: &Path,
+    state: &TrainState,
+    seed: u64,
+    epochs: usize,
+    steps_per_epoch: usize,
+    batch_size: usize,
+) -> Result<()> {
+    let bad = |what: String| TrainError::Corrupt {
+        path: path.to_path_buf(),
+        what: format!("state does not fit the run: {what}"),
+    };
+    if state.seed != seed {
+        return Err(bad(format!(
+            "seed {} but the config says {seed}",
+            state.seed
+        )));
+    }
+    if state.epoch > epochs {
+        return Err(bad(format!(
+            "epoch {} is beyond the schedule of {epochs} epochs",
+            state.epoch
+        )));
+    }
+    let limit = if state.epoch == epochs {
+        1
+    } else {
+        steps_per_epoch
+    };
+    if state.batch_in_epoch >= limit {
+        return Err(bad(format!(
+            "batch {} of epoch {}, but an epoch has {steps_per_epoch} batches",
+            state.batch_in_epoch, state.epoch
+        )));
+    }
+    let want = (state.epoch as u64) * steps_per_epoch as u64 + state.batch_in_epoch as u64;
+    if state.step != want {
+        return Err(bad(format!(
+            "step {} but epoch {} batch {} means step {want}",
+            state.step, state.epoch, state.batch_in_epoch
+        )));
+    }
+    if state.epochs.len() != state.epoch {
+        return Err(bad(format!(
+            "{} epoch records for {} finished epochs",
+            state.epochs.len(),
+            state.epoch
+        )));
+    }
+    if state.epoch_samples > state.batch_in_epoch * batch_size || !state.epoch_loss_sum.is_finite()
+    {
+        return Err(bad(format!(
+            "the running epoch sums ({} samples, loss {}) do not fit {} batches",
+            state.epoch_samples, state.epoch_loss_sum, state.batch_in_epoch
+        )));
+    }
+    Ok(())
 }

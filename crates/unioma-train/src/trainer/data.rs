@@ -90,6 +90,9 @@ pub fn select(
         .join(", ");
     let mut specs: Vec<ModalitySpec> = Vec::new();
     for n in &names {
+        // Modality names become file names in the run folder (the fitted TCK models).
+        unioma_io::validate_name(unioma_io::NameKind::Modality, n)
+            .map_err(|e| TrainError::invalid("data.modalities", e.to_string()))?;
         let spec = manifest.modality(n).ok_or_else(|| {
             TrainError::invalid(
                 "data.modalities",

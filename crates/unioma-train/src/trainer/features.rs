@@ -11,7 +11,7 @@ use unioma_kernels::{Tck, TckOptions};
 
 use super::data::RunData;
 use crate::config::{SeriesKernel, TrainConfig};
-use crate::error::{Result, TrainError};
+use crate::error::Result;
 use crate::structure::{FeatureMap, FeatureOptions, InputFeatures};
 
 /// The file of modality `name`'s fitted TCK in a run folder.
@@ -43,15 +43,14 @@ pub fn input_features(
         let cache = tck_path(out, &spec.name);
         let tck_series = opts.series == SeriesKernel::Tck && spec.kind == ModalityKind::Series;
         let (map, train_features) = if tck_series && resume && cache.exists() {
-            let text = std::fs::read_to_string(&cache)
-                .map_err(|e| TrainError::io(&cache, "reading", e))?;
+            let text = unioma_io::read_bounded_to_string(&cache)?;
             let map = FeatureMap::from_tck(Tck::from_json(&text)?);
             let f = map.apply(spec, train)?;
             (map, f)
         } else {
             let (map, f) = FeatureMap::fit(spec, train, &opts)?;
             if let Some(tck) = map.tck() {
-                unioma_data::store::write_atomic(&cache, tck.to_json().as_bytes())?;
+                unioma_io::write_atomic(&cache, tck.to_json().as_bytes())?;
             }
             (map, f)
         };

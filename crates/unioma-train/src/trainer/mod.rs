@@ -157,14 +157,17 @@ impl Trainer {
         std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, "creating", e))?;
         let checkpoint_path = out.join(checkpoint::FILE);
         let config_path = out.join("config.toml");
+        // A run killed before its first checkpoint (during data loading or the TCK fit) has
+        // its config.toml but no checkpoint: resuming it starts from step 0 (a fitted TCK
+        // that was saved is reused).
+        let started_fresh = resume && !checkpoint_path.exists();
+        if started_fresh && !config_path.exists() {
+            return Err(TrainError::NoCheckpoint {
+                path: checkpoint_path,
+            });
+        }
         if resume {
-            if !checkpoint_path.exists() {
-                return Err(TrainError::NoCheckpoint {
-                    path: checkpoint_path,
-                });
-            }
-            let text = std::fs::read_to_string(&config_path)
-                .map_err(|e| TrainError::io(&config_path, "reading", e))?;
+            let text = unioma_io::read_bounded_to_string(&config_path)?;
             let saved = TrainConfig::from_toml_with_registry(
                 &text,
                 &config_path.display().to_string(),
@@ -177,8 +180,11 @@ impl Trainer {
                     "the config differs from the one the run was started with; resume with the same config and --set values",
                 ));
             }
+            if started_fresh {
+                log::RunLog::remove(out)?;
+            }
         } else {
-            unioma_data::store::write_atomic(&config_path, cfg.to_toml().as_bytes())?;
+            unioma_io::write_atomic(&config_path, cfg.to_toml().as_bytes())?;
             log::RunLog::remove(out)?;
         }
         let features = install(pool.as_deref(), || {
@@ -195,7 +201,7 @@ impl Trainer {
             &device,
         )?;
         let optim = optimizer(&cfg);
-        let (state, model, optim) = if resume {
+        let (state, model, optim) = if resume && !started_fresh {
             checkpoint::load(&checkpoint_path, model, optim)?
         } else {
             (TrainState::fresh(cfg.seed), model, optim)
@@ -205,7 +211,7 @@ impl Trainer {
             .iter()
             .map(|s| InputScaler::fit(s, &data.splits["train"].modalities[&s.name]))
             .collect();
-        Ok(Trainer {
+        let t = Trainer {
             settings: LossSettings::of(&cfg),
             cfg,
             out: out.to_path_buf(),
@@ -219,14 +225,51 @@ impl Trainer {
             state,
             scalers,
             pool,
-        })
+        };
+        if resume {
+            t.check_state()?;
+        }
+        Ok(t)
+    }
+
+    /// Checks the loaded state against the config and the data (see
+    /// [`checkpoint::check_state`]).
+    fn check_state(&self) -> Result<()> {
+        checkpoint::check_state(
+            &self.out.join(checkpoint::FILE),
+            &self.state,
+            self.cfg.seed,
+            self.cfg.optim.epochs,
+            self.steps_per_epoch()?,
+            self.cfg.optim.batch_size,
+        )
+    }
+
+    /// Loads the bytes of a checkpoint file into copies of this trainer's model and optimiser
+    /// and checks them like a resume would; returns the state. For integrity tests.
+    pub fn check_checkpoint_bytes(&self, bytes: &[u8]) -> Result<TrainState> {
+        let path = self.out.join(checkpoint::FILE);
+        let (state, _, _) =
+            checkpoint::load_bytes(&path, bytes, self.model.clone(), self.optim.clone())?;
+        checkpoint::check_state(
+            &path,
+            &state,
+            self.cfg.seed,
+            self.cfg.optim.epochs,
+            self.steps_per_epoch()?,
+            self.cfg.optim.batch_size,
+        )?;
+        Ok(state)
     }
 
     /// Opens a run folder (its `config.toml` and `checkpoint.bin`) for evaluation or to go on.
     pub fn open(dir: &Path) -> Result<Trainer> {
+        let checkpoint = dir.join(checkpoint::FILE);
+        if !checkpoint.exists() {
+            return Err(TrainError::NoCheckpoint { path: checkpoint });
+        }
         let path = dir.join("config.toml");
-        let text =
-            std::fs::read_to_string(&path).map_err(|e| TrainError::io(&path, "reading", e))?;
+        let text = unioma_io::read_bounded_to_string(&path)?;
         let cfg = TrainConfig::from_toml_with_overrides(&text, &path.display().to_string(), &[])?;
         Trainer::new(cfg, dir, true)
     }
@@ -447,7 +490,7 @@ impl Trainer {
         bar.finish_and_clear();
         let summary = self.summary();
         let path = self.out.join("summary.json");
-        unioma_data::store::write_atomic(
+        unioma_io::write_atomic(
             &path,
             serde_json::to_string_pretty(&summary)
                 .expect("summary serialises")
