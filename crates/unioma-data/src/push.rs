@@ -404,7 +404,7 @@ fn render(obj: [f64; 2], r_obj: f64, pusher: [f64; 2], rng: &mut ChaCha8Rng) -> 
 ///
 /// ```
 /// let (mut manifest, mut splits) = unioma_data::push::generate(&unioma_data::push::PushConfig {
-///     samples: 60,
+///     samples: 108,
 ///     ..Default::default()
 /// })
 /// .unwrap();

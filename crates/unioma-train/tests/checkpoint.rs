@@ -199,6 +199,27 @@ fn edited_states_are_refused_and_a_kill_before_the_first_checkpoint_resumes() {
         .to_string();
     assert!(e.contains("format 1"), "{e}");
 
+    // A fitted TCK file edited after the checkpoint (one digit) is refused on resume.
+    let tck = full_dir.join("tck-force.json");
+    let text = std::fs::read_to_string(&tck).unwrap();
+    // A fraction digit of a mixture weight, so the JSON still parses and the model loads.
+    let theta = text.find("\"theta\"").unwrap();
+    let at = theta + text[theta..].find('.').unwrap() + 2;
+    let mut edited = text.clone().into_bytes();
+    edited[at] = if edited[at] == b'9' {
+        b'8'
+    } else {
+        edited[at] + 1
+    };
+    std::fs::write(&tck, &edited).unwrap();
+    let e = Trainer::new(cfg.clone(), &full_dir, true)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("tck-force.json") && e.contains("changed"), "{e}");
+    std::fs::write(&tck, &text).unwrap();
+    Trainer::new(cfg.clone(), &full_dir, true).unwrap();
+
     // Killed during the TCK fit: config.toml written, no fitted model, no checkpoint.
     let part = dir.path().join("part");
     std::fs::create_dir(&part).unwrap();

@@ -49,6 +49,10 @@ pub struct TrainState {
     pub epoch_samples: usize,
     /// Per-epoch records so far.
     pub epochs: Vec<EpochRecord>,
+    /// CRC-32 (8 hex digits) of each fitted TCK file the run uses, by file name: a resume
+    /// refuses a file that changed since the checkpoint was written.
+    #[serde(default)]
+    pub inputs: std::collections::BTreeMap<String, String>,
 }
 
 impl TrainState {
@@ -62,6 +66,7 @@ impl TrainState {
             epoch_loss_sum: 0.0,
             epoch_samples: 0,
             epochs: Vec::new(),
+            inputs: Default::default(),
         }
     }
 }

@@ -19,6 +19,26 @@ pub fn tck_path(out: &Path, name: &str) -> std::path::PathBuf {
     out.join(format!("tck-{name}.json"))
 }
 
+/// CRC-32 of every fitted TCK file of the run's modalities that exists, by file name.
+pub fn tck_checksums(
+    out: &Path,
+    data: &RunData,
+) -> Result<std::collections::BTreeMap<String, String>> {
+    let mut sums = std::collections::BTreeMap::new();
+    for spec in &data.specs {
+        let path = tck_path(out, &spec.name);
+        if path.exists() {
+            let bytes = unioma_io::read_bounded(&path)?;
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            sums.insert(name, format!("{:08x}", crc32fast::hash(&bytes)));
+        }
+    }
+    Ok(sums)
+}
+
 /// Per split, the input features of every modality in run order.
 pub fn input_features(
     cfg: &TrainConfig,

@@ -201,10 +201,31 @@ impl Trainer {
             &device,
         )?;
         let optim = optimizer(&cfg);
-        let (state, model, optim) = if resume && !started_fresh {
-            checkpoint::load(&checkpoint_path, model, optim)?
+        let tck_sums = if cfg.structure.series_kernel == crate::config::SeriesKernel::Tck {
+            features::tck_checksums(out, &data)?
         } else {
-            (TrainState::fresh(cfg.seed), model, optim)
+            Default::default()
+        };
+        let (state, model, optim) = if resume && !started_fresh {
+            let (state, model, optim) = checkpoint::load(&checkpoint_path, model, optim)?;
+            if let Some((name, sum)) = state
+                .inputs
+                .iter()
+                .find(|(name, sum)| tck_sums.get(*name) != Some(*sum))
+            {
+                return Err(TrainError::Corrupt {
+                    path: out.join(name),
+                    what: format!(
+                        "the fitted TCK changed since the checkpoint (recorded CRC-32 {sum}, now {}); start the run again",
+                        tck_sums.get(name).map_or("missing", String::as_str)
+                    ),
+                });
+            }
+            (state, model, optim)
+        } else {
+            let mut fresh = TrainState::fresh(cfg.seed);
+            fresh.inputs = tck_sums;
+            (fresh, model, optim)
         };
         let scalers = data
             .specs
