@@ -32,7 +32,9 @@ pub enum DataCommand {
 /// Arguments of `unioma data generate`.
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
-    /// Generator: `push-builtin` (planar pushing, built in; no Python), or a MuJoCo stand-in
+    /// Generator: `push-builtin` (planar pushing, built in; no Python), `gap` (the controlled
+    /// structural-gap set: one modality with latent clusters the others lack; built in), or a
+    /// MuJoCo stand-in
     /// run in Python (`generators/`, its venv set up on first use): `push`, `vfd`, `vip`,
     /// `vat` (objects: vision, impact audio, tactile imprints).
     name: String,
@@ -48,6 +50,45 @@ pub struct GenerateArgs {
     /// `vfd` only: also write the Vision&Touch HDF5 chunk layout into this folder.
     #[arg(long)]
     vision_touch: Option<PathBuf>,
+    /// `gap` only: latent clusters of the clustered modality (default 4).
+    #[arg(long)]
+    clusters: Option<usize>,
+    /// `gap` only: add a pure-noise modality `noise`, independent of everything.
+    #[arg(long)]
+    noise_modality: bool,
+}
+
+/// `unioma data generate gap`: the controlled structural-gap set (`unioma_data::gap`).
+fn generate_gap(a: &GenerateArgs) -> Result<(), CliError> {
+    if a.vision_touch.is_some() {
+        return Err(CliError::Usage(
+            "--vision-touch is an option of the vfd generator".into(),
+        ));
+    }
+    let t = Instant::now();
+    let defaults = unioma_data::gap::GapConfig::default();
+    let (manifest, splits) = unioma_data::gap::generate(&unioma_data::gap::GapConfig {
+        samples: a.samples,
+        seed: a.seed,
+        clusters: a.clusters.unwrap_or(defaults.clusters),
+        noise_modality: a.noise_modality,
+        ..defaults
+    })?;
+    write_dataset(&a.out, &manifest, &splits)?;
+    println!(
+        "wrote {} ({}; modalities {}) to {} in {:.3} s",
+        manifest.name,
+        split_sizes(&manifest),
+        manifest
+            .modalities
+            .iter()
+            .map(|m| m.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
+        a.out.display(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 /// Arguments of `unioma data baseline`.
@@ -496,12 +537,20 @@ fn generate_mujoco(a: &GenerateArgs) -> Result<(), CliError> {
 pub fn run(which: DataCommand) -> Result<(), CliError> {
     match which {
         DataCommand::Generate(a) => {
+            if a.name == "gap" {
+                return generate_gap(&a);
+            }
+            if a.clusters.is_some() || a.noise_modality {
+                return Err(CliError::Usage(
+                    "--clusters and --noise-modality are options of the gap generator".into(),
+                ));
+            }
             if MUJOCO_GENERATORS.contains(&a.name.as_str()) {
                 return generate_mujoco(&a);
             }
             if a.name != "push-builtin" {
                 return Err(CliError::Usage(format!(
-                    "unknown generator '{}': available are push-builtin (built in), {} (MuJoCo)",
+                    "unknown generator '{}': available are push-builtin and gap (built in), {} (MuJoCo)",
                     a.name,
                     MUJOCO_GENERATORS.join(", ")
                 )));

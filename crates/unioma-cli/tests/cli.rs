@@ -603,6 +603,83 @@ fn data_generate_and_inspect() {
 }
 
 #[test]
+fn data_generate_gap_is_a_dataset_and_its_options_are_its_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let gen = |name: &str, seed: &str| {
+        let out = dir.path().join(name);
+        let r = unioma(&[
+            "data",
+            "generate",
+            "gap",
+            "--samples",
+            "200",
+            "--seed",
+            seed,
+            "--clusters",
+            "3",
+            "--noise-modality",
+            "--out",
+            s(&out),
+        ]);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        out
+    };
+    let (a, b) = (gen("a", "5"), gen("b", "5"));
+    for f in [
+        "manifest.json",
+        "train.safetensors",
+        "val.safetensors",
+        "test.safetensors",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let ins = unioma(&["data", "inspect", s(&a)]);
+    let text = String::from_utf8_lossy(&ins.stdout);
+    for needle in [
+        "clustered",
+        "plain_1",
+        "plain_2",
+        "noise",
+        "cluster",
+        "instance",
+    ] {
+        assert!(
+            text.contains(needle),
+            "inspect output lacks {needle}: {text}"
+        );
+    }
+    let m: Value =
+        serde_json::from_slice(&std::fs::read(a.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["targets"][0]["classes"], 3);
+    let wrong = unioma(&[
+        "data",
+        "generate",
+        "push-builtin",
+        "--clusters",
+        "3",
+        "--out",
+        s(&dir.path().join("c")),
+    ]);
+    assert_eq!(wrong.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&wrong.stderr).contains("gap generator"));
+    let bad = unioma(&[
+        "data",
+        "generate",
+        "gap",
+        "--clusters",
+        "1",
+        "--out",
+        s(&dir.path().join("d")),
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("clusters"));
+}
+
+#[test]
 fn data_import_arrays_from_npy_and_csv() {
     let dir = tempfile::tempdir().unwrap();
     let d = |n: &str| dir.path().join(n);

@@ -1,7 +1,8 @@
 //! # unioma-data
 //!
 //! The project's dataset format and its reader, batches of paired samples, and the built-in
-//! planar pushing generator that the main command and the tests use (no Python).
+//! planar pushing generator that the main command and the tests use (no Python), and the
+//! controlled structural-gap set ([`gap`]: one modality with latent clusters the others lack).
 //!
 //! A dataset is a folder with `manifest.json` ([`Manifest`]: modalities of kind image, series
 //! or vector with their shapes; targets of kind regression, class or group; split sizes;
@@ -21,6 +22,7 @@
 
 pub mod batch;
 pub mod error;
+pub mod gap;
 pub mod import;
 pub mod manifest;
 #[cfg(feature = "hdf5")]
