@@ -44,7 +44,8 @@ pub fn eval(a: EvalArgs) -> Result<(), CliError> {
 /// Arguments of `unioma experiment`.
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
-    /// Experiment file (TOML: name, seeds, methods, [train], [[datasets]]).
+    /// Experiment file (TOML: name, seeds, methods, [train], [[datasets]], optional [sweep]
+    /// and [select]).
     file: PathBuf,
     /// Seeds per cell (overrides the file).
     #[arg(long)]
@@ -77,6 +78,10 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("experiments/out").join(&spec.name));
     let cells = spec.cells(a.seeds, &a.sets)?;
+    // A sweep: record the swept keys and the selection rule for `unioma report OUT`.
+    if let Some(plan) = spec.plan()? {
+        plan.write(&out)?;
+    }
     if a.emit_slurm {
         std::fs::create_dir_all(&out).map_err(|e| CliError::Io {
             path: out.clone(),

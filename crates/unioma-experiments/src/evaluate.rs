@@ -107,6 +107,56 @@ pub struct EvalReport {
     pub lambda: Vec<f64>,
     /// Mean wall time of a training epoch (seconds).
     pub seconds_per_epoch: f64,
+    /// The sweep point of the cell (config key -> value as written in the folder name);
+    /// empty outside a sweep.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sweep: BTreeMap<String, String>,
+    /// The same scores on the `val` split, for selection (experiment cells write them);
+    /// selection reads only this block ([`crate::sweep::select`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<ValidationScores>,
+}
+
+/// A run's scores on the `val` split: what a sweep selects on (never the test split).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ValidationScores {
+    /// Validation contrastive loss of the last epoch (comparable across `alpha`: the GW term
+    /// is not in it).
+    pub loss: f64,
+    /// Validation `GW(C*, K_z^m)` per modality of the last epoch (the training's own
+    /// measure of the term).
+    pub gw_barycenter: Vec<f64>,
+    /// Ridge probe per regression target, scored on val (penalty chosen on val too).
+    pub regression: BTreeMap<String, RegressionScore>,
+    /// Logistic probe top-1 accuracy (%) per class target, on val.
+    pub classification: BTreeMap<String, f64>,
+    /// Pair discrimination accuracy (%) per group target, on val.
+    pub pair_discrimination: BTreeMap<String, f64>,
+    /// Retrieval mAP per direction on val.
+    pub retrieval: Vec<RetrievalScore>,
+    /// Structure metrics per modality on val batches.
+    pub structure: Vec<StructureMetrics>,
+}
+
+/// The run's [`ValidationScores`]: the evaluation protocol with `val` as the scored split,
+/// and the validation losses of the last epoch.
+pub fn validation_scores(t: &Trainer) -> Result<ValidationScores> {
+    let r = evaluate_trainer(t, "val")?;
+    let last = t.state.epochs.last().ok_or_else(|| {
+        ExperimentError::spec(
+            t.out.display().to_string(),
+            "the run has no finished epoch, so no validation loss",
+        )
+    })?;
+    Ok(ValidationScores {
+        loss: last.val_contrastive,
+        gw_barycenter: last.val_gw.clone(),
+        regression: r.regression,
+        classification: r.classification,
+        pair_discrimination: r.pair_discrimination,
+        retrieval: r.retrieval,
+        structure: r.structure,
+    })
 }
 
 fn labels(t: &TargetData) -> Option<Vec<i64>> {
@@ -254,6 +304,8 @@ pub fn evaluate_trainer(t: &Trainer, split: &str) -> Result<EvalReport> {
         lambda: t.model.lambda_values(t.cfg.objective.learn_lambda),
         seconds_per_epoch: epochs.iter().map(|e| e.seconds).sum::<f64>()
             / epochs.len().max(1) as f64,
+        sweep: BTreeMap::new(),
+        validation: None,
     })
 }
 

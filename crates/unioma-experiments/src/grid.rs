@@ -12,6 +12,11 @@
 //! name = "push"
 //! set = ["data.source=push-builtin", "data.samples=2000"]
 //! ```
+//!
+//! Optional `[sweep]` (config key -> list of values; several keys = their product) and
+//! `[select]` (`metric` = `val_loss` | `retrieval_map` | `probe:<target>`): every
+//! (dataset, method, sweep point, seed) is a cell `DIR/<dataset>/<method>/<key>=<value>/seed-k`,
+//! and the report selects per (dataset, method) on validation ([`crate::sweep`]).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -54,6 +59,12 @@ pub struct ExperimentSpec {
     /// Method whose cells are the reference of the time ratios in the report.
     #[serde(default)]
     pub baseline: Option<String>,
+    /// Sweep: config key -> list of values ([`crate::sweep::points`]); empty: no sweep.
+    #[serde(default)]
+    pub sweep: toml::Table,
+    /// Selection rule of a sweep (default `val_loss`).
+    #[serde(default)]
+    pub select: Option<crate::sweep::SelectSpec>,
 }
 
 fn default_seeds() -> u64 {
@@ -71,14 +82,28 @@ pub struct Cell {
     pub seed: u64,
     /// Training config of the cell.
     pub config: TrainConfig,
+    /// Sweep point (key -> value label); empty outside a sweep.
+    pub sweep: std::collections::BTreeMap<String, String>,
 }
 
 impl Cell {
     /// Folder of the cell under the experiment's output folder.
     pub fn dir(&self, out: &Path) -> PathBuf {
-        out.join(&self.dataset)
-            .join(self.method.replace('+', "_plus_"))
-            .join(format!("seed-{}", self.seed))
+        let mut d = out
+            .join(&self.dataset)
+            .join(self.method.replace('+', "_plus_"));
+        if let Some(point) = crate::sweep::folder(&self.sweep) {
+            d = d.join(point);
+        }
+        d.join(format!("seed-{}", self.seed))
+    }
+
+    /// `dataset/method[/point]/seed k`, for messages.
+    pub fn name(&self) -> String {
+        match crate::sweep::folder(&self.sweep) {
+            Some(p) => format!("{}/{}/{p}/seed {}", self.dataset, self.method, self.seed),
+            None => format!("{}/{}/seed {}", self.dataset, self.method, self.seed),
+        }
     }
 }
 
@@ -102,29 +127,35 @@ impl ExperimentSpec {
     /// a typo fails before the first run.
     pub fn cells(&self, seeds: Option<u64>, extra: &[String]) -> Result<Vec<Cell>> {
         let base = toml::to_string(&self.train).expect("a table serialises");
+        let points = self.sweep_points()?;
         let mut out = Vec::new();
         for d in &self.datasets {
             for m in &self.methods {
-                for seed in 0..seeds.unwrap_or(self.seeds) {
-                    let mut sets = d.set.clone();
-                    sets.push(format!("objective.name={m}"));
-                    sets.push(format!("seed={seed}"));
-                    sets.push("log.progress=false".into());
-                    sets.extend(extra.iter().cloned());
-                    let origin = format!(
-                        "experiment `{}` [train] with dataset `{}`",
-                        self.name, d.name
-                    );
-                    let config = TrainConfig::from_toml_with_overrides(&base, &origin, &sets)?;
-                    out.push(Cell {
-                        dataset: d.name.clone(),
-                        method: m.clone(),
-                        seed,
-                        config,
-                    });
+                for point in &points {
+                    for seed in 0..seeds.unwrap_or(self.seeds) {
+                        let mut sets = d.set.clone();
+                        sets.extend(point.sets());
+                        sets.push(format!("objective.name={m}"));
+                        sets.push(format!("seed={seed}"));
+                        sets.push("log.progress=false".into());
+                        sets.extend(extra.iter().cloned());
+                        let origin = format!(
+                            "experiment `{}` [train] with dataset `{}`",
+                            self.name, d.name
+                        );
+                        let config = TrainConfig::from_toml_with_overrides(&base, &origin, &sets)?;
+                        out.push(Cell {
+                            dataset: d.name.clone(),
+                            method: m.clone(),
+                            seed,
+                            config,
+                            sweep: point.labels(),
+                        });
+                    }
                 }
             }
         }
+        self.check_selection(&out)?;
         Ok(out)
     }
 }
@@ -184,7 +215,9 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<EvalReport> {
     }
     let mut t = Trainer::new(cell.config.clone(), &dir, false)?;
     t.run(None)?;
-    let report = evaluate_trainer(&t, "test")?;
+    let mut report = evaluate_trainer(&t, "test")?;
+    report.sweep = cell.sweep.clone();
+    report.validation = Some(crate::evaluate::validation_scores(&t)?);
     let json = serde_json::to_string_pretty(&report).expect("report serialises");
     // Written last, atomically: its presence marks the cell finished.
     unioma_data::store::write_atomic(&dir.join("eval.json"), json.as_bytes())?;
@@ -224,10 +257,8 @@ pub fn run_cells(
                 let t0 = std::time::Instant::now();
                 match run_cell(cell, out) {
                     Ok(r) => progress(&format!(
-                        "{}/{}/seed {} done in {:.1} s: {}",
-                        cell.dataset,
-                        cell.method,
-                        cell.seed,
+                        "{} done in {:.1} s: {}",
+                        cell.name(),
                         t0.elapsed().as_secs_f64(),
                         crate::evaluate::summary_text(&r)
                             .lines()
@@ -236,7 +267,7 @@ pub fn run_cells(
                     )),
                     Err(e) => {
                         let e = ExperimentError::Cell {
-                            cell: format!("{}/{}/seed {}", cell.dataset, cell.method, cell.seed),
+                            cell: cell.name(),
                             source: Box::new(e),
                         };
                         first_error.lock().expect("lock").get_or_insert(e);
@@ -279,4 +310,88 @@ pub fn slurm_script(
         out = out.display(),
         file = file.display(),
     )
+}
+
+// ---- Sweeps and selection (issue 13, item 2) -------------------------------------------
+
+impl ExperimentSpec {
+    /// The sweep points of `[sweep]` (one empty point without a sweep).
+    pub fn sweep_points(&self) -> Result<Vec<crate::sweep::SweepPoint>> {
+        if self.select.is_some() && self.sweep.is_empty() {
+            return Err(ExperimentError::spec(
+                format!("experiment `{}`", self.name),
+                "[select] needs a [sweep] to select from",
+            ));
+        }
+        crate::sweep::points(&self.sweep, &format!("experiment `{}`", self.name))
+    }
+
+    /// The selection metric: `[select] metric`, `val_loss` by default; `None` without a
+    /// sweep.
+    pub fn metric(&self) -> Result<Option<crate::sweep::Metric>> {
+        if self.sweep.is_empty() {
+            return Ok(None);
+        }
+        let name = self
+            .select
+            .as_ref()
+            .map_or("val_loss", |s| s.metric.as_str());
+        crate::sweep::Metric::parse(name, &format!("experiment `{}`", self.name)).map(Some)
+    }
+
+    /// What `unioma report` needs to select the same way ([`crate::sweep::PLAN_FILE`]).
+    pub fn plan(&self) -> Result<Option<crate::sweep::Plan>> {
+        let Some(metric) = self.metric()? else {
+            return Ok(None);
+        };
+        Ok(Some(crate::sweep::Plan {
+            sweep: self
+                .sweep
+                .iter()
+                .map(|(k, v)| {
+                    (
+                        k.clone(),
+                        v.as_array()
+                            .map(|a| a.iter().map(crate::sweep::label).collect())
+                            .unwrap_or_default(),
+                    )
+                })
+                .collect(),
+            metric: metric.name(),
+        }))
+    }
+
+    /// With a sweep: every dataset has the selection metric (its manifest read, or the
+    /// built-in generator's), checked before any cell runs.
+    fn check_selection(&self, cells: &[Cell]) -> Result<()> {
+        let Some(metric) = self.metric()? else {
+            return Ok(());
+        };
+        for d in &self.datasets {
+            let Some(cell) = cells.iter().find(|c| c.dataset == d.name) else {
+                continue;
+            };
+            let cfg = &cell.config;
+            let manifest = match &cfg.data.source {
+                unioma_train::config::DataSource::Builtin => {
+                    unioma_data::push::generate(&unioma_data::push::PushConfig {
+                        samples: 1,
+                        steps: 8,
+                        ..Default::default()
+                    })?
+                    .0
+                }
+                unioma_train::config::DataSource::Folder(dir) => {
+                    unioma_data::Dataset::open(dir)?.manifest
+                }
+            };
+            let modalities = if !cfg.data.modalities.is_empty() {
+                cfg.data.modalities.len()
+            } else {
+                manifest.modalities.len().max(cfg.data.widen)
+            };
+            metric.check(&manifest, modalities, &d.name)?;
+        }
+        Ok(())
+    }
 }

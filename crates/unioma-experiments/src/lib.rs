@@ -2,7 +2,8 @@
 //! probe scores, retrieval mAP, structure metrics and lambda; [`grid`] expands an experiment
 //! file into cells (datasets x methods x seeds) and runs them resumably, shard by shard;
 //! [`report`] aggregates the cells into Markdown/CSV tables with paired tests, and [`plots`]
-//! draws the figures (PNG and SVG); [`baseline`] measures retrieval on raw features with a
+//! draws the figures (PNG and SVG); [`sweep`] expands a `[sweep]` into cells and selects per
+//! (dataset, method) on validation only; [`baseline`] measures retrieval on raw features with a
 //! linear CCA, before any training. The protocol: `docs/evaluation.md` in the repository.
 
 pub mod baseline;
@@ -10,6 +11,7 @@ pub mod evaluate;
 pub mod grid;
 pub mod plots;
 pub mod report;
+pub mod sweep;
 
 /// Errors of evaluation, grids and reports.
 #[derive(Debug, thiserror::Error)]

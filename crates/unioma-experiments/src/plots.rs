@@ -224,7 +224,7 @@ fn lines_on<DB: DrawingBackend>(
     root.present().map_err(|e| e.to_string())
 }
 
-use plotters::series::LineSeries as LineSeries_;
+use plotters::series::{DashedLineSeries, LineSeries as LineSeries_};
 
 /// Plots are drawn under a temporary name (the extension picks the encoder) and renamed, so a
 /// failed redraw never leaves a broken figure where a good one was.
@@ -295,6 +295,185 @@ pub fn lines(
         x_label,
         y_label,
         series,
+    )
+    .map_err(err(stem))?;
+    publish(dir, stem)
+}
+
+// ---- The trade-off figure of a sweep (issue 13, item 2) --------------------------------
+
+/// One curve of a trade-off panel.
+#[derive(Debug, Clone)]
+pub struct Curve {
+    /// Legend label.
+    pub name: String,
+    /// `(x, mean, std)` points, x as swept (not yet on the log axis).
+    pub points: Vec<(f64, f64, f64)>,
+    /// Dashed (validation) or solid (test).
+    pub dashed: bool,
+    /// Palette index (a method keeps its colour across panels and splits).
+    pub color: usize,
+}
+
+/// One panel: a y label and its curves.
+#[derive(Debug, Clone)]
+pub struct Panel {
+    /// y axis label.
+    pub y_label: String,
+    /// Curves.
+    pub curves: Vec<Curve>,
+}
+
+fn tradeoff_on<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    x_label: &str,
+    log_x: bool,
+    panels: &[Panel],
+) -> std::result::Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(|e| e.to_string())?;
+    let areas = root.split_evenly((1, panels.len().max(1)));
+    let tx = |x: f64| if log_x { x.log10() } else { x };
+    for (panel, area) in panels.iter().zip(areas) {
+        let pts = || panel.curves.iter().flat_map(|c| c.points.iter());
+        let (x0, x1) = pts().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+            (a.0.min(tx(p.0)), a.1.max(tx(p.0)))
+        });
+        let (y0, y1) =
+            pts()
+                .filter(|p| p.1.is_finite())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+                    let s = if p.2.is_finite() { p.2 } else { 0.0 };
+                    (a.0.min(p.1 - s), a.1.max(p.1 + s))
+                });
+        let (x0, x1) = if x0.is_finite() && x1 > x0 {
+            let pad = 0.05 * (x1 - x0);
+            (x0 - pad, x1 + pad)
+        } else if x0.is_finite() {
+            (x0 - 1.0, x0 + 1.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let (y0, y1) = if y0.is_finite() && y1 > y0 {
+            let pad = 0.08 * (y1 - y0);
+            (y0 - pad, y1 + pad)
+        } else if y0.is_finite() {
+            (y0 - 0.5 * y0.abs().max(1e-3), y0 + 0.5 * y0.abs().max(1e-3))
+        } else {
+            (0.0, 1.0)
+        };
+        let mut chart = ChartBuilder::on(&area)
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| e.to_string())?;
+        let fmt_x = |x: &f64| {
+            let v = if log_x { 10f64.powf(*x) } else { *x };
+            format!("{v:.3}")
+                .trim_end_matches('0')
+                .trim_end_matches('.')
+                .to_string()
+        };
+        chart
+            .configure_mesh()
+            .x_labels(6)
+            .x_label_formatter(&fmt_x)
+            .x_desc(if log_x {
+                format!("{x_label} (log axis)")
+            } else {
+                x_label.to_string()
+            })
+            .y_desc(panel.y_label.as_str())
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        for c in &panel.curves {
+            let col = color(c.color);
+            let xy: Vec<(f64, f64)> = c
+                .points
+                .iter()
+                .filter(|p| p.1.is_finite())
+                .map(|p| (tx(p.0), p.1))
+                .collect();
+            let legend = move |(x, y): (i32, i32)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(3))
+            };
+            if c.dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(xy.clone(), 8, 5, col.stroke_width(2)))
+                    .map_err(|e| e.to_string())?
+                    .label(c.name.clone())
+                    .legend(legend);
+                chart
+                    .draw_series(xy.iter().map(|&p| Circle::new(p, 4, col.stroke_width(2))))
+                    .map_err(|e| e.to_string())?;
+            } else {
+                chart
+                    .draw_series(LineSeries_::new(xy.clone(), col.stroke_width(3)))
+                    .map_err(|e| e.to_string())?
+                    .label(c.name.clone())
+                    .legend(legend);
+                chart
+                    .draw_series(xy.iter().map(|&p| Circle::new(p, 4, col.filled())))
+                    .map_err(|e| e.to_string())?;
+            }
+            chart
+                .draw_series(
+                    c.points
+                        .iter()
+                        .filter(|p| p.1.is_finite() && p.2 > 0.0)
+                        .map(|p| {
+                            PathElement::new(
+                                vec![(tx(p.0), p.1 - p.2), (tx(p.0), p.1 + p.2)],
+                                col.stroke_width(1),
+                            )
+                        }),
+                )
+                .map_err(|e| e.to_string())?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Writes the trade-off figure of a sweep (panels side by side, x = the swept value, on a
+/// log axis when `log_x`; validation dashed, test solid) to `dir/stem.png` and `.svg`.
+pub fn tradeoff(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    x_label: &str,
+    log_x: bool,
+    panels: &[Panel],
+) -> Result<()> {
+    ensure_font();
+    let size = (460 * panels.len().max(1) as u32, 520);
+    let (png, svg) = (tmp(dir, stem, "png"), tmp(dir, stem, "svg"));
+    tradeoff_on(
+        BitMapBackend::new(&png, size).into_drawing_area(),
+        title,
+        x_label,
+        log_x,
+        panels,
+    )
+    .map_err(err(stem))?;
+    tradeoff_on(
+        SVGBackend::new(&svg, size).into_drawing_area(),
+        title,
+        x_label,
+        log_x,
+        panels,
     )
     .map_err(err(stem))?;
     publish(dir, stem)

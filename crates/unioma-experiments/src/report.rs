@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
 use crate::evaluate::EvalReport;
-use crate::plots::{grouped_bars, lines, BarSeries, LineSeries};
+use crate::plots::{grouped_bars, lines, tradeoff, BarSeries, Curve, LineSeries, Panel};
 use crate::{ExperimentError, Result};
 
 /// One finished cell found under the folder.
@@ -208,6 +208,12 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
         ));
     }
     std::fs::create_dir_all(out).map_err(|e| ExperimentError::io(out, "creating", e))?;
+    // A sweep: select per (dataset, method) on validation, then report the selected cells.
+    let (found, sweep_md, sweep_figures) = if found.iter().any(|f| !f.report.sweep.is_empty()) {
+        sweep_section(dir, out, found)?
+    } else {
+        (found, String::new(), Vec::new())
+    };
     let datasets: Vec<String> = found
         .iter()
         .map(|f| f.dataset.clone())
@@ -215,10 +221,14 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
         .into_iter()
         .collect();
     let mut md = format!("# {title}\n\nMean ± std over seeds on the test split; **bold** = best per column. MSE is on targets standardised with train statistics; accuracies in %; GW(Kx,Kz) is the mean over modalities of the exact GW between input and embedding kernels of test batches.\n");
+    md.push_str(&sweep_md);
     let mut csv = csv::Writer::from_writer(Vec::new());
     csv.write_record(["dataset", "method", "metric", "mean", "std", "seeds"])
         .expect("in memory");
-    let mut written = Written::default();
+    let mut written = Written {
+        figures: sweep_figures,
+        ..Written::default()
+    };
     for ds in &datasets {
         let cells: Vec<&Found> = found.iter().filter(|f| &f.dataset == ds).collect();
         let reports: Vec<&EvalReport> = cells.iter().map(|f| &f.report).collect();
@@ -511,6 +521,250 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
     written.markdown = md_path;
     written.csv = csv_path;
     Ok(written)
+}
+
+// ---- Sweeps: selection on validation and the trade-off figure (issue 13, item 2) --------
+
+fn mean_of(v: impl Iterator<Item = f64>) -> Option<f64> {
+    let v: Vec<f64> = v.collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Selects per (dataset, method) on the cells' validation scores with the rule of
+/// `dir/sweep.json` (`val_loss` without one), draws a trade-off figure per dataset, and returns
+/// the selected cells, the Markdown section and the figures.
+fn sweep_section(
+    dir: &Path,
+    out: &Path,
+    found: Vec<Found>,
+) -> Result<(Vec<Found>, String, Vec<PathBuf>)> {
+    use crate::sweep::{select, Metric, Plan, ValCell};
+    let plan = Plan::read(dir)?;
+    let metric = Metric::parse(
+        plan.as_ref().map_or("val_loss", |p| p.metric.as_str()),
+        &dir.join(crate::sweep::PLAN_FILE).display().to_string(),
+    )?;
+    // Sweep order: the plan's product order, else the points as found (sorted).
+    let mut order: Vec<BTreeMap<String, String>> = vec![BTreeMap::new()];
+    if let Some(p) = &plan {
+        for (k, vals) in &p.sweep {
+            order = order
+                .into_iter()
+                .flat_map(|pt| {
+                    vals.iter().map(move |v| {
+                        let mut q = pt.clone();
+                        q.insert(k.clone(), v.clone());
+                        q
+                    })
+                })
+                .collect();
+        }
+    } else {
+        order = found
+            .iter()
+            .map(|f| f.report.sweep.clone())
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
+    }
+    let mut cells = Vec::new();
+    for f in &found {
+        let val = f.report.validation.as_ref().ok_or_else(|| {
+            ExperimentError::spec(
+                f.report.run.clone(),
+                "a sweep cell without validation scores (an eval.json from before sweeps): delete it and run the grid again",
+            )
+        })?;
+        // Selection sees the validation block only.
+        cells.push(ValCell {
+            dataset: &f.dataset,
+            method: &f.report.method,
+            point: &f.report.sweep,
+            seed: f.report.seed,
+            val,
+        });
+    }
+    let selections = select(&cells, &metric, &order)?;
+    let lower = selections.first().is_some_and(|s| s.lower_better);
+    let chosen = |f: &Found| {
+        selections.iter().any(|s| {
+            s.dataset == f.dataset && s.method == f.report.method && s.point == f.report.sweep
+        })
+    };
+    let label = |p: &BTreeMap<String, String>| crate::sweep::folder(p).unwrap_or_default();
+    let mut md = format!(
+        "
+## Selection on validation
+
+Each (dataset, method) takes the sweep point with the best mean over seeds of `{}` on the **val** split ({} is better; the first point in sweep order on ties); the test split is never read for it. The tables below are the test scores at the selected point; each \"+gw − base\" pairs the \"+gw\" method at its selected point with its base at the base's.
+
+| dataset | method | selected | validation mean (seeds) at each point |
+| --- | --- | --- | --- |
+",
+        metric.name(),
+        if lower { "lower" } else { "higher" }
+    );
+    for s in &selections {
+        let pts: Vec<String> = s
+            .candidates
+            .iter()
+            .map(|(p, m, n)| {
+                let c = format!("{}: {} ({n})", label(p), fmt(*m));
+                if *p == s.point {
+                    format!("**{c}**")
+                } else {
+                    c
+                }
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} |",
+            s.dataset,
+            s.method,
+            label(&s.point),
+            pts.join(" · ")
+        );
+    }
+    // The trade-off figure: one numeric swept key.
+    let mut figures = Vec::new();
+    let keys: BTreeSet<&String> = found.iter().flat_map(|f| f.report.sweep.keys()).collect();
+    let numeric = |f: &Found| -> Option<f64> {
+        f.report
+            .sweep
+            .values()
+            .next()
+            .and_then(|v| v.parse::<f64>().ok())
+    };
+    if keys.len() == 1 && found.iter().all(|f| numeric(f).is_some()) {
+        let key = keys.into_iter().next().expect("one key").clone();
+        let log_x = found.iter().all(|f| numeric(f).is_some_and(|x| x > 0.0));
+        let datasets: BTreeSet<&String> = found.iter().map(|f| &f.dataset).collect();
+        for ds in datasets {
+            let cells: Vec<&Found> = found.iter().filter(|f| &f.dataset == ds).collect();
+            let methods = methods_of(&cells);
+            let xs: Vec<f64> = {
+                let mut v: Vec<f64> = cells.iter().filter_map(|f| numeric(f)).collect();
+                v.sort_by(f64::total_cmp);
+                v.dedup();
+                v
+            };
+            // Downstream metric: the selection metric unless it is the loss, else retrieval
+            // mAP, else the first probe.
+            let downstream = match &metric {
+                Metric::ValLoss => {
+                    let r = &cells[0].report;
+                    if !r.retrieval.is_empty() {
+                        Some(Metric::RetrievalMap)
+                    } else {
+                        r.classification
+                            .keys()
+                            .chain(r.regression.keys())
+                            .chain(r.pair_discrimination.keys())
+                            .next()
+                            .map(|t| Metric::Probe(t.clone()))
+                    }
+                }
+                m => Some(m.clone()),
+            };
+            type Read<'a> = &'a dyn Fn(&EvalReport) -> Option<f64>;
+            let curve = |m: &str, mi: usize, name: &str, dashed: bool, read: Read| Curve {
+                name: format!("{m} ({name})"),
+                points: xs
+                    .iter()
+                    .filter_map(|&x| {
+                        let v: Vec<f64> = cells
+                            .iter()
+                            .filter(|f| f.report.method == m && numeric(f) == Some(x))
+                            .filter_map(|f| read(&f.report))
+                            .collect();
+                        (!v.is_empty()).then(|| {
+                            let (mu, sd) = mean_std(&v);
+                            (x, mu, sd)
+                        })
+                    })
+                    .collect(),
+                dashed,
+                color: mi,
+            };
+            let mut panels = Vec::new();
+            if metric == Metric::ValLoss {
+                panels.push(Panel {
+                    y_label: "validation contrastive loss".into(),
+                    curves: methods
+                        .iter()
+                        .enumerate()
+                        .map(|(mi, m)| {
+                            curve(m, mi, "val", true, &|r| {
+                                r.validation.as_ref().map(|v| v.loss)
+                            })
+                        })
+                        .collect(),
+                });
+            }
+            if let Some(d) = &downstream {
+                let mut curves = Vec::new();
+                for (mi, m) in methods.iter().enumerate() {
+                    curves.push(curve(m, mi, "val", true, &|r| {
+                        r.validation
+                            .as_ref()
+                            .and_then(|v| d.read_val(v))
+                            .map(|x| x.0)
+                    }));
+                    curves.push(curve(m, mi, "test", false, &|r| {
+                        d.read_test(r).map(|x| x.0)
+                    }));
+                }
+                panels.push(Panel {
+                    y_label: d.name(),
+                    curves,
+                });
+            }
+            let gw = |s: &[crate::evaluate::StructureMetrics]| mean_of(s.iter().map(|x| x.gw));
+            let mut curves = Vec::new();
+            for (mi, m) in methods.iter().enumerate() {
+                curves.push(curve(m, mi, "val", true, &|r| {
+                    r.validation.as_ref().and_then(|v| gw(&v.structure))
+                }));
+                curves.push(curve(m, mi, "test", false, &|r| gw(&r.structure)));
+            }
+            panels.push(Panel {
+                y_label: "GW(K_x, K_z), mean over modalities".into(),
+                curves,
+            });
+            panels.push(Panel {
+                y_label: "GW(C*, K_z) on val (last epoch), mean".into(),
+                curves: methods
+                    .iter()
+                    .enumerate()
+                    .map(|(mi, m)| {
+                        curve(m, mi, "val", true, &|r| {
+                            r.validation
+                                .as_ref()
+                                .and_then(|v| mean_of(v.gw_barycenter.iter().copied()))
+                        })
+                    })
+                    .collect(),
+            });
+            let stem = format!("tradeoff-{ds}");
+            tradeoff(out, &stem, &format!("{ds}: {key} against the downstream metric and structure (val dashed, test solid)"), &key, log_x, &panels)?;
+            let _ = write!(
+                md,
+                "
+![trade-off {ds}]({stem}.png)
+"
+            );
+            figures.push(out.join(format!("{stem}.png")));
+        }
+    } else {
+        md.push_str(
+            "
+(No trade-off figure: it needs exactly one swept key with numeric values.)
+",
+        );
+    }
+    let selected: Vec<Found> = found.into_iter().filter(|f| chosen(f)).collect();
+    Ok((selected, md, figures))
 }
 
 #[cfg(test)]
