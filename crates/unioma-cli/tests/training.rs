@@ -93,3 +93,73 @@ fn the_shipped_builtin_experiment_runs_and_reports() {
         "{script}"
     );
 }
+
+#[test]
+fn the_shipped_gap_sweep_selects_on_validation_and_draws_the_tradeoff() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("gap");
+    ok(&unioma(&[
+        "data",
+        "generate",
+        "gap",
+        "--samples",
+        "160",
+        "--noise-modality",
+        "--out",
+        data.to_str().unwrap(),
+    ]));
+    let out = dir.path().join("exp");
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments/gap_alpha.toml");
+    let source = format!("data.source={}", data.display());
+    let base = [
+        "experiment",
+        file.to_str().unwrap(),
+        "--seeds",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        source.as_str(),
+        "--set",
+        "optim.epochs=1",
+        "--set",
+        "optim.batch_size=32",
+    ];
+    // A Slurm array covers every sweep cell: 2 methods x 4 alphas x 2 seeds.
+    let mut slurm = base.to_vec();
+    slurm.push("--emit-slurm");
+    let text = ok(&unioma(&slurm));
+    assert!(text.contains("16 cells"), "{text}");
+    assert!(out.join("sweep.json").exists());
+    // Two shards of 8 run here; the report selects on validation and draws the trade-off.
+    for shard in ["0/8", "1/8"] {
+        let mut args = base.to_vec();
+        args.extend(["--shard", shard]);
+        ok(&unioma(&args));
+    }
+    assert!(out
+        .join("gap/pairwise_plus_gw/objective.alpha=1/seed-0/eval.json")
+        .exists());
+    let report = ok(&unioma(&["report", out.to_str().unwrap()]));
+    assert!(report.contains("tradeoff-gap.png"), "{report}");
+    let md = std::fs::read_to_string(out.join("report/results.md")).unwrap();
+    assert!(
+        md.contains("Selection on validation") && md.contains("probe:cluster"),
+        "{md}"
+    );
+    // A sweep over an unknown key fails before any cell runs, naming the key.
+    let bad_out = dir.path().join("bad");
+    let bad = unioma(&[
+        "experiment",
+        file.to_str().unwrap(),
+        "--out",
+        bad_out.to_str().unwrap(),
+        "--set",
+        source.as_str(),
+        "--set",
+        "objective.alpah=1",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("alpah"));
+    assert!(!bad_out.exists());
+}

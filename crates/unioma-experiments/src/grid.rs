@@ -131,27 +131,30 @@ impl ExperimentSpec {
         let mut out = Vec::new();
         for d in &self.datasets {
             for m in &self.methods {
-                for point in &points {
-                    for seed in 0..seeds.unwrap_or(self.seeds) {
-                        let mut sets = d.set.clone();
-                        sets.extend(point.sets());
-                        sets.push(format!("objective.name={m}"));
-                        sets.push(format!("seed={seed}"));
-                        sets.push("log.progress=false".into());
-                        sets.extend(extra.iter().cloned());
-                        let origin = format!(
-                            "experiment `{}` [train] with dataset `{}`",
-                            self.name, d.name
-                        );
-                        let config = TrainConfig::from_toml_with_overrides(&base, &origin, &sets)?;
-                        out.push(Cell {
-                            dataset: d.name.clone(),
-                            method: m.clone(),
-                            seed,
-                            config,
-                            sweep: point.labels(),
-                        });
-                    }
+                // Sweep points x seeds (one empty point without a sweep).
+                let n_seeds = seeds.unwrap_or(self.seeds);
+                for (point, seed) in points
+                    .iter()
+                    .flat_map(|p| (0..n_seeds).map(move |s| (p, s)))
+                {
+                    let mut sets = d.set.clone();
+                    sets.extend(point.sets());
+                    sets.push(format!("objective.name={m}"));
+                    sets.push(format!("seed={seed}"));
+                    sets.push("log.progress=false".into());
+                    sets.extend(extra.iter().cloned());
+                    let origin = format!(
+                        "experiment `{}` [train] with dataset `{}`",
+                        self.name, d.name
+                    );
+                    let config = TrainConfig::from_toml_with_overrides(&base, &origin, &sets)?;
+                    out.push(Cell {
+                        dataset: d.name.clone(),
+                        method: m.clone(),
+                        seed,
+                        config,
+                        sweep: point.labels(),
+                    });
                 }
             }
         }
