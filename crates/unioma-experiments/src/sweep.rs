@@ -326,6 +326,9 @@ pub struct Selection {
     pub candidates: Vec<(BTreeMap<String, String>, f64, usize)>,
 }
 
+/// A sweep point and the validation values of its seeds.
+type Candidate = (BTreeMap<String, String>, Vec<f64>);
+
 /// Picks, per (dataset, method), the sweep point with the best validation mean over seeds
 /// (the first in sweep order on ties). `order` gives the sweep order of points (points not in
 /// it come after, sorted). Only validation scores reach this function.
@@ -334,8 +337,7 @@ pub fn select(
     metric: &Metric,
     order: &[BTreeMap<String, String>],
 ) -> Result<Vec<Selection>> {
-    let mut groups: BTreeMap<(&str, &str), BTreeMap<usize, (BTreeMap<String, String>, Vec<f64>)>> =
-        BTreeMap::new();
+    let mut groups: BTreeMap<(&str, &str), BTreeMap<usize, Candidate>> = BTreeMap::new();
     let mut lower = None;
     for c in cells {
         let (v, lb) = metric.read_val(c.val).ok_or_else(|| {

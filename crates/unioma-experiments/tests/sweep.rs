@@ -129,12 +129,6 @@ fn sweep_cells_select_on_validation_only_and_report_the_tradeoff() {
         assert_eq!(r.split, "test");
     }
     let w = report(&out, &out.join("report"), "sweep").unwrap();
-    if let Ok(keep) = std::env::var("UNIOMA_KEEP_SWEEP") {
-        let _ = std::fs::create_dir_all(&keep);
-        for f in ["results.md", "tradeoff-gap.png"] {
-            let _ = std::fs::copy(out.join("report").join(f), Path::new(&keep).join(f));
-        }
-    }
     let md = std::fs::read_to_string(&w.markdown).unwrap();
     assert!(
         md.contains("Selection on validation") && md.contains("probe:cluster"),
