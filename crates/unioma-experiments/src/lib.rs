@@ -6,6 +6,8 @@
 //! (dataset, method) on validation only; [`baseline`] measures retrieval on raw features with a
 //! linear CCA, before any training. The protocol: `docs/evaluation.md` in the repository.
 
+#![forbid(unsafe_code)]
+
 pub mod baseline;
 pub mod evaluate;
 pub mod grid;
