@@ -120,11 +120,12 @@ pub struct EvalReport {
 /// A run's scores on the `val` split: what a sweep selects on (never the test split).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValidationScores {
-    /// Validation contrastive loss of the last epoch (comparable across `alpha`: the GW term
-    /// is not in it).
+    /// Validation contrastive loss of the epoch whose weights the run ends with (the best one
+    /// under early stopping, else the last; comparable across `alpha`: the GW term is not in
+    /// it).
     pub loss: f64,
-    /// Validation `GW(C*, K_z^m)` per modality of the last epoch (the training's own
-    /// measure of the term).
+    /// Validation `GW(C*, K_z^m)` per modality of that epoch (the training's own measure of
+    /// the term).
     pub gw_barycenter: Vec<f64>,
     /// Ridge probe per regression target, scored on val (penalty chosen on val too).
     pub regression: BTreeMap<String, RegressionScore>,
@@ -142,7 +143,13 @@ pub struct ValidationScores {
 /// and the validation losses of the last epoch.
 pub fn validation_scores(t: &Trainer) -> Result<ValidationScores> {
     let r = evaluate_trainer(t, "val")?;
-    let last = t.state.epochs.last().ok_or_else(|| {
+    // With early stopping the run ends with the best epoch's weights: take that epoch's
+    // losses, else the last epoch's.
+    let best = t
+        .state
+        .best
+        .and_then(|(e, _)| t.state.epochs.iter().find(|r| r.epoch == e));
+    let last = best.or(t.state.epochs.last()).ok_or_else(|| {
         ExperimentError::spec(
             t.out.display().to_string(),
             "the run has no finished epoch, so no validation loss",

@@ -248,3 +248,39 @@ fn bad_sweeps_fail_before_any_cell_and_grids_without_one_are_unchanged() {
     assert!(cells[0].sweep.is_empty());
     assert!(!dir.path().join("out").exists());
 }
+
+#[test]
+fn validation_loss_is_the_epoch_the_run_ends_with_under_early_stopping() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = gap_data(dir.path());
+    let spec = spec(dir.path(), &data, "[sweep]\n\"optim.patience\" = [3]\n");
+    let cells = spec
+        .cells(
+            Some(1),
+            &[
+                "optim.epochs=8".into(),
+                "optim.lr=2".into(),
+                "optim.schedule=constant".into(),
+                "objective.name=pairwise".into(),
+            ],
+        )
+        .unwrap();
+    let out = dir.path().join("out");
+    run_cells(&cells[..1], &out, 1, None, &|_: &str| {}).unwrap();
+    let cell = cells[0].dir(&out);
+    let r: EvalReport =
+        serde_json::from_str(&std::fs::read_to_string(cell.join("eval.json")).unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cell.join("summary.json")).unwrap()).unwrap();
+    let losses: Vec<f64> = s["epochs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["val_contrastive"].as_f64().unwrap())
+        .collect();
+    let best = losses.iter().copied().fold(f64::INFINITY, f64::min);
+    // The setting (a step size far too large) makes the first epoch the best one, so the
+    // run ends with weights older than its last epoch.
+    assert!(*losses.last().unwrap() > best, "{losses:?}");
+    assert_eq!(r.validation.unwrap().loss, best, "{losses:?}");
+}
