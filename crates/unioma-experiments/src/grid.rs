@@ -418,8 +418,10 @@ impl ExperimentSpec {
             let cfg = &cell.config;
             let manifest = match &cfg.data.source {
                 unioma_train::config::DataSource::Builtin => {
+                    // The smallest built-in set (three trajectories of four samples): only
+                    // its manifest is read.
                     unioma_data::push::generate(&unioma_data::push::PushConfig {
-                        samples: 1,
+                        samples: 12,
                         steps: 8,
                         ..Default::default()
                     })?
