@@ -161,3 +161,18 @@ fn early_stopping_keeps_the_best_epoch() {
         .unwrap();
     assert_eq!(again.epochs.len(), 3, "nothing left to train");
 }
+
+#[test]
+fn an_evaluation_before_the_first_step_does_not_change_the_run() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = small(&["optim.epochs=1"]);
+    let mut looked = Trainer::new(cfg.clone(), &dir.path().join("looked"), false).unwrap();
+    let untrained = looked.embed_split("test").unwrap();
+    looked.run(None).unwrap();
+    let mut plain = Trainer::new(cfg, &dir.path().join("plain"), false).unwrap();
+    plain.run(None).unwrap();
+    let trained = plain.embed_split("test").unwrap();
+    assert_ne!(untrained, trained);
+    assert_eq!(looked.embed_split("test").unwrap(), trained);
+}

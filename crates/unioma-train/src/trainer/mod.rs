@@ -104,6 +104,9 @@ fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
     c.init()
 }
 
+/// Held while a model is seeded and initialised.
+static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Runs `f` on `pool` (or on the caller's pool when there is none).
 fn install<R: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
     match pool {
@@ -195,15 +198,26 @@ impl Trainer {
             features::input_features(&cfg, &data, out, resume)
         })?;
         let base = default_device();
+        // The backend's seeded stream is one per process: trainers built side by side
+        // (`experiment --jobs J`, parallel tests) would interleave their draws.
+        let one = INIT.lock().unwrap_or_else(|e| e.into_inner());
         base.seed(cfg.seed);
         let device = base.autodiff();
-        let model = Model::new(
-            &data.specs,
-            &cfg.model,
-            cfg.objective.temperature,
-            objective.fuses(),
-            &device,
-        )?;
+        let model = {
+            let _one = one;
+            let model = Model::new(
+                &data.specs,
+                &cfg.model,
+                cfg.objective.temperature,
+                objective.fuses(),
+                &device,
+            )?;
+            // burn initialises parameters lazily, on first use: draw them all now, in the
+            // module's order, so that neither another trainer nor an evaluation before the
+            // first step changes what they are.
+            drop(model.clone().into_record());
+            model
+        };
         let optim = optimizer(&cfg);
         let tck_sums = if cfg.structure.series_kernel == crate::config::SeriesKernel::Tck {
             features::tck_checksums(out, &data)?
