@@ -3,7 +3,9 @@
 //! file into cells (datasets x methods x seeds) and runs them resumably, shard by shard;
 //! [`report`] aggregates the cells into Markdown/CSV tables with paired tests, and [`plots`]
 //! draws the figures (PNG and SVG); [`baseline`] measures retrieval on raw features with a
-//! linear CCA, before any training.
+//! linear CCA, before any training. The protocol: `docs/evaluation.md` in the repository.
+
+#![forbid(unsafe_code)]
 
 pub mod baseline;
 pub mod evaluate;
@@ -23,6 +25,17 @@ pub enum ExperimentError {
     /// The data layer refused its input.
     #[error(transparent)]
     Data(#[from] unioma_data::DataError),
+    /// A structure metric refused its kernels.
+    #[error(transparent)]
+    Kernel(#[from] unioma_kernels::KernelError),
+    /// One cell of a grid failed; the cause keeps its type.
+    #[error("cell {cell}: {source}")]
+    Cell {
+        /// `dataset/method/seed k`.
+        cell: String,
+        /// Why it failed.
+        source: Box<ExperimentError>,
+    },
     /// An experiment file or option is wrong.
     #[error("{origin}: {message}")]
     Spec {
