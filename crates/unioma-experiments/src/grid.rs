@@ -12,6 +12,11 @@
 //! name = "push"
 //! set = ["data.source=push-builtin", "data.samples=2000"]
 //! ```
+//!
+//! Optional `[sweep]` (config key -> list of values; several keys = their product) and
+//! `[select]` (`metric` = `val_loss` | `retrieval_map` | `probe:<target>`): every
+//! (dataset, method, sweep point, seed) is a cell `DIR/<dataset>/<method>/<key>=<value>/seed-k`,
+//! and the report selects per (dataset, method) on validation ([`crate::sweep`]).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -54,6 +59,12 @@ pub struct ExperimentSpec {
     /// Method whose cells are the reference of the time ratios in the report.
     #[serde(default)]
     pub baseline: Option<String>,
+    /// Sweep: config key -> list of values ([`crate::sweep::points`]); empty: no sweep.
+    #[serde(default)]
+    pub sweep: toml::Table,
+    /// Selection rule of a sweep (default `val_loss`).
+    #[serde(default)]
+    pub select: Option<crate::sweep::SelectSpec>,
 }
 
 fn default_seeds() -> u64 {
@@ -71,42 +82,104 @@ pub struct Cell {
     pub seed: u64,
     /// Training config of the cell.
     pub config: TrainConfig,
+    /// Sweep point (key -> value label); empty outside a sweep.
+    pub sweep: std::collections::BTreeMap<String, String>,
 }
 
 impl Cell {
     /// Folder of the cell under the experiment's output folder.
     pub fn dir(&self, out: &Path) -> PathBuf {
-        out.join(&self.dataset)
-            .join(self.method.replace('+', "_plus_"))
-            .join(format!("seed-{}", self.seed))
+        let mut d = out.join(&self.dataset).join(method_dir(&self.method));
+        if let Some(point) = crate::sweep::folder(&self.sweep) {
+            d = d.join(point);
+        }
+        d.join(format!("seed-{}", self.seed))
     }
+
+    /// `dataset/method[/point]/seed k`, for messages.
+    pub fn name(&self) -> String {
+        match crate::sweep::folder(&self.sweep) {
+            Some(p) => format!("{}/{}/{p}/seed {}", self.dataset, self.method, self.seed),
+            None => format!("{}/{}/seed {}", self.dataset, self.method, self.seed),
+        }
+    }
+}
+
+/// The folder name of a method (`+` is spelled out).
+pub fn method_dir(method: &str) -> String {
+    method.replace('+', "_plus_")
 }
 
 impl ExperimentSpec {
     /// Reads an experiment file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, "reading", e))?;
+        let text = unioma_io::read_bounded_to_string(path)?;
         let spec: ExperimentSpec = toml::from_str(&text)
             .map_err(|e| ExperimentError::spec(path.display().to_string(), e.message()))?;
-        if spec.methods.is_empty() || spec.datasets.is_empty() {
-            return Err(ExperimentError::spec(
-                path.display().to_string(),
-                "needs at least one method and one dataset",
-            ));
-        }
+        spec.check()
+            .map_err(|e| ExperimentError::spec(path.display().to_string(), e))?;
         Ok(spec)
+    }
+
+    /// The rules every experiment follows before any cell is made: at least one method, one
+    /// dataset and one seed; names that are safe folder names (the one rule of
+    /// [`unioma_io::validate_name`]: a cell folder never leaves the output folder); no
+    /// dataset or method twice (they would share cell folders).
+    pub fn check(&self) -> std::result::Result<(), String> {
+        use unioma_io::NameKind;
+        if self.methods.is_empty() || self.datasets.is_empty() {
+            return Err("needs at least one method and one dataset".into());
+        }
+        if self.seeds == 0 {
+            return Err("seeds = 0 makes no cells; give at least 1".into());
+        }
+        let name_err = |e: unioma_io::IoError| e.to_string();
+        unioma_io::validate_name(NameKind::Experiment, &self.name).map_err(name_err)?;
+        unioma_io::validate_unique_names(
+            NameKind::Dataset,
+            self.datasets.iter().map(|d| d.name.as_str()),
+        )
+        .map_err(name_err)?;
+        unioma_io::validate_unique_names(NameKind::Method, self.methods.iter().map(String::as_str))
+            .map_err(name_err)?;
+        // Two spellings of one folder ("a+b" and "a_plus_b") would share it too.
+        unioma_io::validate_unique_names(
+            NameKind::Method,
+            self.methods
+                .iter()
+                .map(|m| method_dir(m))
+                .collect::<Vec<_>>()
+                .iter()
+                .map(String::as_str),
+        )
+        .map_err(|e| format!("{} (as a folder name)", name_err(e)))?;
+        Ok(())
     }
 
     /// Every cell, in a fixed order (dataset, method, seed); every config is checked here, so
     /// a typo fails before the first run.
     pub fn cells(&self, seeds: Option<u64>, extra: &[String]) -> Result<Vec<Cell>> {
+        if seeds == Some(0) {
+            return Err(ExperimentError::spec(
+                "--seeds",
+                "0 seeds make no cells; give at least 1",
+            ));
+        }
+        self.check()
+            .map_err(|e| ExperimentError::spec(format!("experiment `{}`", self.name), e))?;
         let base = toml::to_string(&self.train).expect("a table serialises");
+        let points = self.sweep_points()?;
         let mut out = Vec::new();
         for d in &self.datasets {
             for m in &self.methods {
-                for seed in 0..seeds.unwrap_or(self.seeds) {
+                // Sweep points x seeds (one empty point without a sweep).
+                let n_seeds = seeds.unwrap_or(self.seeds);
+                for (point, seed) in points
+                    .iter()
+                    .flat_map(|p| (0..n_seeds).map(move |s| (p, s)))
+                {
                     let mut sets = d.set.clone();
+                    sets.extend(point.sets());
                     sets.push(format!("objective.name={m}"));
                     sets.push(format!("seed={seed}"));
                     sets.push("log.progress=false".into());
@@ -121,10 +194,12 @@ impl ExperimentSpec {
                         method: m.clone(),
                         seed,
                         config,
+                        sweep: point.labels(),
                     });
                 }
             }
         }
+        self.check_selection(&out)?;
         Ok(out)
     }
 }
@@ -184,10 +259,12 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<EvalReport> {
     }
     let mut t = Trainer::new(cell.config.clone(), &dir, false)?;
     t.run(None)?;
-    let report = evaluate_trainer(&t, "test")?;
+    let mut report = evaluate_trainer(&t, "test")?;
+    report.sweep = cell.sweep.clone();
+    report.validation = Some(crate::evaluate::validation_scores(&t)?);
     let json = serde_json::to_string_pretty(&report).expect("report serialises");
     // Written last, atomically: its presence marks the cell finished.
-    unioma_data::store::write_atomic(&dir.join("eval.json"), json.as_bytes())?;
+    unioma_io::write_atomic(&dir.join("eval.json"), json.as_bytes())?;
     Ok(report)
 }
 
@@ -224,10 +301,8 @@ pub fn run_cells(
                 let t0 = std::time::Instant::now();
                 match run_cell(cell, out) {
                     Ok(r) => progress(&format!(
-                        "{}/{}/seed {} done in {:.1} s: {}",
-                        cell.dataset,
-                        cell.method,
-                        cell.seed,
+                        "{} done in {:.1} s: {}",
+                        cell.name(),
                         t0.elapsed().as_secs_f64(),
                         crate::evaluate::summary_text(&r)
                             .lines()
@@ -236,7 +311,7 @@ pub fn run_cells(
                     )),
                     Err(e) => {
                         let e = ExperimentError::Cell {
-                            cell: format!("{}/{}/seed {}", cell.dataset, cell.method, cell.seed),
+                            cell: cell.name(),
                             source: Box::new(e),
                         };
                         first_error.lock().expect("lock").get_or_insert(e);
@@ -279,4 +354,90 @@ pub fn slurm_script(
         out = out.display(),
         file = file.display(),
     )
+}
+
+// ---- Sweeps and selection (issue 13, item 2) -------------------------------------------
+
+impl ExperimentSpec {
+    /// The sweep points of `[sweep]` (one empty point without a sweep).
+    pub fn sweep_points(&self) -> Result<Vec<crate::sweep::SweepPoint>> {
+        if self.select.is_some() && self.sweep.is_empty() {
+            return Err(ExperimentError::spec(
+                format!("experiment `{}`", self.name),
+                "[select] needs a [sweep] to select from",
+            ));
+        }
+        crate::sweep::points(&self.sweep, &format!("experiment `{}`", self.name))
+    }
+
+    /// The selection metric: `[select] metric`, `val_loss` by default; `None` without a
+    /// sweep.
+    pub fn metric(&self) -> Result<Option<crate::sweep::Metric>> {
+        if self.sweep.is_empty() {
+            return Ok(None);
+        }
+        let name = self
+            .select
+            .as_ref()
+            .map_or("val_loss", |s| s.metric.as_str());
+        crate::sweep::Metric::parse(name, &format!("experiment `{}`", self.name)).map(Some)
+    }
+
+    /// What `unioma report` needs to select the same way ([`crate::sweep::PLAN_FILE`]).
+    pub fn plan(&self) -> Result<Option<crate::sweep::Plan>> {
+        let Some(metric) = self.metric()? else {
+            return Ok(None);
+        };
+        Ok(Some(crate::sweep::Plan {
+            sweep: self
+                .sweep
+                .iter()
+                .map(|(k, v)| {
+                    (
+                        k.clone(),
+                        v.as_array()
+                            .map(|a| a.iter().map(crate::sweep::label).collect())
+                            .unwrap_or_default(),
+                    )
+                })
+                .collect(),
+            metric: metric.name(),
+        }))
+    }
+
+    /// With a sweep: every dataset has the selection metric (its manifest read, or the
+    /// built-in generator's), checked before any cell runs.
+    fn check_selection(&self, cells: &[Cell]) -> Result<()> {
+        let Some(metric) = self.metric()? else {
+            return Ok(());
+        };
+        for d in &self.datasets {
+            let Some(cell) = cells.iter().find(|c| c.dataset == d.name) else {
+                continue;
+            };
+            let cfg = &cell.config;
+            let manifest = match &cfg.data.source {
+                unioma_train::config::DataSource::Builtin => {
+                    // The smallest built-in set (three trajectories of four samples): only
+                    // its manifest is read.
+                    unioma_data::push::generate(&unioma_data::push::PushConfig {
+                        samples: 12,
+                        steps: 8,
+                        ..Default::default()
+                    })?
+                    .0
+                }
+                unioma_train::config::DataSource::Folder(dir) => {
+                    unioma_data::Dataset::open(dir)?.manifest
+                }
+            };
+            let modalities = if !cfg.data.modalities.is_empty() {
+                cfg.data.modalities.len()
+            } else {
+                manifest.modalities.len().max(cfg.data.widen)
+            };
+            metric.check(&manifest, modalities, &d.name)?;
+        }
+        Ok(())
+    }
 }

@@ -2,7 +2,8 @@
 //! probe scores, retrieval mAP, structure metrics and lambda; [`grid`] expands an experiment
 //! file into cells (datasets x methods x seeds) and runs them resumably, shard by shard;
 //! [`report`] aggregates the cells into Markdown/CSV tables with paired tests, and [`plots`]
-//! draws the figures (PNG and SVG); [`baseline`] measures retrieval on raw features with a
+//! draws the figures (PNG and SVG); [`sweep`] expands a `[sweep]` into cells and selects per
+//! (dataset, method) on validation only; [`baseline`] measures retrieval on raw features with a
 //! linear CCA, before any training. The protocol: `docs/evaluation.md` in the repository.
 
 #![forbid(unsafe_code)]
@@ -12,6 +13,7 @@ pub mod evaluate;
 pub mod grid;
 pub mod plots;
 pub mod report;
+pub mod sweep;
 
 /// Errors of evaluation, grids and reports.
 #[derive(Debug, thiserror::Error)]
@@ -25,6 +27,10 @@ pub enum ExperimentError {
     /// The data layer refused its input.
     #[error(transparent)]
     Data(#[from] unioma_data::DataError),
+    /// A check of the shared I/O layer failed (an unsafe name, the memory budget, a failed
+    /// atomic write).
+    #[error(transparent)]
+    File(#[from] unioma_io::IoError),
     /// A structure metric refused its kernels.
     #[error(transparent)]
     Kernel(#[from] unioma_kernels::KernelError),
