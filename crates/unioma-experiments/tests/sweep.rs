@@ -259,7 +259,9 @@ fn validation_loss_is_the_epoch_the_run_ends_with_under_early_stopping() {
             Some(1),
             &[
                 "optim.epochs=8".into(),
-                "optim.lr=2".into(),
+                // No later epoch can beat the first by 1e9: the run keeps the first epoch's
+                // weights and stops after 1 + patience epochs.
+                "optim.min_delta=1e9".into(),
                 "optim.schedule=constant".into(),
                 "objective.name=pairwise".into(),
             ],
@@ -278,9 +280,8 @@ fn validation_loss_is_the_epoch_the_run_ends_with_under_early_stopping() {
         .iter()
         .map(|e| e["val_contrastive"].as_f64().unwrap())
         .collect();
-    let best = losses.iter().copied().fold(f64::INFINITY, f64::min);
-    // The setting (a step size far too large) makes the first epoch the best one, so the
-    // run ends with weights older than its last epoch.
-    assert!(*losses.last().unwrap() > best, "{losses:?}");
-    assert_eq!(r.validation.unwrap().loss, best, "{losses:?}");
+    assert_eq!(losses.len(), 4, "{losses:?}");
+    // The run ends with weights older than its last epoch, and reports their loss.
+    assert_ne!(losses[0], losses[3], "{losses:?}");
+    assert_eq!(r.validation.unwrap().loss, losses[0], "{losses:?}");
 }

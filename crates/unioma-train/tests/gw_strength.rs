@@ -7,9 +7,9 @@ use std::sync::Mutex;
 use unioma_train::trainer::Trainer;
 use unioma_train::TrainConfig;
 
-/// One trainer at a time: burn's CPU kernels share rayon's global pool, and with another
-/// trainer stepping beside them their parallel sums split differently, so bit-for-bit
-/// comparisons between runs hold only for runs one after the other.
+/// One trainer at a time: these tests compare runs bit for bit, and burn's CPU kernels share
+/// rayon's global pool, whose parallel sums are not promised to split the same way while
+/// another trainer steps beside them.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn small(sets: &[&str]) -> TrainConfig {
