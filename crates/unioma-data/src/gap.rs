@@ -25,7 +25,6 @@
 use std::collections::BTreeMap;
 
 use ndarray::{Array1, ArrayD, IxDyn};
-use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -280,25 +279,7 @@ pub fn generate(config: &GapConfig) -> Result<(Manifest, BTreeMap<String, Split>
         }
     }
     // Split by instance.
-    let (tr, va) = config.split;
-    let mut ids: Vec<usize> = (0..instances).collect();
-    ids.shuffle(&mut ChaCha8Rng::seed_from_u64(config.seed ^ 0x6A9_5117));
-    let n_tr = ((tr * instances as f64).round() as usize).clamp(1, instances - 2);
-    let n_va = if va > 0.0 {
-        ((va * instances as f64).round() as usize).clamp(1, instances - n_tr - 1)
-    } else {
-        0
-    };
-    let mut which = vec![""; instances];
-    for (r, &id) in ids.iter().enumerate() {
-        which[id] = if r < n_tr {
-            "train"
-        } else if r < n_tr + n_va {
-            "val"
-        } else {
-            "test"
-        };
-    }
+    let which = crate::push::split_groups(instances, config.split, config.seed ^ 0x6A9_5117);
     let mut splits = BTreeMap::new();
     for split in ["train", "val", "test"] {
         let rows: Vec<usize> = (0..instance.len())

@@ -171,24 +171,7 @@ pub fn generate(config: &PushConfig) -> Result<(Manifest, BTreeMap<String, Split
         simulate(k as i64, config.steps, warm, &mut rng, &mut samples);
     }
     // Split by trajectory.
-    let mut ids: Vec<usize> = (0..trajectories).collect();
-    ids.shuffle(&mut ChaCha8Rng::seed_from_u64(config.seed ^ 0x5_9117));
-    let n_tr = ((tr * trajectories as f64).round() as usize).clamp(1, trajectories - 2);
-    let n_va = if va > 0.0 {
-        ((va * trajectories as f64).round() as usize).clamp(1, trajectories - n_tr - 1)
-    } else {
-        0
-    };
-    let mut which = vec![""; trajectories];
-    for (r, &id) in ids.iter().enumerate() {
-        which[id] = if r < n_tr {
-            "train"
-        } else if r < n_tr + n_va {
-            "val"
-        } else {
-            "test"
-        };
-    }
+    let which = split_groups(trajectories, (tr, va), config.seed ^ 0x5_9117);
     let mut splits = BTreeMap::new();
     for name in ["train", "val", "test"] {
         let rows: Vec<&Sample> = samples
@@ -394,6 +377,32 @@ fn render(obj: [f64; 2], r_obj: f64, pusher: [f64; 2], rng: &mut ChaCha8Rng) -> 
         }
     }
     img
+}
+
+/// The split (`train`, `val` or `test`) of each of `groups` groups (trajectories, instances):
+/// a seeded shuffle, then the fractions `(train, val)` of it rounded (at least one group each
+/// in train and test, and in val when its fraction is positive); the rest is test. Needs at
+/// least 3 groups.
+pub(crate) fn split_groups(groups: usize, (tr, va): (f64, f64), seed: u64) -> Vec<&'static str> {
+    let mut ids: Vec<usize> = (0..groups).collect();
+    ids.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
+    let n_tr = ((tr * groups as f64).round() as usize).clamp(1, groups - 2);
+    let n_va = if va > 0.0 {
+        ((va * groups as f64).round() as usize).clamp(1, groups - n_tr - 1)
+    } else {
+        0
+    };
+    let mut which = vec![""; groups];
+    for (r, &id) in ids.iter().enumerate() {
+        which[id] = if r < n_tr {
+            "train"
+        } else if r < n_tr + n_va {
+            "val"
+        } else {
+            "test"
+        };
+    }
+    which
 }
 
 /// Widens generated (or any) data to `m` modalities for the scalability study: noisy copies

@@ -57,24 +57,7 @@ pub enum KernelError {
 /// Result alias for this crate.
 pub type Result<T> = std::result::Result<T, KernelError>;
 
-/// Magnitudes beyond `2^400` (about 1e120) or below `2^-400` are computed in a scaled domain:
-/// squares and sums of squares then stay within `f64`.
-const SAFE_EXP: i32 = 400;
-
-/// A power of two to divide values of largest magnitude `max_abs` by: 1 in the safe range (so
-/// ordinary inputs give bit-identical results), else about `max_abs`. Dividing by a power of
-/// two is exact, so the scaled computation loses nothing but underflowing digits.
-pub(crate) fn pow2_scale(max_abs: f64) -> f64 {
-    if !(max_abs.is_finite() && max_abs > 0.0) {
-        return 1.0;
-    }
-    let e = max_abs.log2().floor() as i32;
-    if (-SAFE_EXP..=SAFE_EXP).contains(&e) {
-        1.0
-    } else {
-        2f64.powi(e.clamp(-1022, 1023))
-    }
-}
+pub(crate) use unioma_ot::pow2_scale;
 
 /// Largest magnitude of finite values (0 when none).
 pub(crate) fn max_abs(values: impl IntoIterator<Item = f64>) -> f64 {

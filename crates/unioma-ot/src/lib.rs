@@ -49,4 +49,4 @@ pub use error::{OtError, Result};
 pub use grad::{fixed_plan_gradients, gw_value, plan_permutation, FixedPlanGradients};
 pub use gw::{gromov_wasserstein, GwOptions, GwResult, GwSolver, Symmetry};
 pub use loss::Loss;
-pub use validate::MARGINAL_SUM_TOL;
+pub use validate::{pow2_scale, MARGINAL_SUM_TOL};

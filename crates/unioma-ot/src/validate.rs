@@ -7,13 +7,19 @@ use crate::error::{OtError, Result};
 /// Tolerance on `|sum(p) - 1|` for a marginal to count as normalised.
 pub const MARGINAL_SUM_TOL: f64 = 1e-8;
 
-/// Magnitudes beyond `2^400` (about 1e120) or below `2^-400` are solved in a scaled domain.
+/// Magnitudes beyond `2^400` (about 1e120) or below `2^-400` are computed in a scaled domain.
 const SAFE_EXP: i32 = 400;
 
-/// A power of two to divide structures of largest magnitude `max_abs` by: 1 in the safe range
-/// (ordinary inputs are solved exactly as given), else about `max_abs`. Dividing by a power of
-/// two is exact, and the exact solvers' plans do not change under a common scaling.
-pub(crate) fn pow2_scale(max_abs: f64) -> f64 {
+/// A power of two to divide values of largest magnitude `max_abs` by: 1 in the safe range
+/// (ordinary inputs are used exactly as given), else about `max_abs`. Dividing by a power of
+/// two is exact (only underflowing digits are lost), and the exact solvers' plans do not change
+/// under a common scaling; squares and sums of squares of the scaled values stay within `f64`.
+///
+/// ```
+/// assert_eq!(unioma_ot::pow2_scale(3.0), 1.0);
+/// assert_eq!(unioma_ot::pow2_scale(1e300), 2f64.powi(996));
+/// ```
+pub fn pow2_scale(max_abs: f64) -> f64 {
     if !(max_abs.is_finite() && max_abs > 0.0) {
         return 1.0;
     }
