@@ -761,17 +761,30 @@ pub fn gromov_wasserstein(
     q: Option<ArrayView1<'_, f64>>,
     opts: &GwOptions,
 ) -> Result<GwResult> {
+    gromov_wasserstein_from(c1, c2, p, q, None, opts)
+}
+
+/// [`gromov_wasserstein`] started from the coupling `init` (`p qᵀ` when `None`), with the same
+/// per-thread reuse of the solver's scratch.
+pub fn gromov_wasserstein_from(
+    c1: ArrayView2<'_, f64>,
+    c2: ArrayView2<'_, f64>,
+    p: Option<ArrayView1<'_, f64>>,
+    q: Option<ArrayView1<'_, f64>>,
+    init: Option<ArrayView2<'_, f64>>,
+    opts: &GwOptions,
+) -> Result<GwResult> {
     thread_local! {
         static SOLVER: std::cell::RefCell<GwSolver> = std::cell::RefCell::new(GwSolver::new());
     }
     let cells = c1.nrows() * c2.nrows();
     if cells > ONE_SHOT_KEEP_CELLS {
-        return GwSolver::new().solve(c1, c2, p, q, None, opts);
+        return GwSolver::new().solve(c1, c2, p, q, init, opts);
     }
     SOLVER.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut solver) => solver.solve(c1, c2, p, q, None, opts),
+        Ok(mut solver) => solver.solve(c1, c2, p, q, init, opts),
         // Re-entered from inside a solve (not done today): use a fresh solver.
-        Err(_) => GwSolver::new().solve(c1, c2, p, q, None, opts),
+        Err(_) => GwSolver::new().solve(c1, c2, p, q, init, opts),
     })
 }
 

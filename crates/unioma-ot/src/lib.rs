@@ -47,6 +47,8 @@ pub use batch::{solve_batch, GwProblem};
 pub use entropic::{entropic_gromov_wasserstein, EntropicOptions, EntropicScheme, LogSinkhorn};
 pub use error::{OtError, Result};
 pub use grad::{fixed_plan_gradients, gw_value, plan_permutation, FixedPlanGradients};
-pub use gw::{gromov_wasserstein, GwOptions, GwResult, GwSolver, Symmetry};
+pub use gw::{
+    gromov_wasserstein, gromov_wasserstein_from, GwOptions, GwResult, GwSolver, Symmetry,
+};
 pub use loss::Loss;
 pub use validate::{pow2_scale, MARGINAL_SUM_TOL};

@@ -149,30 +149,6 @@ fn solve_out(py: Python<'_>, r: GwResult) -> SolveOut<'_> {
     (r.plan.into_pyarray(py), r.value, r.iterations, r.converged)
 }
 
-/// Problems up to this many plan cells reuse the thread's solver scratch (as
-/// `unioma_ot::gromov_wasserstein` does): the per-call cost of small solves is allocation.
-const KEEP_CELLS: usize = 1 << 16;
-
-fn gw_one(
-    c1: ArrayView2<'_, f64>,
-    c2: ArrayView2<'_, f64>,
-    p: Option<ArrayView1<'_, f64>>,
-    q: Option<ArrayView1<'_, f64>>,
-    init: Option<ArrayView2<'_, f64>>,
-    opts: &GwOptions,
-) -> unioma_ot::Result<GwResult> {
-    thread_local! {
-        static SOLVER: std::cell::RefCell<GwSolver> = std::cell::RefCell::new(GwSolver::new());
-    }
-    if c1.nrows() * c2.nrows() > KEEP_CELLS {
-        return GwSolver::new().solve(c1, c2, p, q, init, opts);
-    }
-    SOLVER.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut s) => s.solve(c1, c2, p, q, init, opts),
-        Err(_) => GwSolver::new().solve(c1, c2, p, q, init, opts),
-    })
-}
-
 // ---------------------------------------------------------------------------------------------
 // Gromov–Wasserstein.
 
@@ -200,7 +176,10 @@ fn gw<'py>(
     let (c1v, c2v) = (c1.view(), c2.view());
     let (pv, qv) = (p.as_ref().map(|a| a.view()), q.as_ref().map(|a| a.view()));
     let g0v = g0.as_ref().map(|a| a.view());
-    let r = solve(py, || gw_one(c1v, c2v, pv, qv, g0v, &opts))?.map_err(value_err)?;
+    let r = solve(py, || {
+        unioma_ot::gromov_wasserstein_from(c1v, c2v, pv, qv, g0v, &opts)
+    })?
+    .map_err(value_err)?;
     Ok(solve_out(py, r))
 }
 
