@@ -30,7 +30,8 @@ pub enum BenchCommand {
     /// TCK fit + training kernel, against the reference Python package when given.
     Tck(TckBench),
     /// Training step time per phase over methods and modality counts (built-in data widened
-    /// to M modalities), with each method's ratio to Pairwise at the same M.
+    /// to M modalities, or the first M of `--data DIR`), with each method's ratio to Pairwise
+    /// at the same M.
     Train(TrainBench),
 }
 
@@ -56,6 +57,10 @@ pub struct TrainBench {
     /// Samples of the built-in data.
     #[arg(long, default_value_t = 1500)]
     samples: usize,
+    /// A dataset folder to time instead of the widened built-in data: each M takes its first
+    /// M modalities (manifest order).
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
     /// Extra config overrides for every cell, e.g. `structure.series_kernel=rbf`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
@@ -142,11 +147,21 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
     let scratch = std::env::temp_dir().join(format!("unioma-bench-train-{}", std::process::id()));
     let mut rows = Vec::new();
     println!(
+        "{}",
+        a.data.as_ref().map_or_else(
+            || format!(
+                "built-in pushing data widened to M modalities, {} samples",
+                a.samples
+            ),
+            |d| format!("{}: its first M modalities", d.display())
+        )
+    );
+    println!(
         "step time (ms) per phase, batch {}, mean of {} steps; stage 1 (kernels, barycenter) runs beside the forward pass, so only its wait adds to the step",
         a.batch, a.steps
     );
     println!(
-        "{:<14} {:>2} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>9}",
+        "{:<14} {:>2} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>9}",
         "method",
         "M",
         "kernels",
@@ -154,6 +169,7 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
         "wait",
         "forward",
         "coupl",
+        "transfer",
         "backward",
         "optim",
         "total",
@@ -168,9 +184,15 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
                 format!("optim.batch_size={}", a.batch),
                 "log.progress=false".to_string(),
             ];
+            if let Some(dir) = &a.data {
+                sets.push(format!("data.source={}", dir.display()));
+            }
             sets.extend(a.sets.iter().cloned());
             let cfg = unioma_train::TrainConfig::from_toml_with_overrides("", "bench", &sets)?;
-            let data = unioma_train::bench::widened_push(m, a.samples, cfg.seed)?;
+            let data = match &a.data {
+                Some(_) => unioma_train::bench::first_modalities(&cfg, m)?,
+                None => unioma_train::bench::widened_push(m, a.samples, cfg.seed)?,
+            };
             let t: PhaseTimes = unioma_train::bench::time_steps(
                 cfg,
                 data,
@@ -184,7 +206,7 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
             let ratio = pairwise_total.map(|p| t.total / p);
             let ms = |x: f64| x * 1e3;
             println!(
-                "{:<14} {:>2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}  {:>9}",
+                "{:<14} {:>2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.2} {:>8.1} {:>8.1} {:>8.1} {:>8.1}  {:>9}",
                 method,
                 m,
                 ms(t.kernels),
@@ -192,6 +214,7 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
                 ms(t.stage1_wait),
                 ms(t.forward),
                 ms(t.couplings),
+                ms(t.transfer),
                 ms(t.backward),
                 ms(t.optimiser),
                 ms(t.total),

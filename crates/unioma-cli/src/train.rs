@@ -64,7 +64,13 @@ fn refuse_overwrite(out: &Path, cfg: &TrainConfig) -> Result<(), CliError> {
 
 /// Runs `unioma train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
-    let cfg = TrainConfig::load(a.config.as_deref(), &a.sets)?;
+    let mut cfg = TrainConfig::load(a.config.as_deref(), &a.sets)?;
+    if cfg.structure.tck_cache.is_empty() {
+        // A later run of the same data and seed (the README's main command again, another
+        // objective) reads the fitted TCK instead of fitting it.
+        let root = a.out.parent().unwrap_or(std::path::Path::new("."));
+        cfg.structure.tck_cache = root.join(".tck-cache").display().to_string();
+    }
     if a.print_config {
         print!("{}", cfg.to_toml());
         return Ok(());
@@ -72,6 +78,8 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
     if !a.resume && !a.force {
         refuse_overwrite(&a.out, &cfg)?;
     }
+    // A device this binary or machine lacks fails here, before anything is written.
+    unioma_train::device::open(cfg.optim.device)?;
     if cfg.optim.threads > 0 {
         // One run per process: burn's kernels (on rayon's global pool) get the same count as
         // the run's solver pool. Fails only if a pool exists already, which then stays.
@@ -82,24 +90,25 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
     let registry = unioma_train::objectives::Registry::builtin();
     let method = registry.method(&cfg.objective.name)?;
     eprintln!(
-        "training {} ({}{}) on {} for {} epochs, batch {}, into {}",
+        "training {} ({}{}) on {} for {} epochs, batch {}, on {}, into {}",
         cfg.objective.name,
         method.entry.name,
         if method.gw { " + GW" } else { "" },
         cfg.data.source,
         cfg.optim.epochs,
         cfg.optim.batch_size,
+        cfg.optim.device.name(),
         a.out.display()
     );
     let mut t = trainer::Trainer::new(cfg, &a.out, a.resume)?;
     let eval = !a.no_eval && t.data.splits.contains_key("test");
     // The untrained encoders of the same seed: what training has to beat.
     let before = (eval && t.state.step == 0)
-        .then(|| unioma_experiments::evaluate::evaluate_trainer(&t, "test"))
+        .then(|| unioma_experiments::evaluate::evaluate_trainer_short(&t, "test"))
         .transpose()?;
     let summary = t.run(None)?;
     let after = eval
-        .then(|| unioma_experiments::evaluate::evaluate_trainer(&t, "test"))
+        .then(|| unioma_experiments::evaluate::evaluate_trainer_short(&t, "test"))
         .transpose()?;
     let test_gw = if eval {
         t.split_losses("test")?.gw

@@ -337,6 +337,76 @@ fn bench_runs_without_a_baseline() {
 }
 
 #[test]
+fn bench_train_times_the_first_m_modalities_of_a_dataset_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("gap");
+    let gen = unioma(&[
+        "data",
+        "generate",
+        "gap",
+        "--samples",
+        "200",
+        "--noise-modality",
+        "--out",
+        s(&data),
+    ]);
+    assert!(
+        gen.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gen.stderr)
+    );
+    let json = dir.path().join("bench.json");
+    let out = unioma(&[
+        "bench",
+        "train",
+        "--data",
+        s(&data),
+        "--modalities",
+        "2,3",
+        "--methods",
+        "pairwise,pairwise+gw",
+        "--batch",
+        "32",
+        "--steps",
+        "1",
+        "--json-out",
+        s(&json),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    for r in rows {
+        assert!(r["seconds"]["total"].as_f64().unwrap() > 0.0);
+        assert!(r["seconds"]["transfer"].as_f64().unwrap() >= 0.0);
+    }
+    assert!(rows[3]["ratio_to_pairwise"].as_f64().unwrap() > 0.0);
+    // More modalities than the dataset has: a clear error naming them.
+    let bad = unioma(&[
+        "bench",
+        "train",
+        "--data",
+        s(&data),
+        "--modalities",
+        "9",
+        "--steps",
+        "1",
+    ]);
+    assert_eq!(
+        bad.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("9 modalities asked"));
+}
+
+#[test]
 fn kernel_command_rbf_and_tck_with_saved_model() {
     let dir = tempfile::tempdir().unwrap();
     let d = |n: &str| dir.path().join(n);

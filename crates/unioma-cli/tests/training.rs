@@ -19,6 +19,53 @@ const TINY: [&str; 10] = [
 ];
 
 #[test]
+fn train_keeps_the_fitted_tck_beside_its_runs_for_the_next_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let tck = [
+        "--set",
+        "optim.epochs=1",
+        "--set",
+        "data.samples=400",
+        "--set",
+        "structure.tck_randomisations=2",
+        "--set",
+        "structure.tck_components=4",
+        "--no-eval",
+    ];
+    let train = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec!["train", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(&tck);
+        args.extend_from_slice(extra);
+        let r = unioma(&args);
+        ok(&r);
+        (
+            std::fs::read(out.join("tck-force.json")).unwrap(),
+            String::from_utf8_lossy(&r.stderr).into_owned(),
+        )
+    };
+    let (a, _) = train("a", &[]);
+    let cache = dir.path().join(".tck-cache");
+    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 1);
+    let (b, log) = train("b", &["--set", "log.progress=true"]);
+    assert_eq!(a, b);
+    assert!(log.contains("reused from"), "{log}");
+    // `none` switches it off: the fit runs and nothing more is kept.
+    let (c, log) = train(
+        "c",
+        &[
+            "--set",
+            "structure.tck_cache=none",
+            "--set",
+            "log.progress=true",
+        ],
+    );
+    assert_eq!(a, c);
+    assert!(log.contains("fitted in"), "{log}");
+    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 1);
+}
+
+#[test]
 fn train_then_eval_a_run() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
@@ -138,7 +185,7 @@ fn the_shipped_gap_sweep_selects_on_validation_and_draws_the_tradeoff() {
         ok(&unioma(&args));
     }
     assert!(out
-        .join("gap/pairwise_plus_gw/objective.alpha=1/seed-0/eval.json")
+        .join("gap/pairwise_plus_gw/objective.alpha=0.03/seed-0/eval.json")
         .exists());
     let report = ok(&unioma(&["report", out.to_str().unwrap()]));
     assert!(report.contains("tradeoff-gap.png"), "{report}");

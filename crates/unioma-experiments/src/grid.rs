@@ -257,7 +257,12 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<EvalReport> {
         // A broken cell (killed before its eval.json): start it again.
         std::fs::remove_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, "clearing", e))?;
     }
-    let mut t = Trainer::new(cell.config.clone(), &dir, false)?;
+    let mut config = cell.config.clone();
+    if config.structure.tck_cache.is_empty() {
+        // Cells of one dataset and seed fit the same TCK: fit it once for the grid.
+        config.structure.tck_cache = out.join("tck-cache").display().to_string();
+    }
+    let mut t = Trainer::new(config, &dir, false)?;
     t.run(None)?;
     let mut report = evaluate_trainer(&t, "test")?;
     report.sweep = cell.sweep.clone();

@@ -8,8 +8,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use statrs::distribution::{ContinuousCDF, StudentsT};
+use unioma_train::objectives::Registry;
 
-use crate::evaluate::EvalReport;
+use crate::evaluate::{EvalReport, ProbeScores, RegressionScore, FEW_LABEL_FRACTIONS};
 use crate::plots::{grouped_bars, lines, tradeoff, BarSeries, Curve, LineSeries, Panel};
 use crate::{ExperimentError, Result};
 
@@ -20,6 +21,8 @@ pub struct Found {
     pub dataset: String,
     /// The report.
     pub report: EvalReport,
+    /// The cell's run folder (where `eval.json`, `log.jsonl` and `summary.json` are).
+    pub dir: PathBuf,
 }
 
 /// Every `eval.json` under `dir` (dataset / method / seed-k).
@@ -44,7 +47,12 @@ pub fn collect(dir: &Path) -> Result<Vec<Found>> {
                     .next()
                     .map(|c| c.as_os_str().to_string_lossy().into_owned())
                     .unwrap_or_default();
-                out.push(Found { dataset, report });
+                let dir = p.parent().unwrap_or(dir).to_path_buf();
+                out.push(Found {
+                    dataset,
+                    report,
+                    dir,
+                });
             }
         }
     }
@@ -68,44 +76,84 @@ struct Column {
     read: Reader,
 }
 
-fn columns(reports: &[&EvalReport]) -> Vec<Column> {
-    let mut cols: Vec<Column> = Vec::new();
-    let reg: BTreeSet<String> = reports
-        .iter()
-        .flat_map(|r| r.regression.keys().cloned())
-        .collect();
-    for k in reg {
-        let key = k.clone();
+/// The probe maps of one representation in a report: regression, classification, pairs.
+type ProbeMaps<'a> = (
+    &'a BTreeMap<String, RegressionScore>,
+    &'a BTreeMap<String, f64>,
+    &'a BTreeMap<String, f64>,
+);
+
+/// Which probe scores of a report a group of columns reads.
+#[derive(Debug, Clone)]
+enum Probes {
+    /// The concatenated embeddings (the report's own fields).
+    Joint,
+    /// One modality's embedding alone.
+    Modality(String),
+    /// The concatenation fitted on a fraction of the train labels (its key, "1%").
+    FewLabel(String),
+}
+
+impl Probes {
+    fn of<'a>(&self, r: &'a EvalReport) -> Option<ProbeMaps<'a>> {
+        let maps = |p: &'a ProbeScores| (&p.regression, &p.classification, &p.pair_discrimination);
+        match self {
+            Probes::Joint => Some((&r.regression, &r.classification, &r.pair_discrimination)),
+            Probes::Modality(m) => r.per_modality.get(m).map(maps),
+            Probes::FewLabel(k) => r.few_label.get(k).map(maps),
+        }
+    }
+}
+
+/// One column per regression, class and group target of `probes`, labelled after `prefix`.
+fn probe_columns(reports: &[&EvalReport], probes: &Probes, prefix: &str) -> Vec<Column> {
+    let keys = |f: fn(ProbeMaps<'_>) -> Vec<String>| -> BTreeSet<String> {
+        reports
+            .iter()
+            .filter_map(|r| probes.of(r))
+            .flat_map(f)
+            .collect()
+    };
+    let mut cols = Vec::new();
+    for k in keys(|p| p.0.keys().cloned().collect()) {
+        let (key, p) = (k.clone(), probes.clone());
         cols.push(Column {
-            label: format!("{k} MSE"),
+            label: format!("{prefix}{k} MSE"),
             lower_better: true,
-            read: Box::new(move |r| r.regression.get(&key).map(|v| v.mse)),
+            read: Box::new(move |r| p.of(r)?.0.get(&key).map(|v| v.mse)),
         });
     }
-    let cls: BTreeSet<String> = reports
-        .iter()
-        .flat_map(|r| r.classification.keys().cloned())
-        .collect();
-    for k in cls {
-        let key = k.clone();
+    for k in keys(|p| p.1.keys().cloned().collect()) {
+        let (key, p) = (k.clone(), probes.clone());
         cols.push(Column {
-            label: format!("{k} acc %"),
+            label: format!("{prefix}{k} acc %"),
             lower_better: false,
-            read: Box::new(move |r| r.classification.get(&key).copied()),
+            read: Box::new(move |r| p.of(r)?.1.get(&key).copied()),
         });
     }
-    let grp: BTreeSet<String> = reports
-        .iter()
-        .flat_map(|r| r.pair_discrimination.keys().cloned())
-        .collect();
-    for k in grp {
-        let key = k.clone();
+    for k in keys(|p| p.2.keys().cloned().collect()) {
+        let (key, p) = (k.clone(), probes.clone());
         cols.push(Column {
-            label: format!("{k} pairs %"),
+            label: format!("{prefix}{k} pairs %"),
             lower_better: false,
-            read: Box::new(move |r| r.pair_discrimination.get(&key).copied()),
+            read: Box::new(move |r| p.of(r)?.2.get(&key).copied()),
         });
     }
+    cols
+}
+
+/// The mean over modalities of `GW(C*, K_z)` (`None` for a report from before it).
+fn mean_gw_barycenter(r: &EvalReport) -> Option<f64> {
+    let v: Vec<f64> = r
+        .structure
+        .iter()
+        .map(|s| s.gw_barycenter)
+        .collect::<Option<_>>()?;
+    mean_of(v.into_iter())
+}
+
+fn columns(reports: &[&EvalReport]) -> Vec<Column> {
+    let mut cols = probe_columns(reports, &Probes::Joint, "");
     if reports.iter().any(|r| !r.retrieval.is_empty()) {
         cols.push(Column {
             label: "retrieval mAP".into(),
@@ -125,12 +173,71 @@ fn columns(reports: &[&EvalReport]) -> Vec<Column> {
                 .then(|| r.structure.iter().map(|s| s.gw).sum::<f64>() / r.structure.len() as f64)
         }),
     });
+    if reports.iter().any(|r| mean_gw_barycenter(r).is_some()) {
+        cols.push(Column {
+            label: "GW(C*,Kz)".into(),
+            lower_better: true,
+            read: Box::new(mean_gw_barycenter),
+        });
+    }
     cols.push(Column {
         label: "s / epoch".into(),
         lower_better: true,
         read: Box::new(|r| Some(r.seconds_per_epoch)),
     });
     cols
+}
+
+/// Modality `m`'s `GW(C*, K_z)` in a report.
+fn modality_gw_barycenter(r: &EvalReport, m: &str) -> Option<f64> {
+    r.structure
+        .iter()
+        .find(|s| s.modality == m)
+        .and_then(|s| s.gw_barycenter)
+}
+
+/// Per modality (run order): its encoder's probes alone and its `GW(C*, K_z)`.
+fn per_modality_columns(reports: &[&EvalReport]) -> Vec<Column> {
+    let mut mods: Vec<&String> = Vec::new();
+    for m in reports.iter().flat_map(|r| &r.modalities) {
+        if !mods.contains(&m) {
+            mods.push(m);
+        }
+    }
+    let mut cols = Vec::new();
+    for m in mods {
+        cols.extend(probe_columns(
+            reports,
+            &Probes::Modality(m.clone()),
+            &format!("{m}: "),
+        ));
+        if reports
+            .iter()
+            .any(|r| modality_gw_barycenter(r, m).is_some())
+        {
+            let m = m.clone();
+            cols.push(Column {
+                label: format!("{m}: GW(C*,Kz)"),
+                lower_better: true,
+                read: Box::new(move |r| modality_gw_barycenter(r, &m)),
+            });
+        }
+    }
+    cols
+}
+
+/// The few-label probes, one group of columns per label fraction.
+fn few_label_columns(reports: &[&EvalReport]) -> Vec<Column> {
+    FEW_LABEL_FRACTIONS
+        .iter()
+        .flat_map(|(k, _)| {
+            probe_columns(
+                reports,
+                &Probes::FewLabel(k.to_string()),
+                &format!("{k} labels: "),
+            )
+        })
+        .collect()
 }
 
 /// Mean and sample standard deviation (NaN for no values, 0 for one).
@@ -174,6 +281,151 @@ fn fmt(x: f64) -> String {
         format!("{x:.3}")
     } else {
         format!("{x:.4}")
+    }
+}
+
+/// The objective `method` names and whether it carries the GW term, by the built-in registry
+/// (`unioma`, aliases, any case); an objective from outside it goes by its `+gw` suffix.
+fn objective_of(method: &str) -> (String, bool) {
+    match Registry::builtin().method(method) {
+        Ok(m) => (m.entry.name.to_string(), m.gw),
+        Err(_) => match method.strip_suffix("+gw") {
+            Some(b) => (b.to_string(), true),
+            None => (method.to_string(), false),
+        },
+    }
+}
+
+/// Whether `method` carries the GW term.
+fn with_gw(method: &str) -> bool {
+    objective_of(method).1
+}
+
+/// Each "+gw" method of `methods` with its base among them (`unioma` pairs with `pairwise`,
+/// aliases with their objective), in `methods` order.
+fn gw_pairs(methods: &[String]) -> Vec<(String, String)> {
+    methods
+        .iter()
+        .filter_map(|m| {
+            let (name, gw) = objective_of(m);
+            if !gw {
+                return None;
+            }
+            let base = methods
+                .iter()
+                .find(|b| objective_of(b) == (name.clone(), false))?;
+            Some((m.clone(), base.clone()))
+        })
+        .collect()
+}
+
+/// One table of `cols` into `md` and `csv`: methods × columns, `mean ± std` over seeds with
+/// the best per column in bold, and below it each "+gw" method minus its base, paired by seed
+/// (mean difference and paired t-test). Every table of the page is drawn by this.
+fn write_table(
+    md: &mut String,
+    csv: &mut csv::Writer<Vec<u8>>,
+    ds: &str,
+    cols: &[Column],
+    methods: &[String],
+    reports: &[&EvalReport],
+) {
+    let by_method = |m: &str| -> Vec<&EvalReport> {
+        reports.iter().copied().filter(|r| r.method == m).collect()
+    };
+    let _ = write!(
+        md,
+        "\n| method | {} |\n| --- |{}\n",
+        cols.iter()
+            .map(|c| format!("{} {}", c.label, if c.lower_better { "↓" } else { "↑" }))
+            .collect::<Vec<_>>()
+            .join(" | "),
+        " --- |".repeat(cols.len())
+    );
+    let stats: Vec<Vec<(f64, f64, usize)>> = methods
+        .iter()
+        .map(|m| {
+            cols.iter()
+                .map(|c| {
+                    let v: Vec<f64> = by_method(m).iter().filter_map(|r| (c.read)(r)).collect();
+                    let (mu, sd) = mean_std(&v);
+                    (mu, sd, v.len())
+                })
+                .collect()
+        })
+        .collect();
+    for (mi, m) in methods.iter().enumerate() {
+        let mut row = format!("| {m} |");
+        for (ci, c) in cols.iter().enumerate() {
+            let (mu, sd, n) = stats[mi][ci];
+            let best = stats
+                .iter()
+                .map(|s| s[ci].0)
+                .filter(|v| v.is_finite())
+                .fold(None, |b: Option<f64>, v| {
+                    Some(match b {
+                        None => v,
+                        Some(b) if c.lower_better => b.min(v),
+                        Some(b) => b.max(v),
+                    })
+                });
+            let cell = if n == 0 {
+                "–".to_string()
+            } else {
+                format!("{} ± {}", fmt(mu), fmt(sd))
+            };
+            let bold = best == Some(mu) && methods.len() > 1 && n > 0;
+            let _ = write!(
+                row,
+                " {} |",
+                if bold { format!("**{cell}**") } else { cell }
+            );
+            csv.write_record([
+                ds,
+                m.as_str(),
+                c.label.as_str(),
+                &mu.to_string(),
+                &sd.to_string(),
+                &n.to_string(),
+            ])
+            .expect("in memory");
+        }
+        md.push_str(&row);
+        md.push('\n');
+    }
+    // "+GW" against its base, paired by seed.
+    let mut paired = String::new();
+    for (m, base) in gw_pairs(methods) {
+        let (m, base) = (m.as_str(), base.as_str());
+        let mut row = format!("| {m} − {base} |");
+        for c in cols {
+            let b: BTreeMap<u64, f64> = by_method(base)
+                .iter()
+                .filter_map(|r| (c.read)(r).map(|v| (r.seed, v)))
+                .collect();
+            let d: Vec<f64> = by_method(m)
+                .iter()
+                .filter_map(|r| Some((c.read)(r)? - b.get(&r.seed)?))
+                .collect();
+            let (mu, _) = mean_std(&d);
+            let p = paired_p(&d);
+            let _ = write!(
+                row,
+                " {}{} (p {}) |",
+                if mu.is_finite() && mu >= 0.0 { "+" } else { "" },
+                fmt(mu),
+                if p.is_finite() {
+                    format!("{p:.3}")
+                } else {
+                    "–".into()
+                }
+            );
+        }
+        paired.push_str(&row);
+        paired.push('\n');
+    }
+    if !paired.is_empty() {
+        let _ = write!(md, "\nPaired by seed, each \"+gw\" minus its base (two-sided paired t-test):\n\n| difference | {} |\n| --- |{}\n{paired}", cols.iter().map(|c| c.label.clone()).collect::<Vec<_>>().join(" | "), " --- |".repeat(cols.len()));
     }
 }
 
@@ -257,7 +509,7 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
         .collect::<BTreeSet<_>>()
         .into_iter()
         .collect();
-    let mut md = format!("# {title}\n\nMean ± std over seeds on the test split; **bold** = best per column. MSE is on targets standardised with train statistics; accuracies in %; GW(Kx,Kz) is the mean over modalities of the exact GW between input and embedding kernels of test batches.\n");
+    let mut md = format!("# {title}\n\nMean ± std over seeds on the test split; **bold** = best per column. MSE is on targets standardised with train statistics; accuracies in %; GW(Kx,Kz) is the mean over modalities of the exact GW between input and embedding kernels of test batches, GW(C*,Kz) the same against the lambda-weighted barycenter C* of the input kernels (what the GW term minimises).\n");
     md.push_str(&sweep_md);
     let mut csv = csv::Writer::from_writer(Vec::new());
     csv.write_record(["dataset", "method", "metric", "mean", "std", "seeds"])
@@ -274,18 +526,6 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
         let by_method = |m: &str| -> Vec<&EvalReport> {
             reports.iter().copied().filter(|r| r.method == m).collect()
         };
-        let stats: Vec<Vec<(f64, f64, usize)>> = methods
-            .iter()
-            .map(|m| {
-                cols.iter()
-                    .map(|c| {
-                        let v: Vec<f64> = by_method(m).iter().filter_map(|r| (c.read)(r)).collect();
-                        let (mu, sd) = mean_std(&v);
-                        (mu, sd, v.len())
-                    })
-                    .collect()
-            })
-            .collect();
         let n_seeds = methods
             .iter()
             .map(|m| by_method(m).len())
@@ -293,97 +533,22 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
             .unwrap_or(0);
         let _ = write!(
             md,
-            "\n## {ds}\n\n{} methods, up to {n_seeds} seeds.\n\n| method | {} |\n| --- |{}\n",
-            methods.len(),
-            cols.iter()
-                .map(|c| format!("{} {}", c.label, if c.lower_better { "↓" } else { "↑" }))
-                .collect::<Vec<_>>()
-                .join(" | "),
-            " --- |".repeat(cols.len())
+            "\n## {ds}\n\n{} methods, up to {n_seeds} seeds.\n",
+            methods.len()
         );
-        for (mi, m) in methods.iter().enumerate() {
-            let mut row = format!("| {m} |");
-            for (ci, c) in cols.iter().enumerate() {
-                let (mu, sd, n) = stats[mi][ci];
-                let best = stats
-                    .iter()
-                    .map(|s| s[ci].0)
-                    .filter(|v| v.is_finite())
-                    .fold(None, |b: Option<f64>, v| {
-                        Some(match b {
-                            None => v,
-                            Some(b) if c.lower_better => b.min(v),
-                            Some(b) => b.max(v),
-                        })
-                    });
-                let cell = if n == 0 {
-                    "–".to_string()
-                } else {
-                    format!("{} ± {}", fmt(mu), fmt(sd))
-                };
-                let bold = best == Some(mu) && methods.len() > 1 && n > 0;
-                let _ = write!(
-                    row,
-                    " {} |",
-                    if bold { format!("**{cell}**") } else { cell }
-                );
-                csv.write_record([
-                    ds.as_str(),
-                    m.as_str(),
-                    c.label.as_str(),
-                    &mu.to_string(),
-                    &sd.to_string(),
-                    &n.to_string(),
-                ])
-                .expect("in memory");
-            }
-            md.push_str(&row);
-            md.push('\n');
+        write_table(&mut md, &mut csv, ds, &cols, &methods, &reports);
+        let few = few_label_columns(&reports);
+        if !few.is_empty() {
+            md.push_str("\n### Few labels\n\nThe probes of the concatenation fitted on 1 % and 10 % of the train labels (a subsample drawn from the run's seed, stratified by class; pair discrimination: of the train pairs, by same / different); penalty chosen on the whole val split, scores on test.\n");
+            write_table(&mut md, &mut csv, ds, &few, &methods, &reports);
         }
-        // "+GW" against its base, paired by seed.
-        let mut paired = String::new();
-        for m in &methods {
-            let Some(base) = m.strip_suffix("+gw") else {
-                continue;
-            };
-            if !methods.iter().any(|x| x == base) {
-                continue;
-            }
-            let mut row = format!("| {m} − {base} |");
-            for c in &cols {
-                let b: BTreeMap<u64, f64> = by_method(base)
-                    .iter()
-                    .filter_map(|r| (c.read)(r).map(|v| (r.seed, v)))
-                    .collect();
-                let d: Vec<f64> = by_method(m)
-                    .iter()
-                    .filter_map(|r| Some((c.read)(r)? - b.get(&r.seed)?))
-                    .collect();
-                let (mu, _) = mean_std(&d);
-                let p = paired_p(&d);
-                let _ = write!(
-                    row,
-                    " {}{} (p {}) |",
-                    if mu.is_finite() && mu >= 0.0 { "+" } else { "" },
-                    fmt(mu),
-                    if p.is_finite() {
-                        format!("{p:.3}")
-                    } else {
-                        "–".into()
-                    }
-                );
-            }
-            paired.push_str(&row);
-            paired.push('\n');
-        }
-        if !paired.is_empty() {
-            let _ = write!(md, "\nPaired by seed, each \"+gw\" minus its base (two-sided paired t-test):\n\n| difference | {} |\n| --- |{}\n{paired}", cols.iter().map(|c| c.label.clone()).collect::<Vec<_>>().join(" | "), " --- |".repeat(cols.len()));
+        let per = per_modality_columns(&reports);
+        if !per.is_empty() {
+            md.push_str("\n### Each modality alone\n\nThe same probes on one modality's frozen embedding at a time (not the concatenation), and that modality's GW(C*,Kz).\n");
+            write_table(&mut md, &mut csv, ds, &per, &methods, &reports);
         }
         // Lambda of the methods that learn it.
-        let gw_methods: Vec<&String> = methods
-            .iter()
-            .filter(|m| m.ends_with("+gw") || *m == "unioma")
-            .collect();
+        let gw_methods: Vec<&String> = methods.iter().filter(|m| with_gw(m)).collect();
         if !gw_methods.is_empty() {
             let mods = reports[0].modalities.clone();
             let series: Vec<BarSeries> = gw_methods
@@ -424,14 +589,56 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
             md.push_str(lam.trim_end_matches("; "));
             md.push('\n');
             written.figures.push(out.join(format!("{stem}.png")));
-            // Structure before/after: each +gw method against its base, per modality.
+            // Lambda over epochs (log.jsonl epoch lines), mean over seeds, per "+gw" method.
             for m in &gw_methods {
-                let Some(base) = m.strip_suffix("+gw") else {
-                    continue;
-                };
-                if !methods.iter().any(|x| x == base) {
+                let runs: Vec<BTreeMap<usize, Vec<f64>>> = cells
+                    .iter()
+                    .filter(|f| &f.report.method == *m)
+                    .map(|f| lambda_per_epoch(&f.dir))
+                    .filter(|t| !t.is_empty())
+                    .collect();
+                if runs.is_empty() {
                     continue;
                 }
+                let epochs: BTreeSet<usize> = runs.iter().flat_map(|t| t.keys().copied()).collect();
+                let series: Vec<LineSeries> = mods
+                    .iter()
+                    .enumerate()
+                    .map(|(k, name)| LineSeries {
+                        name: name.clone(),
+                        points: epochs
+                            .iter()
+                            .filter_map(|&e| {
+                                let v: Vec<f64> = runs
+                                    .iter()
+                                    .filter_map(|t| t.get(&e).and_then(|l| l.get(k)).copied())
+                                    .collect();
+                                (!v.is_empty()).then(|| {
+                                    let (mu, sd) = mean_std(&v);
+                                    (e as f64, mu, sd)
+                                })
+                            })
+                            .collect(),
+                    })
+                    .collect();
+                let stem = format!("lambda-epochs-{ds}-{}", m.replace('+', "_"));
+                lines(
+                    out,
+                    &stem,
+                    &format!(
+                        "λ per epoch ({ds}, {m}; mean ± std over {} seeds)",
+                        runs.len()
+                    ),
+                    "epoch",
+                    "λ (softmax weight)",
+                    &series,
+                )?;
+                let _ = write!(md, "\n![λ per epoch, {m}]({stem}.png)\n");
+                written.figures.push(out.join(format!("{stem}.png")));
+            }
+            // Structure before/after: each +gw method against its base, per modality.
+            for (m, base) in gw_pairs(&methods) {
+                let (m, base) = (&m, base.as_str());
                 let per = |meth: &str| -> Vec<(f64, f64)> {
                     (0..mods.len())
                         .map(|k| {
@@ -573,6 +780,35 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
 }
 
 // ---- Sweeps: selection on validation and the trade-off figure (issue 13, item 2) --------
+
+/// Lambda at the end of each epoch of the run in `dir`, from the epoch lines of its
+/// `log.jsonl` (a resumed run may repeat an epoch: the last line wins). Empty when the log is
+/// missing or has no epoch line with lambda.
+pub fn lambda_per_epoch(dir: &Path) -> BTreeMap<usize, Vec<f64>> {
+    let mut out = BTreeMap::new();
+    let Ok(text) = std::fs::read_to_string(dir.join("log.jsonl")) else {
+        return out;
+    };
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+            continue;
+        };
+        if v.get("kind").and_then(|k| k.as_str()) != Some("epoch") {
+            continue;
+        }
+        let (Some(e), Some(lam)) = (
+            v.get("epoch").and_then(|e| e.as_u64()),
+            v.get("lambda").and_then(|l| l.as_array()),
+        ) else {
+            continue;
+        };
+        let lam: Option<Vec<f64>> = lam.iter().map(|x| x.as_f64()).collect();
+        if let Some(lam) = lam {
+            out.insert(e as usize, lam);
+        }
+    }
+    out
+}
 
 fn mean_of(v: impl Iterator<Item = f64>) -> Option<f64> {
     let v: Vec<f64> = v.collect();
@@ -826,5 +1062,23 @@ mod tests {
         assert!((paired_p(&[1.0, 2.0, 3.0]) - 0.07418).abs() < 1e-4);
         assert!(paired_p(&[1.0]).is_nan());
         assert_eq!(paired_p(&[0.0, 0.0]), 1.0);
+    }
+
+    #[test]
+    fn gw_methods_pair_with_their_base_by_the_registry_not_the_spelling() {
+        let methods: Vec<String> = ["cmc", "unioma", "symile", "Symile+GW", "gram+gw", "otlc+gw"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let pairs = gw_pairs(&methods);
+        let want = [("unioma", "cmc"), ("Symile+GW", "symile")];
+        assert_eq!(
+            pairs,
+            want.map(|(a, b)| (a.to_string(), b.to_string())).to_vec()
+        );
+        assert!(with_gw("unioma") && with_gw("otlc+gw") && !with_gw("cmc"));
+        // An objective from outside the registry goes by its spelling.
+        let outside: Vec<String> = vec!["mine".into(), "mine+gw".into()];
+        assert_eq!(gw_pairs(&outside), vec![("mine+gw".into(), "mine".into())]);
     }
 }

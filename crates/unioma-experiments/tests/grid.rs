@@ -78,10 +78,23 @@ fn interrupted_grid_completes_without_redoing_cells_and_reports() {
         assert_eq!((width, height), (900, 540));
         assert!(f.with_extension("svg").exists());
     }
+    // The lambda trajectory of the "+gw" method: one line per modality over the epochs of
+    // the cells' log.jsonl, drawn and linked from the page.
+    let traj = out
+        .join("report")
+        .join("lambda-epochs-push-pairwise_gw.png");
+    assert!(w.figures.contains(&traj), "{:?}", w.figures);
+    assert_eq!(cells[2].method, "pairwise+gw");
+    let per_epoch = unioma_experiments::report::lambda_per_epoch(&cells[2].dir(&out));
+    assert_eq!(per_epoch.keys().copied().collect::<Vec<_>>(), vec![1]);
+    assert_eq!(per_epoch[&1].len(), 3);
+    assert!((per_epoch[&1].iter().sum::<f64>() - 1.0).abs() < 1e-9);
     let mut rdr = csv::Reader::from_path(&w.csv).unwrap();
     let mut rows = 0;
+    let mut metrics = std::collections::BTreeSet::new();
     for rec in rdr.records() {
         let rec = rec.unwrap();
+        metrics.insert(rec[2].to_string());
         for k in 3..6 {
             let v: f64 = rec[k]
                 .parse()
@@ -91,9 +104,30 @@ fn interrupted_grid_completes_without_redoing_cells_and_reports() {
         rows += 1;
     }
     assert!(rows >= 2 * 5, "{rows} rows");
+    // The GW term's own quantity, each modality alone and the few-label probes are tabled.
+    for m in [
+        "GW(C*,Kz)",
+        "image: contact_next acc %",
+        "force: object_next MSE",
+        "proprio: GW(C*,Kz)",
+        "1% labels: trajectory pairs %",
+        "10% labels: contact_next acc %",
+    ] {
+        assert!(metrics.contains(m), "{m} not in {metrics:?}");
+    }
     let md = std::fs::read_to_string(&w.markdown).unwrap();
+    assert!(md.contains("(lambda-epochs-push-pairwise_gw.png)"), "{md}");
     assert!(
         md.contains("pairwise+gw − pairwise") && md.contains("**"),
+        "{md}"
+    );
+    // Each table (main, few labels, each modality alone) has its paired "+gw − base" row.
+    assert!(md.contains("### Few labels") && md.contains("### Each modality alone"));
+    assert_eq!(
+        md.lines()
+            .filter(|l| l.starts_with("| pairwise+gw − pairwise |"))
+            .count(),
+        3,
         "{md}"
     );
     // A cell without eval.json is not silently left out: it is listed on the page and in

@@ -28,6 +28,31 @@ pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
     select(manifest, splits, &names)
 }
 
+/// The first `m` modalities (in manifest order) of the data `cfg` names (`data.source`: a
+/// dataset folder or the built-in set), for timing a step at that M on any dataset.
+pub fn first_modalities(cfg: &TrainConfig, m: usize) -> Result<RunData> {
+    let mut all = crate::trainer::load_data(cfg)?;
+    if m < 2 || m > all.specs.len() {
+        return Err(TrainError::invalid(
+            "--modalities",
+            format!(
+                "{m} modalities asked of `{}`, which has {} ({}); ask for 2 to {}",
+                cfg.data.source,
+                all.specs.len(),
+                all.specs
+                    .iter()
+                    .map(|s| s.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                all.specs.len()
+            ),
+        ));
+    }
+    // The run's modalities are its specs; the splits may hold more.
+    all.specs.truncate(m);
+    Ok(all)
+}
+
 /// Mean phase times of `steps` optimiser steps after `warmup` untimed ones.
 pub fn time_steps(
     cfg: TrainConfig,
@@ -45,7 +70,7 @@ pub fn time_steps(
     }
     let mut sum = PhaseTimes::default();
     for (i, b) in batches.iter().take(warmup + steps).enumerate() {
-        let (_, _, times) = t.step(b, 1e-3)?;
+        let (_, _, times) = t.step(b, batches.get(i + 1), 1e-3)?;
         if i >= warmup {
             sum.add(&times);
         }

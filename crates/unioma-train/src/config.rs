@@ -57,7 +57,8 @@ pub struct TrainConfig {
 pub struct DataConfig {
     /// A dataset folder (the project's format), or `push-builtin` for the built-in generator.
     pub source: DataSource,
-    /// Samples of the built-in generator.
+    /// Samples of the built-in generator (default 4000, 111 trajectories: with 2000 the main
+    /// command's encoders overfit the 39 train trajectories within a few epochs).
     pub samples: usize,
     /// With `push-builtin`: widen the data to this many modalities (noisy copies cycling
     /// through image, force, proprio: `image_2`, `force_2`, ...) for the scalability study;
@@ -145,14 +146,14 @@ pub struct ObjectiveConfig {
     /// `alpha_scale`.
     pub alpha: f64,
     /// `absolute`: the loss is `L_c + alpha sum lambda_m d_m` (the paper's alpha).
-    /// `relative`: alpha is the ratio of the GW term to the contrastive loss on the first step,
+    /// `relative` (default): alpha is the ratio of the GW term to the contrastive loss on the first step,
     /// `alpha_eff = alpha L_c / sum lambda_m d_m` there, then held fixed (saved with the state),
     /// so one value means the same strength for any dataset, M and objective.
     pub alpha_scale: AlphaScale,
     /// Learn lambda = softmax(w); otherwise lambda stays uniform.
     pub learn_lambda: bool,
-    /// How w is updated: `sgd` (a plain gradient step, as Algorithm 1) or `adamw` (with the
-    /// encoders, at their learning rate).
+    /// How w is updated: `sgd` (default; a plain gradient step, as Algorithm 1) or `adamw`
+    /// (with the encoders, at their learning rate).
     pub lambda_optimizer: LambdaOptimizer,
     /// SGD step size of w on the GW term per unit alpha, `sum lambda_m d_m + tau sum lambda_m
     /// ln lambda_m`, so lambda moves at the same speed whatever alpha is.
@@ -207,14 +208,28 @@ pub struct StructureConfig {
     /// Start of the alignment couplings: `pairing` (sample i of the batch to row i of the
     /// modality; the samples are paired) or `product` (`p qᵀ`, POT's start).
     pub coupling_start: CouplingInit,
-    /// `solved`: each `T_m = argmin GW(C*, K_z^m)` (exact Frank–Wolfe; GW is blind to which
-    /// sample is which, so it compares shapes only). `pairing`: `T_m` held at the pairing of
-    /// samples, so `d_m` also asks that sample i sit where C* puts sample i.
+    /// `solved`: each `T_m = argmin GW(C*, K_z^m)` (exact Frank–Wolfe, the paper's; GW is
+    /// blind to which sample is which, so it compares shapes only). `pairing` (default): `T_m`
+    /// held at the pairing of samples, so `d_m` also asks that sample i sit where C* puts
+    /// sample i.
     pub couplings: Couplings,
+    /// The couplings of the barycenter `C*` in stage 1: `solved` (the weighted GW barycenter,
+    /// the paper's) or `pairing` (held at the pairing of samples, like `couplings = pairing`:
+    /// `C*` is then the lambda-weighted mean of the input kernels, with no solve).
+    pub barycenter_couplings: Couplings,
     /// Outer iterations of the barycenter (paper: 5).
     pub barycenter_iters: usize,
     /// Frank–Wolfe iteration cap of every GW solve.
     pub gw_max_iter: usize,
+    /// A folder where fitted TCKs are kept by fingerprint (train series, TCK options, seed)
+    /// and reused by later runs of the same data and seed; empty or `none`: fit in every run.
+    /// When empty, `unioma train` uses `.tck-cache` beside the run folder and `unioma
+    /// experiment` `OUT/tck-cache` (one fit per dataset and seed for the grid).
+    pub tck_cache: String,
+    /// Compute stage 1 (input kernels, `C*`) of the next batch while this one runs forward,
+    /// backward and the optimiser, with this step's lambda: `C*` then uses lambda one step
+    /// old (the first batch of an epoch is computed in its own step).
+    pub prefetch: bool,
 }
 
 /// AdamW and the learning-rate schedule.
@@ -242,6 +257,9 @@ pub struct OptimConfig {
     pub patience: usize,
     /// The validation loss must fall by more than this to count as better.
     pub min_delta: f64,
+    /// Where the encoders run: `cpu`, `wgpu` or `cuda` ([`crate::device`]). The GW solves
+    /// run on the CPU whatever this says.
+    pub device: ComputeDevice,
 }
 
 /// Logs, progress and checkpoints.
@@ -314,6 +332,30 @@ pub enum Couplings {
     Pairing,
 }
 
+/// The compute device of the encoders (`optim.device`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ComputeDevice {
+    /// burn's flex backend on the CPU (always built).
+    #[default]
+    Cpu,
+    /// A GPU through wgpu (Vulkan, Metal, DX12; lavapipe in CI): cargo feature `gpu`.
+    Wgpu,
+    /// An NVIDIA GPU through CUDA: cargo feature `cuda`.
+    Cuda,
+}
+
+impl ComputeDevice {
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            ComputeDevice::Cpu => "cpu",
+            ComputeDevice::Wgpu => "wgpu",
+            ComputeDevice::Cuda => "cuda",
+        }
+    }
+}
+
 /// Learning-rate schedule after the linear warm-up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -328,7 +370,7 @@ impl Default for DataConfig {
     fn default() -> Self {
         DataConfig {
             source: DataSource::Builtin,
-            samples: 2000,
+            samples: 4000,
             widen: 0,
             modalities: Vec::new(),
             downsample: None,
@@ -354,12 +396,15 @@ impl Default for ObjectiveConfig {
             temperature: 0.07,
             learn_temperature: true,
             max_logit_scale: 100.0,
-            alpha: 1.0,
-            alpha_scale: AlphaScale::Absolute,
+            // Chosen from measurements (README, "GW-strength keys"): the GW term at a tenth
+            // of the first contrastive loss, lambda by plain gradient steps with an entropy
+            // weight that keeps it off the simplex's vertices.
+            alpha: 0.1,
+            alpha_scale: AlphaScale::Relative,
             learn_lambda: true,
-            lambda_optimizer: LambdaOptimizer::Adamw,
-            lambda_lr: 1.0,
-            lambda_temperature: 0.0,
+            lambda_optimizer: LambdaOptimizer::Sgd,
+            lambda_lr: 10.0,
+            lambda_temperature: 0.05,
             sections: BTreeMap::new(),
         }
     }
@@ -375,9 +420,15 @@ impl Default for StructureConfig {
             embedding_kernel: EmbeddingKernel::Rbf,
             embedding_gamma_max: 16.0,
             coupling_start: CouplingInit::Pairing,
-            couplings: Couplings::Solved,
+            // Not the paper's solved couplings: exact GW is blind to which sample is which,
+            // so it cannot tell a pure-noise modality from an informative one (README, "What
+            // the objective does to lambda").
+            couplings: Couplings::Pairing,
+            barycenter_couplings: Couplings::Solved,
             barycenter_iters: 5,
             gw_max_iter: 1000,
+            tck_cache: String::new(),
+            prefetch: false,
         }
     }
 }
@@ -395,6 +446,7 @@ impl Default for OptimConfig {
             threads: 0,
             patience: 0,
             min_delta: 0.0,
+            device: ComputeDevice::Cpu,
         }
     }
 }

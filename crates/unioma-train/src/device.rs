@@ -1,19 +1,163 @@
-//! The compute device of a run.
+//! The compute device of a run, chosen at run time by `optim.device`.
+//!
+//! One binary carries every backend it was built with (burn's dispatch backend): `cpu` (burn's
+//! flex backend, always built), `wgpu` (cargo feature `wgpu` of this crate, `gpu` of the CLI:
+//! Vulkan, Metal or DX12, including Mesa's software Vulkan device lavapipe) and `cuda` (cargo
+//! feature `cuda`). Opening a device this binary lacks, or one the machine lacks, is a
+//! [`TrainError::Device`] naming what is missing, before any run file is written.
+//!
+//! ```
+//! use unioma_train::config::ComputeDevice;
+//! let device = unioma_train::device::open(ComputeDevice::Cpu).unwrap();
+//! let t = burn::tensor::Tensor::<1>::from_floats([1.0, 2.0], &device);
+//! assert_eq!(t.sum().into_scalar::<f32>(), 3.0);
+//! ```
 
 use burn::tensor::Device;
 
-/// The default compute device of this build (the first enabled backend feature).
-pub fn default_device() -> Device {
+use crate::config::ComputeDevice;
+use crate::error::{Result, TrainError};
+
+/// The device `choice` names, initialised and checked (a GPU runtime comes up once per process
+/// and is shared by every trainer after that).
+pub fn open(choice: ComputeDevice) -> Result<Device> {
+    let device = match choice {
+        ComputeDevice::Cpu => cpu(),
+        ComputeDevice::Wgpu => wgpu(),
+        ComputeDevice::Cuda => cuda(),
+    }?;
+    pin_default(choice);
+    Ok(device)
+}
+
+/// Makes burn's `Device::default()` the device of the first run of this process, unless
+/// `BURN_DEVICE` says otherwise: burn puts some tensors there without asking (the AdamW
+/// moments of a loaded checkpoint), and in a build with `gpu` its default is wgpu, which a
+/// CPU run on a machine without a Vulkan driver must not touch.
+fn pin_default(choice: ComputeDevice) {
+    static PINNED: std::sync::Once = std::sync::Once::new();
+    PINNED.call_once(|| {
+        if std::env::var_os("BURN_DEVICE").is_none() {
+            let name = match choice {
+                ComputeDevice::Cpu => "flex",
+                ComputeDevice::Wgpu => "wgpu",
+                ComputeDevice::Cuda => "cuda",
+            };
+            std::env::set_var("BURN_DEVICE", name);
+        }
+    });
+}
+
+/// The device the tests of this workspace run on: `UNIOMA_TEST_DEVICE` (`cpu`, `wgpu`, `cuda`),
+/// else `cpu`. Only tests read it; a run's device is its config's `optim.device`.
+pub fn test_choice() -> ComputeDevice {
+    match std::env::var("UNIOMA_TEST_DEVICE").as_deref() {
+        Ok("wgpu") => ComputeDevice::Wgpu,
+        Ok("cuda") => ComputeDevice::Cuda,
+        Ok("cpu") | Ok("") | Err(_) => ComputeDevice::Cpu,
+        Ok(other) => panic!("UNIOMA_TEST_DEVICE={other}: expected cpu, wgpu or cuda"),
+    }
+}
+
+/// [`open`] on [`test_choice`], for tests: panics with the device error, since a test
+/// machine without its configured device is a broken test setup.
+pub fn test_device() -> Device {
+    open(test_choice()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[cfg(not(all(feature = "wgpu", feature = "cuda")))]
+fn missing(choice: ComputeDevice, feature: &str) -> TrainError {
+    TrainError::Device {
+        device: choice.name().to_string(),
+        reason: format!(
+            "this binary was built without it; rebuild with `cargo build --release -p unioma-cli --features {feature}`"
+        ),
+    }
+}
+
+fn cpu() -> Result<Device> {
     #[cfg(feature = "flex")]
     {
-        Device::flex()
+        Ok(Device::flex())
     }
-    #[cfg(all(not(feature = "flex"), feature = "tch"))]
+    #[cfg(not(feature = "flex"))]
     {
-        Device::default()
+        Err(TrainError::Device {
+            device: "cpu".into(),
+            reason: "this build left out the `flex` feature of unioma-train".into(),
+        })
     }
-    #[cfg(all(not(feature = "flex"), not(feature = "tch"), feature = "wgpu"))]
+}
+
+fn wgpu() -> Result<Device> {
+    #[cfg(feature = "wgpu")]
     {
-        Device::wgpu(Default::default())
+        use std::sync::OnceLock;
+        // burn's wgpu runtime can be initialised once per process: keep the outcome.
+        static WGPU: OnceLock<std::result::Result<Device, String>> = OnceLock::new();
+        WGPU.get_or_init(|| {
+            let device = Device::wgpu_options().init().map_err(|e| {
+                format!("no usable adapter ({e}); install a Vulkan driver (on Debian: apt-get install mesa-vulkan-drivers libvulkan1) or choose optim.device = \"cpu\"")
+            })?;
+            smoke(&device, "wgpu")?;
+            Ok(device)
+        })
+        .clone()
+        .map_err(|reason| TrainError::Device {
+            device: "wgpu".into(),
+            reason,
+        })
+    }
+    #[cfg(not(feature = "wgpu"))]
+    {
+        Err(missing(ComputeDevice::Wgpu, "gpu"))
+    }
+}
+
+fn cuda() -> Result<Device> {
+    #[cfg(feature = "cuda")]
+    {
+        use std::sync::OnceLock;
+        static CUDA: OnceLock<std::result::Result<Device, String>> = OnceLock::new();
+        CUDA.get_or_init(|| {
+            let device = Device::cuda(0);
+            smoke(&device, "cuda")?;
+            Ok(device)
+        })
+        .clone()
+        .map_err(|reason| TrainError::Device {
+            device: "cuda".into(),
+            reason,
+        })
+    }
+    #[cfg(not(feature = "cuda"))]
+    {
+        Err(missing(ComputeDevice::Cuda, "cuda"))
+    }
+}
+
+/// One small computation on `device`, with the graphics or driver stack's panic caught and
+/// returned as a reason: lazily initialised runtimes (CUDA) only fail on first use.
+#[cfg(any(feature = "wgpu", feature = "cuda"))]
+fn smoke(device: &Device, name: &str) -> std::result::Result<(), String> {
+    let device = device.clone();
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let out = std::panic::catch_unwind(move || {
+        let t = burn::tensor::Tensor::<1>::from_floats([1.0, 2.0, 3.0], &device);
+        t.sum().into_scalar::<f32>()
+    });
+    std::panic::set_hook(hook);
+    match out {
+        Ok(6.0) => Ok(()),
+        Ok(s) => Err(format!("{name}: a test sum gave {s} instead of 6")),
+        Err(p) => {
+            let msg = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "the runtime panicked".into());
+            Err(format!("{name} failed to start: {msg}"))
+        }
     }
 }

@@ -45,6 +45,14 @@ pub enum TrainError {
         /// Its value.
         value: f64,
     },
+    /// The compute device (`optim.device`) is not in this build or not on this machine.
+    #[error("optim.device = \"{device}\": {reason}")]
+    Device {
+        /// The device asked for.
+        device: String,
+        /// What is missing and how to get it.
+        reason: String,
+    },
     /// A run folder has no checkpoint to resume from or evaluate.
     #[error("{}: no checkpoint in the run folder (train it first, or drop --resume)", path.display())]
     NoCheckpoint {

@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use unioma_data::ModalitySpec;
 
 use crate::config::TrainConfig;
-use crate::error::Result;
+use crate::error::{Result, TrainError};
 use crate::model::{BatchTensors, Model};
 use crate::objectives::{clamped_scale, values, Objective, ObjectiveBatch, ObjectiveLoss};
 use crate::structure::{embedding_kernel, gw_terms, StructureOptions};
@@ -62,8 +62,11 @@ pub struct LossParts {
     pub gw: Vec<f64>,
     /// lambda used.
     pub lambda: Vec<f64>,
-    /// Seconds spent solving the couplings.
+    /// Seconds spent solving the couplings (without the transfers).
     pub coupling_seconds: f64,
+    /// Seconds spent moving the `K_z^m` to the host and `Tᵀ C* T` back (after the device
+    /// finished the encoders' work, which counts as forward time).
+    pub transfer_seconds: f64,
 }
 
 impl LossParts {
@@ -117,7 +120,7 @@ pub fn add_gw_term(
     let lambda_t = batch.model.lambda(settings.learn_lambda);
     let lambda = values(lambda_t.clone().detach());
     let mut gw = Vec::new();
-    let mut coupling_seconds = 0.0;
+    let (mut coupling_seconds, mut transfer_seconds) = (0.0, 0.0);
     let structural = match cstar {
         Some(cstar) => {
             let s = &settings.structure;
@@ -126,9 +129,19 @@ pub fn add_gw_term(
                 .iter()
                 .map(|z| embedding_kernel(z.clone(), s.embedding_kernel, s.embedding_gamma_max))
                 .collect();
+            // Wait for the device here, so that the transfer time below is only the copies
+            // (a CPU backend has nothing queued).
+            if let Some(k) = kz.first() {
+                k.device().sync().map_err(|e| TrainError::Device {
+                    device: format!("{:?}", k.device()),
+                    reason: format!("the encoders' work failed: {e:?}"),
+                })?;
+            }
             let t0 = std::time::Instant::now();
-            let (terms, _) = gw_terms(cstar, &kz, &batch.inputs.rows, s, pool)?;
-            coupling_seconds = t0.elapsed().as_secs_f64();
+            let solved = gw_terms(cstar, &kz, &batch.inputs.rows, s, pool)?;
+            transfer_seconds = solved.transfer_seconds;
+            coupling_seconds = t0.elapsed().as_secs_f64() - transfer_seconds;
+            let terms = solved.terms;
             gw = terms
                 .iter()
                 .map(|t| values(t.clone().detach())[0])
@@ -155,5 +168,6 @@ pub fn add_gw_term(
         gw,
         lambda,
         coupling_seconds,
+        transfer_seconds,
     })
 }

@@ -214,13 +214,32 @@ impl FeatureMap {
     }
 }
 
-/// Stage 1: the consensus `C*` (`N x N`) of the input kernels with weights `lambda`.
+/// Stage 1: the consensus `C*` (`N x N`) of the input kernels with weights `lambda`; modality
+/// m's kernel is at batch positions `rows[m]`. With `barycenter_couplings = solved` the
+/// weighted GW barycenter; with `pairing` the barycenter at couplings held at the pairing of
+/// samples, which is closed form: `C* = sum_m lambda_m T_m K_m T_mᵀ ⊘ (p pᵀ)`, i.e.
+/// `sum_m lambda_m K_m` when every modality has every row.
 pub fn consensus(
     kernels: &[Array2<f64>],
+    rows: &[Vec<usize>],
     lambda: &[f64],
     size: usize,
     opts: &StructureOptions,
 ) -> Result<Array2<f64>> {
+    if opts.barycenter_couplings == Couplings::Pairing {
+        let mut c = Array2::<f64>::zeros((size, size));
+        for ((k, r), l) in kernels.iter().zip(rows).zip(lambda) {
+            let t = held_pairing(size, r, "structure.barycenter_couplings").map_err(|source| {
+                TrainError::Ot {
+                    stage: "barycenter of the input kernels".into(),
+                    source,
+                }
+            })?;
+            let n2 = (size * size) as f64;
+            c.scaled_add(l * n2, &t.dot(k).dot(&t.t()));
+        }
+        return Ok(c);
+    }
     let inputs: Vec<BarycenterInput<'_>> = kernels
         .iter()
         .map(|k| BarycenterInput {
@@ -259,6 +278,8 @@ pub struct StructureOptions {
     pub coupling_start: CouplingInit,
     /// Couplings solved (exact GW) or held at the pairing of samples.
     pub couplings: Couplings,
+    /// The barycenter's couplings: solved (the GW barycenter) or held at the pairing.
+    pub barycenter_couplings: Couplings,
 }
 
 impl StructureOptions {
@@ -271,6 +292,7 @@ impl StructureOptions {
             embedding_gamma_max: c.embedding_gamma_max,
             coupling_start: c.coupling_start,
             couplings: c.couplings,
+            barycenter_couplings: c.barycenter_couplings,
         }
     }
 
@@ -341,6 +363,22 @@ pub fn pairing_coupling(n: usize, rows: &[usize]) -> Option<Array2<f64>> {
         .then_some(t)
 }
 
+/// [`pairing_coupling`] for a config key that holds couplings at the pairing (`key`): its
+/// absence is that key's error.
+fn held_pairing(
+    n: usize,
+    rows: &[usize],
+    key: &'static str,
+) -> std::result::Result<Array2<f64>, unioma_ot::OtError> {
+    pairing_coupling(n, rows).ok_or_else(|| unioma_ot::OtError::InvalidOption {
+        name: key,
+        reason: format!(
+            "`pairing` needs each modality's rows spread evenly over the batch ({} of {n})",
+            rows.len()
+        ),
+    })
+}
+
 /// The GW terms `d_m` (one scalar tensor each) of embedding kernels against `C*`, with the
 /// couplings solved on detached copies in parallel and held fixed. `rows[m]` are the batch
 /// positions of modality m; with [`CouplingInit::Pairing`] each solve starts from
@@ -352,8 +390,9 @@ pub fn gw_terms(
     rows: &[Vec<usize>],
     opts: &StructureOptions,
     pool: Option<&rayon::ThreadPool>,
-) -> Result<(Vec<Tensor<1>>, Vec<f64>)> {
+) -> Result<GwTerms> {
     let n = cstar.nrows();
+    let t_read = std::time::Instant::now();
     let detached: Vec<Array2<f64>> = kz
         .iter()
         .map(|k| {
@@ -361,6 +400,7 @@ pub fn gw_terms(
             Array2::from_shape_vec((m, m), values(k.clone().detach())).expect("square kernel")
         })
         .collect();
+    let mut transfer_seconds = t_read.elapsed().as_secs_f64();
     let starts: Vec<Option<Array2<f64>>> = rows
         .iter()
         .map(|r| match opts.coupling_start {
@@ -393,14 +433,13 @@ pub fn gw_terms(
                 .iter()
                 .zip(rows)
                 .map(|(k, r)| {
-                    let plan = pairing_coupling(n, r).ok_or_else(|| unioma_ot::OtError::InvalidOption {
-                        name: "structure.couplings",
-                        reason: format!(
-                            "`pairing` needs each modality's rows spread evenly over the batch ({} of {n})",
-                            r.len()
-                        ),
-                    })?;
-                    let value = unioma_ot::gw_value(cstar.view(), k.view(), plan.view(), unioma_ot::Loss::Square)?;
+                    let plan = held_pairing(n, r, "structure.couplings")?;
+                    let value = unioma_ot::gw_value(
+                        cstar.view(),
+                        k.view(),
+                        plan.view(),
+                        unioma_ot::Loss::Square,
+                    )?;
                     Ok((plan, value))
                 })
                 .collect(),
@@ -418,13 +457,30 @@ pub fn gw_terms(
         let q = 1.0 / nm as f64;
         // G = Tᵀ C* T, computed outside the graph.
         let g = plan.t().dot(cstar).dot(&plan);
+        let t_write = std::time::Instant::now();
         let g = constant(g.iter().copied().collect(), [nm, nm], k);
+        transfer_seconds += t_write.elapsed().as_secs_f64();
         let d = k.clone().square().sum().mul_scalar(q * q) - (k.clone() * g).sum().mul_scalar(2.0)
             + c_term;
         terms.push(d);
         solver_values.push(value);
     }
-    Ok((terms, solver_values))
+    Ok(GwTerms {
+        terms,
+        values: solver_values,
+        transfer_seconds,
+    })
+}
+
+/// What [`gw_terms`] returns.
+pub struct GwTerms {
+    /// `d_m` per modality, in the graph (couplings held fixed).
+    pub terms: Vec<Tensor<1>>,
+    /// The solver's value of each `d_m` (equal to the graph value at the same plan).
+    pub values: Vec<f64>,
+    /// Seconds spent copying the `K_z^m` to the host and `Tᵀ C* T` back to the device: all
+    /// that crosses the device boundary per step.
+    pub transfer_seconds: f64,
 }
 
 /// The input kernels of every modality at its split rows, on rayon's threads.
@@ -474,7 +530,9 @@ pub fn stage1(
     let feats: Vec<&InputFeatures> = features.iter().collect();
     let kernels = par_kernels(&feats, &rows)?;
     let t1 = std::time::Instant::now();
-    let cstar = consensus(&kernels, lambda, batch.indices.len(), opts)?;
+    // The barycenter wants batch positions, the kernels split rows.
+    let positions: Vec<Vec<usize>> = specs.iter().map(|s| batch.rows[&s.name].clone()).collect();
+    let cstar = consensus(&kernels, &positions, lambda, batch.indices.len(), opts)?;
     Ok(Stage1 {
         cstar,
         kernel_seconds: (t1 - t0).as_secs_f64(),
@@ -485,7 +543,17 @@ pub fn stage1(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::{DType, Device, TensorData};
+    use burn::tensor::{DType, TensorData};
+
+    /// f64 on the CPU; f32 on GPU test devices (wgpu has no f64 on most adapters), where a
+    /// tolerance widens to `f32_tol`.
+    fn precision(tol: f64, f32_tol: f64) -> (DType, f64) {
+        if crate::device::test_choice() == crate::config::ComputeDevice::Cpu {
+            (DType::F64, tol)
+        } else {
+            (DType::F32, f32_tol)
+        }
+    }
 
     fn cloud(n: usize, d: usize, seed: u64) -> Array2<f64> {
         use rand::{Rng, SeedableRng};
@@ -501,29 +569,34 @@ mod tests {
             embedding_gamma_max: 1e12,
             coupling_start: CouplingInit::Product,
             couplings: Couplings::Solved,
+            barycenter_couplings: Couplings::Solved,
         }
     }
 
     #[test]
     fn graph_value_equals_solver_value_and_gradient_matches_finite_differences() {
-        let device = Device::flex().autodiff();
+        let device = crate::device::test_device().autodiff();
+        let (dtype, tol) = precision(1e-10, 1e-5);
         let n = 12;
         let cstar = rbf_kernel(cloud(n, 3, 1).view(), None).unwrap().0;
         let z0 = cloud(n, 4, 2);
         let make = |z: &Array2<f64>| {
             Tensor::<2>::from_data(
                 TensorData::new(z.iter().copied().collect::<Vec<_>>(), [n, 4]),
-                (&device, DType::F64),
+                (&device, dtype),
             )
             .require_grad()
         };
         let z = make(&z0);
         let kz = embedding_kernel(z.clone(), EmbeddingKernel::Rbf, 1e12);
         let all: Vec<usize> = (0..n).collect();
-        let (terms, vals) =
-            gw_terms(&cstar, std::slice::from_ref(&kz), &[all], &opts(), None).unwrap();
+        let GwTerms {
+            terms,
+            values: vals,
+            ..
+        } = gw_terms(&cstar, std::slice::from_ref(&kz), &[all], &opts(), None).unwrap();
         let graph = values(terms[0].clone())[0];
-        assert!((graph - vals[0]).abs() < 1e-10, "{graph} vs {}", vals[0]);
+        assert!((graph - vals[0]).abs() < tol, "{graph} vs {}", vals[0]);
         let grads = terms[0].backward();
         let g = values(z.grad(&grads).unwrap());
 
@@ -565,8 +638,10 @@ mod tests {
             zm[[i, j]] -= h;
             let fd = (term(&zp) - term(&zm)) / (2.0 * h);
             let an = g[i * 4 + j];
+            // f32: the autodiff gradient rounds at ~1e-7 relative per op, FD is in f64.
+            let tol = precision(1e-6, 1e-4).1;
             assert!(
-                (fd - an).abs() < 1e-6 * (1.0 + fd.abs()),
+                (fd - an).abs() < tol * (1.0 + fd.abs()),
                 "entry {idx}: fd {fd} vs autodiff {an}"
             );
         }
@@ -574,20 +649,25 @@ mod tests {
 
     #[test]
     fn held_pairing_couplings_give_the_entrywise_distance() {
-        let device = Device::flex();
+        let device = crate::device::test_device();
+        let (dtype, tol) = precision(1e-10, 1e-6);
         let n = 10;
         let cstar = rbf_kernel(cloud(n, 3, 4).view(), None).unwrap().0;
         let k = rbf_kernel(cloud(n, 2, 5).view(), None).unwrap().0;
         let kz = Tensor::<2>::from_data(
             TensorData::new(k.iter().copied().collect::<Vec<_>>(), [n, n]),
-            (&device, DType::F64),
+            (&device, dtype),
         );
         let all: Vec<usize> = (0..n).collect();
         let held = StructureOptions {
             couplings: Couplings::Pairing,
             ..opts()
         };
-        let (terms, vals) = gw_terms(
+        let GwTerms {
+            terms,
+            values: vals,
+            ..
+        } = gw_terms(
             &cstar,
             std::slice::from_ref(&kz),
             std::slice::from_ref(&all),
@@ -597,11 +677,15 @@ mod tests {
         .unwrap();
         // T = I / n: d = sum_ik (C*_ik - K_ik)^2 / n^2.
         let want = (&cstar - &k).mapv(|d| d * d).sum() / (n * n) as f64;
-        assert!((vals[0] - want).abs() < 1e-12, "{} vs {want}", vals[0]);
-        assert!((values(terms[0].clone())[0] - want).abs() < 1e-10);
+        // f32: K_z's entries round at ~6e-8 before the value is taken in f64.
+        let exact = precision(1e-12, 1e-6).1;
+        assert!((vals[0] - want).abs() < exact, "{} vs {want}", vals[0]);
+        assert!((values(terms[0].clone())[0] - want).abs() < tol);
         // The solved coupling can only do better.
-        let (_, solved) = gw_terms(&cstar, &[kz], &[all], &opts(), None).unwrap();
-        assert!(solved[0] <= want + 1e-12, "{} vs {want}", solved[0]);
+        let solved = gw_terms(&cstar, &[kz], &[all], &opts(), None)
+            .unwrap()
+            .values;
+        assert!(solved[0] <= want + exact, "{} vs {want}", solved[0]);
     }
 
     #[test]
@@ -624,7 +708,68 @@ mod tests {
     #[test]
     fn consensus_of_identical_kernels_is_that_kernel() {
         let k = rbf_kernel(cloud(10, 2, 3).view(), None).unwrap().0;
-        let c = consensus(&[k.clone(), k.clone()], &[0.5, 0.5], 10, &opts()).unwrap();
+        let all: Vec<usize> = (0..10).collect();
+        let rows = [all.clone(), all.clone()];
+        let c = consensus(&[k.clone(), k.clone()], &rows, &[0.5, 0.5], 10, &opts()).unwrap();
         assert!((&c - &k).iter().all(|d| d.abs() < 1e-9));
+        let held = StructureOptions {
+            barycenter_couplings: Couplings::Pairing,
+            ..opts()
+        };
+        let c = consensus(&[k.clone(), k.clone()], &rows, &[0.5, 0.5], 10, &held).unwrap();
+        assert!((&c - &k).iter().all(|d| d.abs() < 1e-12));
+    }
+
+    #[test]
+    fn the_barycenter_at_held_pairing_is_the_weighted_mean_and_minimises_at_that_pairing() {
+        let n = 12;
+        let ks: Vec<Array2<f64>> = (0..3)
+            .map(|s| rbf_kernel(cloud(n, 2, 10 + s).view(), None).unwrap().0)
+            .collect();
+        let all: Vec<usize> = (0..n).collect();
+        let rows = vec![all.clone(); 3];
+        let lambda = [0.5, 0.3, 0.2];
+        let held = StructureOptions {
+            barycenter_couplings: Couplings::Pairing,
+            ..opts()
+        };
+        let c = consensus(&ks, &rows, &lambda, n, &held).unwrap();
+        let mean = &ks[0] * 0.5 + &ks[1] * 0.3 + &ks[2] * 0.2;
+        assert!((&c - &mean).iter().all(|d| d.abs() < 1e-12));
+        // At T = I / n the objective sum_m lambda_m GW_T(C, K_m) is smallest at that C.
+        let t = Array2::<f64>::eye(n) / n as f64;
+        let objective = |c: &Array2<f64>| -> f64 {
+            ks.iter()
+                .zip(lambda)
+                .map(|(k, l)| {
+                    l * unioma_ot::gw_value(c.view(), k.view(), t.view(), unioma_ot::Loss::Square)
+                        .unwrap()
+                })
+                .sum()
+        };
+        let best = objective(&c);
+        for (i, j) in [(0, 1), (3, 7), (11, 2)] {
+            let mut other = c.clone();
+            other[[i, j]] += 1e-3;
+            assert!(objective(&other) > best);
+        }
+        // A downsampled modality (every second row) keeps the closed form's mass.
+        let half: Vec<usize> = (0..n).step_by(2).collect();
+        let kh = rbf_kernel(cloud(n / 2, 2, 20).view(), None).unwrap().0;
+        let c = consensus(
+            &[ks[0].clone(), kh.clone()],
+            &[all.clone(), half],
+            &[0.5, 0.5],
+            n,
+            &held,
+        )
+        .unwrap();
+        // Position p sits on row p / 2 of the downsampled modality.
+        for p in 0..n {
+            for q in 0..n {
+                let want = 0.5 * ks[0][[p, q]] + 0.5 * kh[[p / 2, q / 2]];
+                assert!((c[[p, q]] - want).abs() < 1e-12, "({p}, {q})");
+            }
+        }
     }
 }

@@ -4,33 +4,25 @@
 //! state checks; a run killed before its first checkpoint (during the TCK fit) resumes.
 //! Counts are printed (`cargo test --release -p unioma-train --test checkpoint -- --nocapture`).
 
+mod support;
+
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use unioma_train::trainer::Trainer;
 use unioma_train::{TrainConfig, TrainError};
 
-fn tiny(extra: &[&str]) -> TrainConfig {
-    let mut sets = vec![
-        "data.samples=200",
-        "optim.batch_size=32",
-        "optim.epochs=2",
-        "model.embed_dim=4",
-        "model.width=4",
-        "model.head_hidden=4",
-        "structure.series_kernel=rbf",
-        "log.progress=false",
-    ];
-    sets.extend_from_slice(extra);
-    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-    TrainConfig::from_toml_with_overrides("", "test", &sets).unwrap()
-}
+const TINY: &[&str] = &[
+    "data.samples=200",
+    "optim.batch_size=32",
+    "optim.epochs=2",
+    "model.embed_dim=4",
+    "model.width=4",
+    "model.head_hidden=4",
+    "structure.series_kernel=rbf",
+];
 
-fn embeddings(t: &Trainer) -> Vec<f64> {
-    t.embed_split("test")
-        .unwrap()
-        .iter()
-        .flat_map(|a| a.iter().copied())
-        .collect()
+fn tiny(extra: &[&str]) -> TrainConfig {
+    support::config(TINY, extra)
 }
 
 #[test]
@@ -228,8 +220,8 @@ fn edited_states_are_refused_and_a_kill_before_the_first_checkpoint_resumes() {
     assert_eq!(resumed.state.step, 0);
     resumed.run(None).unwrap();
     assert_eq!(
-        embeddings(&resumed),
-        embeddings(&full),
+        support::test_embeddings(&resumed),
+        support::test_embeddings(&full),
         "weights differ after the resume"
     );
     // Evaluation still needs a checkpoint.

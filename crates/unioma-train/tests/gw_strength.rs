@@ -2,28 +2,21 @@
 //! first step, plain gradient steps move lambda where AdamW barely does, and early stopping
 //! keeps the best epoch's weights.
 
-use std::sync::Mutex;
+mod support;
 
 use unioma_train::trainer::Trainer;
 use unioma_train::TrainConfig;
 
-/// One trainer at a time: these tests compare runs bit for bit, and burn's CPU kernels share
-/// rayon's global pool, whose parallel sums are not promised to split the same way while
-/// another trainer steps beside them.
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+const SMALL: &[&str] = &[
+    "data.samples=400",
+    "optim.batch_size=32",
+    "optim.epochs=2",
+    "structure.series_kernel=rbf",
+    "objective.name=pairwise+gw",
+];
 
 fn small(sets: &[&str]) -> TrainConfig {
-    let mut all = vec![
-        "data.samples=400",
-        "optim.batch_size=32",
-        "optim.epochs=2",
-        "structure.series_kernel=rbf",
-        "objective.name=pairwise+gw",
-        "log.progress=false",
-    ];
-    all.extend_from_slice(sets);
-    let sets: Vec<String> = all.iter().map(|s| s.to_string()).collect();
-    TrainConfig::from_toml_with_overrides("", "test", &sets).unwrap()
+    support::config(SMALL, sets)
 }
 
 fn first_step(dir: &std::path::Path) -> serde_json::Value {
@@ -33,7 +26,7 @@ fn first_step(dir: &std::path::Path) -> serde_json::Value {
 
 #[test]
 fn relative_alpha_is_the_gw_share_of_the_first_contrastive_loss() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = support::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("rel");
     let s = Trainer::new(
@@ -63,9 +56,20 @@ fn relative_alpha_is_the_gw_share_of_the_first_contrastive_loss() {
         "the GW term is far below L_c at alpha 1: {}",
         s.alpha
     );
-    // The step's loss is L_c + alpha_eff * sum lambda d.
+    // The step's loss is L_c + alpha_eff * (sum lambda d + tau sum lambda ln lambda), the
+    // entropy term at the default tau (relative alpha is fixed against sum lambda d alone).
+    let tau = small(&[]).objective.lambda_temperature;
+    assert!(tau > 0.0);
+    let neg_entropy: f64 = f["lambda"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_f64().unwrap())
+        .map(|l| l * l.ln())
+        .sum();
     let loss = f["loss"].as_f64().unwrap();
-    assert!((loss - 1.5 * c).abs() < 1e-4 * c, "{loss} vs {}", 1.5 * c);
+    let want = 1.5 * c + s.alpha * tau * neg_entropy;
+    assert!((loss - want).abs() < 1e-4 * c, "{loss} vs {want}");
 
     // A resumed run keeps the alpha of its first step.
     let part = dir.path().join("part");
@@ -81,7 +85,7 @@ fn relative_alpha_is_the_gw_share_of_the_first_contrastive_loss() {
 
 #[test]
 fn plain_gradient_steps_move_lambda_and_the_temperature_orders_it_by_gw() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = support::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let spread = |sets: &[&str], name: &str| {
         let s = Trainer::new(small(sets), &dir.path().join(name), false)
@@ -122,7 +126,7 @@ fn plain_gradient_steps_move_lambda_and_the_temperature_orders_it_by_gw() {
 
 #[test]
 fn early_stopping_keeps_the_best_epoch() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = support::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     // No later epoch can beat the first by 1e9: the run stops after 1 + patience epochs
     // with the first epoch's weights.
@@ -164,7 +168,7 @@ fn early_stopping_keeps_the_best_epoch() {
 
 #[test]
 fn an_evaluation_before_the_first_step_does_not_change_the_run() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = support::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let cfg = small(&["optim.epochs=1"]);
     let mut looked = Trainer::new(cfg.clone(), &dir.path().join("looked"), false).unwrap();
@@ -175,4 +179,21 @@ fn an_evaluation_before_the_first_step_does_not_change_the_run() {
     let trained = plain.embed_split("test").unwrap();
     assert_ne!(untrained, trained);
     assert_eq!(looked.embed_split("test").unwrap(), trained);
+}
+
+/// The defaults the README's "GW-strength keys" table states and measures: a change here is a
+/// change of the measured configuration, so it has to be re-measured and the table updated.
+#[test]
+fn the_defaults_are_the_measured_ones() {
+    use unioma_train::config::{AlphaScale, Couplings, LambdaOptimizer};
+    let d = TrainConfig::from_toml_with_overrides("", "test", &[]).unwrap();
+    assert_eq!(d.objective.name, "pairwise+gw");
+    assert_eq!(d.objective.alpha, 0.1);
+    assert_eq!(d.objective.alpha_scale, AlphaScale::Relative);
+    assert!(d.objective.learn_lambda);
+    assert_eq!(d.objective.lambda_optimizer, LambdaOptimizer::Sgd);
+    assert_eq!(d.objective.lambda_lr, 10.0);
+    assert_eq!(d.objective.lambda_temperature, 0.05);
+    assert_eq!(d.structure.couplings, Couplings::Pairing);
+    assert_eq!((d.optim.epochs, d.data.samples), (5, 4000));
 }

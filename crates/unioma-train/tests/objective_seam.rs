@@ -2,6 +2,8 @@
 //! registry line. It trains alone and with `+gw`, reads its own typed section, and a typo in
 //! that section is refused before anything is written.
 
+mod support;
+
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use unioma_train::objectives::{
@@ -55,17 +57,15 @@ const ALIGNMENT: ObjectiveEntry = ObjectiveEntry {
     build,
 };
 
+const BASE: &[&str] = &[
+    "data.samples=300",
+    "optim.batch_size=32",
+    "optim.epochs=1",
+    "structure.series_kernel=rbf",
+];
+
 fn config(registry: &Registry, sets: &[&str]) -> unioma_train::Result<TrainConfig> {
-    let mut all = vec![
-        "data.samples=300",
-        "optim.batch_size=32",
-        "optim.epochs=1",
-        "structure.series_kernel=rbf",
-        "log.progress=false",
-    ];
-    all.extend_from_slice(sets);
-    let sets: Vec<String> = all.iter().map(|s| s.to_string()).collect();
-    TrainConfig::from_toml_with_registry("", "test", &sets, registry)
+    support::config_in(registry, BASE, sets)
 }
 
 #[test]

@@ -1,34 +1,107 @@
 //! End-to-end training on the built-in pushing data: resume equality, config errors before
 //! training, and what the GW term does.
 
+mod support;
+
 use unioma_data::TargetData;
 use unioma_train::trainer::Trainer;
 use unioma_train::TrainConfig;
 
+const SMALL: &[&str] = &[
+    "data.samples=600",
+    "optim.batch_size=32",
+    "optim.epochs=2",
+    "structure.tck_randomisations=2",
+    "structure.tck_components=6",
+];
+
 fn small(sets: &[&str]) -> TrainConfig {
-    let mut all = vec![
-        "data.samples=600",
-        "optim.batch_size=32",
-        "optim.epochs=2",
-        "structure.tck_randomisations=2",
-        "structure.tck_components=6",
-        "log.progress=false",
-    ];
-    all.extend_from_slice(sets);
-    let sets: Vec<String> = all.iter().map(|s| s.to_string()).collect();
-    TrainConfig::from_toml_with_overrides("", "test", &sets).unwrap()
+    support::config(SMALL, sets)
 }
 
-fn test_embeddings(t: &Trainer) -> Vec<f64> {
-    t.embed_split("test")
-        .unwrap()
-        .iter()
-        .flat_map(|a| a.iter().copied())
-        .collect()
+#[test]
+fn a_cached_tck_is_the_fitted_one_and_a_damaged_cache_is_refitted() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let cached = |seed: u64| {
+        small(&[
+            "optim.epochs=1",
+            &format!("seed={seed}"),
+            &format!("structure.tck_cache={}", cache.display()),
+        ])
+    };
+    let fitted = |run: &str| std::fs::read(dir.path().join(run).join("tck-force.json")).unwrap();
+    let files = || {
+        let mut f: Vec<_> = std::fs::read_dir(&cache)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        f.sort();
+        f
+    };
+    Trainer::new(cached(1), &dir.path().join("a"), false).unwrap();
+    let entries = files();
+    assert_eq!(entries.len(), 1, "{entries:?}");
+    assert_eq!(std::fs::read(&entries[0]).unwrap(), fitted("a"));
+    // A second run of the same data and seed reads it; without the cache it fits the same.
+    Trainer::new(cached(1), &dir.path().join("b"), false).unwrap();
+    Trainer::new(
+        small(&["optim.epochs=1", "seed=1"]),
+        &dir.path().join("c"),
+        false,
+    )
+    .unwrap();
+    assert_eq!(fitted("b"), fitted("a"));
+    assert_eq!(fitted("c"), fitted("a"));
+    // Another seed is another entry.
+    Trainer::new(cached(2), &dir.path().join("d"), false).unwrap();
+    assert_eq!(files().len(), 2);
+    // A truncated entry is not trusted: the run fits again and repairs it.
+    let bytes = std::fs::read(&entries[0]).unwrap();
+    std::fs::write(&entries[0], &bytes[..bytes.len() / 2]).unwrap();
+    Trainer::new(cached(1), &dir.path().join("e"), false).unwrap();
+    assert_eq!(fitted("e"), fitted("a"));
+    assert_eq!(std::fs::read(&entries[0]).unwrap(), bytes);
+}
+
+#[test]
+fn prefetched_stage1_is_the_in_step_one_and_a_prefetching_run_resumes_exactly() {
+    let _one = support::one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, sets: &[&str], stop: Option<u64>| {
+        let mut all = vec!["objective.name=pairwise+gw", "optim.threads=2"];
+        all.extend_from_slice(sets);
+        let mut t = Trainer::new(small(&all), &dir.path().join(name), stop == Some(0)).unwrap();
+        let s = t.run(stop.filter(|&s| s > 0)).unwrap();
+        (support::test_embeddings(&t), s)
+    };
+    // With lambda held uniform the prefetched C* is the in-step one: the same run, bit for bit.
+    let fixed = ["objective.learn_lambda=false"];
+    let (a, sa) = run("in-step", &fixed, None);
+    let (b, sb) = run("prefetch", &[fixed[0], "structure.prefetch=true"], None);
+    assert_eq!(a, b, "prefetching changed a run whose lambda does not move");
+    assert_eq!(sa.epochs[1].val_gw, sb.epochs[1].val_gw);
+    // With lambda learned, C* uses lambda one step old; a resume mid-epoch recomputes the
+    // C* of its first batch at the saved lambda and ends where the uninterrupted run ends.
+    let learned = ["structure.prefetch=true"];
+    let (full, sfull) = run("full", &learned, None);
+    run("part", &learned, Some(7));
+    let (resumed, send) = run("part", &learned, Some(0));
+    assert_eq!(
+        full, resumed,
+        "weights differ after resuming a prefetching run"
+    );
+    assert_eq!(sfull.lambda, send.lambda);
+    let (plain, _) = run("plain", &[], None);
+    assert_ne!(
+        full, plain,
+        "lambda one step old should change a run whose lambda moves"
+    );
 }
 
 #[test]
 fn resumed_run_ends_with_the_same_weights() {
+    let _one = support::one_at_a_time();
     let cfg = small(&["objective.name=pairwise+gw", "optim.threads=2"]);
     let dir = tempfile::tempdir().unwrap();
     let mut full = Trainer::new(cfg.clone(), &dir.path().join("full"), false).unwrap();
@@ -46,8 +119,8 @@ fn resumed_run_ends_with_the_same_weights() {
     let end = resumed.run(None).unwrap();
     assert_eq!(end.steps, summary.steps);
     assert_eq!(
-        test_embeddings(&full),
-        test_embeddings(&resumed),
+        support::test_embeddings(&full),
+        support::test_embeddings(&resumed),
         "weights differ after resume"
     );
     assert_eq!(end.lambda, summary.lambda);
@@ -110,6 +183,7 @@ fn bad_configs_fail_before_training() {
 
 #[test]
 fn every_objective_trains_with_and_without_gw_and_async_batches_work() {
+    let _one = support::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     for name in [
         "symile",
@@ -188,12 +262,16 @@ fn probe_mse(t: &Trainer) -> f64 {
 
 #[test]
 fn gw_term_lowers_test_structure_distance_and_training_beats_random_encoders() {
+    let _one = support::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let sets = [
         "data.samples=1200",
         "optim.batch_size=64",
         "optim.epochs=6",
-        "optim.lr=0.003",
+        // The default lr. At 3e-3 (this test's earlier value, when the GW term was negligible
+        // at absolute alpha 1) Pairwise+GW at the new defaults overshoots here: probe MSE 0.155
+        // against 0.139 for the random encoders (measured); at 1e-3 it is 0.112 (pairwise 0.128).
+        "optim.lr=0.001",
         "structure.series_kernel=rbf",
     ];
     let run = |name: &str| {

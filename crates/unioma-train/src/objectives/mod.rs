@@ -415,14 +415,22 @@ pub fn clamped_scale(log_scale: Tensor<1>, max: f64) -> Tensor<2> {
 pub(crate) mod fixtures {
     use burn::tensor::{DType, Device, Tensor, TensorData};
 
+    use crate::config::ComputeDevice;
+
     pub fn device() -> Device {
-        Device::flex()
+        crate::device::test_device()
     }
 
-    /// Tests run in f64 so that reference values compare to 1e-6.
+    fn on_cpu() -> bool {
+        crate::device::test_choice() == ComputeDevice::Cpu
+    }
+
+    /// On the CPU tests run in f64, so that reference values compare to 1e-6; GPU backends
+    /// (wgpu has no f64 on most adapters) run them in f32.
     pub fn mat(rows: [[f64; 3]; 3]) -> Tensor<2> {
         let v: Vec<f64> = rows.iter().flatten().copied().collect();
-        let t = Tensor::from_data(TensorData::new(v, [3, 3]), (&device(), DType::F64));
+        let dtype = if on_cpu() { DType::F64 } else { DType::F32 };
+        let t = Tensor::from_data(TensorData::new(v, [3, 3]), (&device(), dtype));
         super::l2_normalise(t)
     }
 
@@ -439,7 +447,11 @@ pub(crate) mod fixtures {
         super::values(t)[0]
     }
 
+    /// `got` within `rel` of `want`; in f32 (GPU test devices) within 1e-4 at the least:
+    /// the reference values go through exp, log and sums of 3-9 terms, each rounding at
+    /// about 6e-8.
     pub fn close(got: f64, want: f64, rel: f64) {
+        let rel = if on_cpu() { rel } else { rel.max(1e-4) };
         assert!(
             (got - want).abs() <= rel * want.abs().max(1e-6),
             "got {got}, want {want}"

@@ -68,6 +68,10 @@ pub struct TrainState {
     /// refuses a file that changed since the checkpoint was written.
     #[serde(default)]
     pub inputs: std::collections::BTreeMap<String, String>,
+    /// With `structure.prefetch`: the lambda the next batch's `C*` is computed with (the one
+    /// at the start of the step before it), so a resumed run computes the same `C*`.
+    #[serde(default)]
+    pub stage1_lambda: Option<Vec<f64>>,
 }
 
 impl TrainState {
@@ -86,6 +90,7 @@ impl TrainState {
             stale_epochs: 0,
             finished: false,
             inputs: Default::default(),
+            stage1_lambda: None,
         }
     }
 }

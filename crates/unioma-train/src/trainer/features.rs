@@ -1,7 +1,7 @@
 //! Stage-1 input features of every modality and split, fitted on train: standardised
 //! (pooled) features for the RBF, or the TCK posterior features of series. A fitted TCK is
 //! saved in the run folder and reused when the run resumes (a fresh run may have another seed
-//! or data).
+//! or data); with `structure.tck_cache` it is also kept by fingerprint for later runs.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -11,7 +11,7 @@ use unioma_kernels::{Tck, TckOptions};
 
 use super::data::RunData;
 use crate::config::{SeriesKernel, TrainConfig};
-use crate::error::Result;
+use crate::error::{Result, TrainError};
 use crate::structure::{FeatureMap, FeatureOptions, InputFeatures};
 
 /// The file of modality `name`'s fitted TCK in a run folder.
@@ -39,6 +39,41 @@ pub fn tck_checksums(
     Ok(sums)
 }
 
+/// Version of the cache key: bump it when a change to the TCK fit changes what it returns.
+const TCK_CACHE_VERSION: u32 = 1;
+
+/// The cache file of a TCK fitted on `train` with `opts`: CRC-32 of the series' shape and
+/// values and the options, seed included.
+pub fn tck_cache_path(
+    dir: &Path,
+    name: &str,
+    train: &ndarray::ArrayD<f32>,
+    opts: &TckOptions,
+) -> std::path::PathBuf {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&TCK_CACHE_VERSION.to_le_bytes());
+    for d in train.shape() {
+        h.update(&(*d as u64).to_le_bytes());
+    }
+    for v in train.iter() {
+        h.update(&v.to_le_bytes());
+    }
+    h.update(format!("{opts:?}").as_bytes());
+    let n = train.shape().first().copied().unwrap_or(0);
+    dir.join(format!(
+        "tck-{name}-n{n}-s{}-{:08x}.json",
+        opts.seed,
+        h.finalize()
+    ))
+}
+
+/// A fitted TCK from the cache and its file's text, if one is there and reads back; a damaged
+/// file is ignored (and replaced by the fit that follows), never trusted.
+fn cached_tck(path: &Path) -> Option<(Tck, String)> {
+    let text = unioma_io::read_bounded_to_string(path).ok()?;
+    Tck::from_json(&text).ok().map(|t| (t, text))
+}
+
 /// Per split, the input features of every modality in run order.
 pub fn input_features(
     cfg: &TrainConfig,
@@ -62,15 +97,40 @@ pub fn input_features(
         let train = &data.splits["train"].modalities[&spec.name];
         let cache = tck_path(out, &spec.name);
         let tck_series = opts.series == SeriesKernel::Tck && spec.kind == ModalityKind::Series;
+        let shared = (tck_series && !s.tck_cache.is_empty() && s.tck_cache != "none")
+            .then(|| tck_cache_path(Path::new(&s.tck_cache), &spec.name, train, &opts.tck));
         let (map, train_features) = if tck_series && resume && cache.exists() {
             let text = unioma_io::read_bounded_to_string(&cache)?;
             let map = FeatureMap::from_tck(Tck::from_json(&text)?);
             let f = map.apply(spec, train)?;
             (map, f)
+        } else if let Some((tck, json)) = shared.as_deref().and_then(cached_tck) {
+            let map = FeatureMap::from_tck(tck);
+            let f = map.apply(spec, train)?;
+            unioma_io::write_atomic(&cache, json.as_bytes())?;
+            if cfg.log.progress {
+                eprintln!("TCK of {}: reused from {}", spec.name, s.tck_cache);
+            }
+            (map, f)
         } else {
+            let t0 = std::time::Instant::now();
             let (map, f) = FeatureMap::fit(spec, train, &opts)?;
             if let Some(tck) = map.tck() {
-                unioma_io::write_atomic(&cache, tck.to_json().as_bytes())?;
+                let json = tck.to_json();
+                unioma_io::write_atomic(&cache, json.as_bytes())?;
+                if let Some(path) = &shared {
+                    std::fs::create_dir_all(&s.tck_cache)
+                        .map_err(|e| TrainError::io(Path::new(&s.tck_cache), "creating", e))?;
+                    unioma_io::write_atomic(path, json.as_bytes())?;
+                }
+                if cfg.log.progress {
+                    eprintln!(
+                        "TCK of {}: fitted in {:.1} s ({} randomisations per component count)",
+                        spec.name,
+                        t0.elapsed().as_secs_f64(),
+                        opts.tck.randomisations
+                    );
+                }
             }
             (map, f)
         };

@@ -30,6 +30,10 @@ pub struct PhaseTimes {
     pub forward: f64,
     /// GW couplings of the embedding kernels.
     pub couplings: f64,
+    /// Copies across the device boundary: the `K_z^m` to the host, `Tᵀ C* T` back (a memcpy
+    /// on the CPU backend).
+    #[serde(default)]
+    pub transfer: f64,
     /// Backward pass.
     pub backward: f64,
     /// Optimiser update.
@@ -54,20 +58,21 @@ impl PhaseTimes {
     }
 
     /// Phase names, in the order of [`PhaseTimes::fields`].
-    pub const NAMES: [&'static str; 9] = [
+    pub const NAMES: [&'static str; 10] = [
         "data",
         "kernels",
         "barycenter",
         "stage1_wait",
         "forward",
         "couplings",
+        "transfer",
         "backward",
         "optimiser",
         "total",
     ];
 
     /// The phases in [`PhaseTimes::NAMES`] order.
-    pub fn fields(&self) -> [f64; 9] {
+    pub fn fields(&self) -> [f64; 10] {
         [
             self.data,
             self.kernels,
@@ -75,13 +80,14 @@ impl PhaseTimes {
             self.stage1_wait,
             self.forward,
             self.couplings,
+            self.transfer,
             self.backward,
             self.optimiser,
             self.total,
         ]
     }
 
-    fn fields_mut(&mut self) -> [&mut f64; 9] {
+    fn fields_mut(&mut self) -> [&mut f64; 10] {
         [
             &mut self.data,
             &mut self.kernels,
@@ -89,6 +95,7 @@ impl PhaseTimes {
             &mut self.stage1_wait,
             &mut self.forward,
             &mut self.couplings,
+            &mut self.transfer,
             &mut self.backward,
             &mut self.optimiser,
             &mut self.total,

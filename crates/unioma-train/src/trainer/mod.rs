@@ -33,7 +33,6 @@ pub use data::{load_data, RunData};
 pub use log::{EpochRecord, PhaseTimes};
 
 use crate::config::{AlphaScale, LambdaOptimizer, TrainConfig};
-use crate::device::default_device;
 use crate::error::{Result, TrainError};
 use crate::loss::{add_gw_term, contrastive, LossParts, LossSettings};
 use crate::model::{BatchTensors, InputScaler, Model};
@@ -80,7 +79,9 @@ pub struct Trainer {
     pub out: PathBuf,
     /// Data.
     pub data: RunData,
-    features: BTreeMap<String, Vec<InputFeatures>>,
+    features: Arc<BTreeMap<String, Vec<InputFeatures>>>,
+    /// With `structure.prefetch`: the next step's stage 1, running.
+    prefetch: Option<Prefetch>,
     /// Model.
     pub model: Model,
     optim: ModuleOptimizer,
@@ -92,6 +93,12 @@ pub struct Trainer {
     settings: LossSettings,
     scalers: Vec<InputScaler>,
     pool: Option<Arc<rayon::ThreadPool>>,
+}
+
+/// Stage 1 of the batch of step `step`, computed beside the step before it.
+struct Prefetch {
+    step: u64,
+    handle: std::thread::JoinHandle<Result<crate::structure::Stage1>>,
 }
 
 fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
@@ -161,6 +168,8 @@ impl Trainer {
                     .map_err(|e| TrainError::invalid("optim.threads", e.to_string()))?,
             )),
         };
+        // Before anything is written: a device this binary or machine lacks is a config error.
+        let target = crate::device::open(cfg.optim.device)?;
         std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, "creating", e))?;
         let checkpoint_path = out.join(checkpoint::FILE);
         let config_path = out.join("config.toml");
@@ -197,12 +206,14 @@ impl Trainer {
         let features = install(pool.as_deref(), || {
             features::input_features(&cfg, &data, out, resume)
         })?;
-        let base = default_device();
+        // Initial weights are drawn on the CPU whatever the device, so that one seed gives
+        // one model on every backend (each backend has its own random stream).
+        let draw = crate::device::open(crate::config::ComputeDevice::Cpu)?;
         // The backend's seeded stream is one per process: trainers built side by side
         // (`experiment --jobs J`, parallel tests) would interleave their draws.
         let one = INIT.lock().unwrap_or_else(|e| e.into_inner());
-        base.seed(cfg.seed);
-        let device = base.autodiff();
+        draw.seed(cfg.seed);
+        let device = target.autodiff();
         let model = {
             let _one = one;
             let model = Model::new(
@@ -210,13 +221,19 @@ impl Trainer {
                 &cfg.model,
                 cfg.objective.temperature,
                 objective.fuses(),
-                &device,
+                &draw.autodiff(),
             )?;
             // burn initialises parameters lazily, on first use: draw them all now, in the
             // module's order, so that neither another trainer nor an evaluation before the
             // first step changes what they are.
             drop(model.clone().into_record());
             model
+        };
+        let model = if cfg.optim.device == crate::config::ComputeDevice::Cpu {
+            model
+        } else {
+            // `fork`, not `to_device`: the parameters become leaves of the target's graph.
+            model.fork(&device)
         };
         let optim = optimizer(&cfg);
         let tck_sums = if cfg.structure.series_kernel == crate::config::SeriesKernel::Tck {
@@ -255,7 +272,8 @@ impl Trainer {
             cfg,
             out: out.to_path_buf(),
             data,
-            features,
+            features: Arc::new(features),
+            prefetch: None,
             model,
             optim,
             device,
@@ -393,9 +411,13 @@ impl Trainer {
     /// from the calling thread (on rayon's global pool), where their parallel sums have always
     /// run in one order: called from a pool worker, their split depends on work stealing and
     /// CoMM's weights then differ from run to run in the last bits.
+    ///
+    /// `next` is the batch of the following step: with `structure.prefetch` its stage 1 runs
+    /// beside this step, at this step's lambda.
     pub fn step(
         &mut self,
         batch: &unioma_data::Batch,
+        next: Option<&unioma_data::Batch>,
         lr: f64,
     ) -> Result<(f64, LossParts, PhaseTimes)> {
         let mut times = PhaseTimes::default();
@@ -407,6 +429,30 @@ impl Trainer {
         let bt = self.tensors(batch, &mut rng, &device);
         times.data = t_start.elapsed().as_secs_f64();
         let lambda = self.model.lambda_values(self.cfg.objective.learn_lambda);
+        let prefetching = self.gw && self.cfg.structure.prefetch;
+        // This batch's stage 1: prefetched by the step before, else computed beside the
+        // forward pass, at the lambda the prefetch would have used (after a resume: the
+        // saved one).
+        let ready = self
+            .prefetch
+            .take()
+            .filter(|p| prefetching && p.step == self.state.step)
+            .map(|p| p.handle);
+        let here_lambda = match (&self.state.stage1_lambda, prefetching) {
+            (Some(l), true) => l.clone(),
+            _ => lambda.clone(),
+        };
+        // The next batch's stage 1 starts now and runs through this whole step.
+        let upcoming = next.filter(|_| prefetching).map(|next| {
+            let (features, specs) = (Arc::clone(&self.features), self.data.specs.clone());
+            let (opts, pool) = (self.settings.structure, self.pool.clone());
+            let (next, lambda) = (next.clone(), lambda.clone());
+            std::thread::spawn(move || {
+                install(pool.as_deref(), || {
+                    stage1(&features["train"], &specs, &opts, &next, &lambda)
+                })
+            })
+        });
 
         let t_fwd = Instant::now();
         let features = &self.features["train"];
@@ -416,18 +462,29 @@ impl Trainer {
         let ((objective_batch, loss), stage1, wait) = std::thread::scope(|scope| {
             // Stage 1 runs on its own thread while the encoders run; the join waits outside
             // the pool, so stage 1 can use the pool's threads (all of them, with one).
-            let handle = self.gw.then(|| {
+            let handle = (self.gw && ready.is_none()).then(|| {
                 scope.spawn(|| {
                     install(pool, || {
-                        stage1(features, specs, &settings.structure, batch, &lambda)
+                        stage1(features, specs, &settings.structure, batch, &here_lambda)
                     })
                 })
             });
             let fwd = contrastive(model, objective, &bt, specs, settings, &mut rng);
             let t_wait = Instant::now();
-            let s1 = handle.map(|h| h.join().expect("stage 1 thread does not panic"));
+            let s1 = match (handle, ready) {
+                (Some(h), _) => Some(h.join().expect("stage 1 thread does not panic")),
+                (None, Some(h)) => Some(h.join().expect("stage 1 thread does not panic")),
+                (None, None) => None,
+            };
             (fwd, s1, t_wait.elapsed().as_secs_f64())
         });
+        if prefetching {
+            self.state.stage1_lambda = upcoming.is_some().then(|| lambda.clone());
+            self.prefetch = upcoming.map(|handle| Prefetch {
+                step: self.state.step + 1,
+                handle,
+            });
+        }
         let stage1 = stage1.transpose()?;
         let cstar = stage1.as_ref().map(|s| &s.cstar);
         let parts = add_gw_term(&objective_batch, loss, cstar, settings, pool);
@@ -439,7 +496,9 @@ impl Trainer {
             times.stage1_wait = wait;
         }
         times.couplings = parts.coupling_seconds;
-        times.forward = t_fwd.elapsed().as_secs_f64() - times.couplings - times.stage1_wait;
+        times.transfer = parts.transfer_seconds;
+        times.forward =
+            t_fwd.elapsed().as_secs_f64() - times.couplings - times.transfer - times.stage1_wait;
 
         let alpha = self.alpha_for(&parts)?;
         let total = parts.total(alpha);
@@ -534,7 +593,8 @@ impl Trainer {
                     return Ok(self.summary());
                 }
                 let lr = schedule::learning_rate(&self.cfg.optim, self.state.step, total_steps);
-                let (loss, parts, times) = self.step(batch, lr)?;
+                let next = batches.get(self.state.batch_in_epoch + 1);
+                let (loss, parts, times) = self.step(batch, next, lr)?;
                 self.state.epoch_loss_sum += loss;
                 self.state.epoch_samples += batch.indices.len();
                 seen_now += batch.indices.len();
