@@ -1,33 +1,43 @@
 #!/usr/bin/env bash
-# Runs the shipped experiments that have data here and writes RESULTS.md with their tables and
-# figures: the built-in comparison, the asynchronous ablation, the scalability study (built-in
-# data widened to M modalities), and the CPU-sized Table I / III on the MuJoCo stand-ins
-# (generated into data/ first). Finished cells are kept, so a re-run only redoes what is missing.
-#   bash experiments/make_results.sh [SEEDS] [MUJOCO_SEEDS]
-# UNIOMA_BIN=PATH uses that binary instead of building target/release/unioma.
+# Runs the shipped experiments that RESULTS.md reports and writes RESULTS.md with their tables
+# and figures, all at the trainer's defaults (README, "GW-strength keys") and each file's own
+# schedule: the built-in comparison, the structural-gap set at the defaults and with alpha swept
+# (selected on validation), the asynchronous ablation and the scalability study (M = 4..7 on the
+# widened built-in data). Finished cells are kept, so a re-run only redoes what is missing.
+#   bash experiments/make_results.sh [SEEDS] [ASYNC_SEEDS] [SCALING_SEEDS]
+# UNIOMA_BIN=PATH uses that binary instead of building target/release/unioma; UNIOMA_JOBS=J
+# runs J cells at a time (default 1); UNIOMA_SET="k=v k=v" adds --set overrides to every cell
+# (e.g. "optim.threads=1"; they do not change results, only how the work is spread).
+# Not run here (their RESULTS.md sections predate issue 13's defaults and were dropped):
+# table1_cpu.toml, table3_cpu.toml (they need the MuJoCo
+# stand-ins: `unioma data generate push|vfd|vip|vat --samples 2000 --seed 0 --out data/NAME`).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
-seeds="${1:-5}"
-mseeds="${2:-3}"
+seeds="${1:-10}"
+aseeds="${2:-$seeds}"
+tseeds="${3:-3}"
+jobs="${UNIOMA_JOBS:-1}"
+sets=()
+for kv in ${UNIOMA_SET:-}; do sets+=(--set "$kv"); done
 bin="${UNIOMA_BIN:-}"
 if [ -z "$bin" ]; then
   cargo build --release -q -p unioma-cli
   bin=./target/release/unioma
 fi
 start=$(date +%s)
-for set in push vfd vip vat; do
-  [ -f "data/$set/manifest.json" ] || $bin data generate "$set" --samples 2000 --seed 0 --out "data/$set"
-done
+[ -f data/gap/manifest.json ] || $bin data generate gap --noise-modality --out data/gap
 {
   echo "# Results"
   echo
-  echo "Produced by \`bash experiments/make_results.sh $seeds $mseeds\` ($(date -u +%Y-%m-%d), $(nproc) cores, burn flex"
-  echo "CPU backend): each experiment below with \`unioma experiment FILE --seeds S\` and \`unioma report\`."
-  echo "Data: the built-in pushing set (Rust) and the MuJoCo stand-ins push, vfd, vip and vat (2000"
-  echo "samples each, vat = 500 objects; \`unioma data generate\`); the scalability study uses the built-in"
-  echo "data widened to M modalities. Schedules are"
-  echo "short (3-5 epochs) to fit two cores. Absolute numbers are not comparable to the paper's;"
+  echo "Produced by \`bash experiments/make_results.sh $seeds $aseeds $tseeds\` ($(date -u +%Y-%m-%d), $(nproc) cores, burn flex"
+  echo "CPU backend): each experiment below with \`unioma experiment FILE --seeds S\` and \`unioma report\`,"
+  echo "every training key at its default (README, \"GW-strength keys\": relative alpha 0.1, lambda by"
+  echo "plain gradient steps with tau 0.05, couplings held at the pairing of samples) unless the"
+  echo "experiment file sets it. Data: the built-in pushing set (Rust; 2000 samples, 1500 in the scalability study, as the files set) and"
+  echo "the structural-gap set (\`unioma data generate gap --noise-modality\`, 2000 samples); the"
+  echo "scalability study widens the built-in data to M modalities. Schedules are short (3-5 epochs)"
+  echo "to fit two cores. Absolute numbers are not comparable to the paper's;"
   echo "compare orderings and ratios."
   cat experiments/results_reading.md
 } > RESULTS.md.tmp
@@ -37,18 +47,18 @@ run() {
   name=$(grep -m1 '^name' "experiments/$exp.toml" | sed 's/.*"\(.*\)"/\1/')
   local t0
   t0=$(date +%s)
-  $bin experiment "experiments/$exp.toml" --seeds "$s" --out "experiments/out/$name"
+  $bin experiment "experiments/$exp.toml" --seeds "$s" --jobs "$jobs" --out "experiments/out/$name" ${sets[@]+"${sets[@]}"}
   $bin report "experiments/out/$name" --out "docs/results/$name" --title "$name"
   echo >> RESULTS.md.tmp
-  echo "*$name: $(( $(date +%s) - t0 )) s in this invocation (finished cells are skipped, so a re-run reports only what it redid).*" >> RESULTS.md.tmp
+  echo "*$name: $s seeds; $(( $(date +%s) - t0 )) s in this invocation (finished cells are skipped, so a re-run reports only what it redid).*" >> RESULTS.md.tmp
   sed -e "s#](\([A-Za-z0-9_.-]*\.png\))#](docs/results/$name/\1)#g" -e 's/^# /## Experiment: /' -e 's/^## \([^E]\)/### \1/' \
     "docs/results/$name/results.md" >> RESULTS.md.tmp
 }
 run builtin "$seeds"
-run ablation_async "$seeds"
-run table2_scalability "$seeds"
-run table1_cpu "$mseeds"
-run table3_cpu "$mseeds"
+run gap_defaults "$seeds"
+run gap_alpha "$seeds"
+run ablation_async "$aseeds"
+run table2_scalability "$tseeds"
 echo >> RESULTS.md.tmp
 echo "Total time of this run: $(( $(date +%s) - start )) s." >> RESULTS.md.tmp
 mv RESULTS.md.tmp RESULTS.md
