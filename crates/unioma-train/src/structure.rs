@@ -236,7 +236,7 @@ pub fn consensus(
                 }
             })?;
             let n2 = (size * size) as f64;
-            c.scaled_add(l * n2, &t.dot(k).dot(&t.t()));
+            c.scaled_add(l * n2, &push_forward(&t, k));
         }
         return Ok(c);
     }
@@ -363,6 +363,47 @@ pub fn pairing_coupling(n: usize, rows: &[usize]) -> Option<Array2<f64>> {
         .then_some(t)
 }
 
+/// `(col, mass)` of each row when every row of `t` has exactly one non-zero (the shape of the
+/// pairing coupling, and of a permutation plan), so products with `t` are gathers, O(N²)
+/// instead of dense O(N³) products.
+fn row_assignment(t: &Array2<f64>) -> Option<(Vec<usize>, Vec<f64>)> {
+    let mut col = Vec::with_capacity(t.nrows());
+    let mut mass = Vec::with_capacity(t.nrows());
+    for row in t.rows() {
+        let mut nz = row.iter().enumerate().filter(|(_, v)| **v != 0.0);
+        let (j, &w) = nz.next()?;
+        if nz.next().is_some() {
+            return None;
+        }
+        col.push(j);
+        mass.push(w);
+    }
+    Some((col, mass))
+}
+
+/// `Tᵀ C T` (`nm x nm`) for a coupling `t` (`n x nm`) and `C` (`n x n`).
+fn pull_back(t: &Array2<f64>, c: &Array2<f64>) -> Array2<f64> {
+    let Some((col, mass)) = row_assignment(t) else {
+        return t.t().dot(c).dot(t);
+    };
+    let mut g = Array2::zeros((t.ncols(), t.ncols()));
+    for (i, c_row) in c.rows().into_iter().enumerate() {
+        for (k, &v) in c_row.iter().enumerate() {
+            g[[col[i], col[k]]] += mass[i] * mass[k] * v;
+        }
+    }
+    g
+}
+
+/// `T K Tᵀ` (`n x n`) for a coupling `t` (`n x nm`) and `K` (`nm x nm`).
+fn push_forward(t: &Array2<f64>, k: &Array2<f64>) -> Array2<f64> {
+    let Some((col, mass)) = row_assignment(t) else {
+        return t.dot(k).dot(&t.t());
+    };
+    let n = t.nrows();
+    Array2::from_shape_fn((n, n), |(i, l)| mass[i] * mass[l] * k[[col[i], col[l]]])
+}
+
 /// [`pairing_coupling`] for a config key that holds couplings at the pairing (`key`): its
 /// absence is that key's error.
 fn held_pairing(
@@ -456,7 +497,7 @@ pub fn gw_terms(
         let nm = k.dims()[0];
         let q = 1.0 / nm as f64;
         // G = Tᵀ C* T, computed outside the graph.
-        let g = plan.t().dot(cstar).dot(&plan);
+        let g = pull_back(&plan, cstar);
         let t_write = std::time::Instant::now();
         let g = constant(g.iter().copied().collect(), [nm, nm], k);
         transfer_seconds += t_write.elapsed().as_secs_f64();
@@ -686,6 +727,23 @@ mod tests {
             .unwrap()
             .values;
         assert!(solved[0] <= want + exact, "{} vs {want}", solved[0]);
+    }
+
+    #[test]
+    fn products_with_assignment_couplings_match_the_dense_ones() {
+        let c = rbf_kernel(cloud(6, 2, 7).view(), None).unwrap().0;
+        let k = rbf_kernel(cloud(3, 2, 8).view(), None).unwrap().0;
+        let sparse = pairing_coupling(6, &[0, 2, 4]).unwrap();
+        let dense = &sparse * 0.5 + 1.0 / 36.0; // feasible, not an assignment
+        assert!(row_assignment(&dense).is_none());
+        for t in [&sparse, &dense] {
+            let g = pull_back(t, &c);
+            let want = t.t().dot(&c).dot(t);
+            assert!(g.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-15));
+            let h = push_forward(t, &k);
+            let want = t.dot(&k).dot(&t.t());
+            assert!(h.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-15));
+        }
     }
 
     #[test]
