@@ -219,10 +219,10 @@ fn edited_states_are_refused_and_a_kill_before_the_first_checkpoint_resumes() {
     let mut resumed = Trainer::new(cfg.clone(), &part, true).unwrap();
     assert_eq!(resumed.state.step, 0);
     resumed.run(None).unwrap();
-    assert_eq!(
-        support::test_embeddings(&resumed),
-        support::test_embeddings(&full),
-        "weights differ after the resume"
+    support::assert_runs_agree(
+        &support::test_embeddings(&resumed),
+        &support::test_embeddings(&full),
+        "weights after the resume",
     );
     // Evaluation still needs a checkpoint.
     let empty = dir.path().join("empty");

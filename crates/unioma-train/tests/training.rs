@@ -79,23 +79,22 @@ fn prefetched_stage1_is_the_in_step_one_and_a_prefetching_run_resumes_exactly() 
     let fixed = ["objective.learn_lambda=false"];
     let (a, sa) = run("in-step", &fixed, None);
     let (b, sb) = run("prefetch", &[fixed[0], "structure.prefetch=true"], None);
-    assert_eq!(a, b, "prefetching changed a run whose lambda does not move");
-    assert_eq!(sa.epochs[1].val_gw, sb.epochs[1].val_gw);
+    support::assert_runs_agree(&a, &b, "prefetching a run whose lambda does not move");
+    support::assert_runs_agree(&sa.epochs[1].val_gw, &sb.epochs[1].val_gw, "validation GW");
     // With lambda learned, C* uses lambda one step old; a resume mid-epoch recomputes the
     // C* of its first batch at the saved lambda and ends where the uninterrupted run ends.
     let learned = ["structure.prefetch=true"];
     let (full, sfull) = run("full", &learned, None);
     run("part", &learned, Some(7));
     let (resumed, send) = run("part", &learned, Some(0));
-    assert_eq!(
-        full, resumed,
-        "weights differ after resuming a prefetching run"
-    );
-    assert_eq!(sfull.lambda, send.lambda);
+    support::assert_runs_agree(&full, &resumed, "resuming a prefetching run");
+    support::assert_runs_agree(&sfull.lambda, &send.lambda, "lambda after the resume");
     let (plain, _) = run("plain", &[], None);
-    assert_ne!(
-        full, plain,
-        "lambda one step old should change a run whose lambda moves"
+    let moved = support::max_diff(&full, &plain);
+    assert!(
+        moved > 100.0 * support::RUN_TOL,
+        "lambda one step old should change a run whose lambda moves, by far more than the \
+         tolerance of run comparisons: {moved:e}"
     );
 }
 
@@ -118,17 +117,19 @@ fn resumed_run_ends_with_the_same_weights() {
     assert_eq!(resumed.state.step, 7);
     let end = resumed.run(None).unwrap();
     assert_eq!(end.steps, summary.steps);
-    assert_eq!(
-        support::test_embeddings(&full),
-        support::test_embeddings(&resumed),
-        "weights differ after resume"
+    support::assert_runs_agree(
+        &support::test_embeddings(&full),
+        &support::test_embeddings(&resumed),
+        "weights after the resume",
     );
-    assert_eq!(end.lambda, summary.lambda);
+    support::assert_runs_agree(&end.lambda, &summary.lambda, "lambda after the resume");
     for (a, b) in end.epochs.iter().zip(&summary.epochs) {
-        assert_eq!(
-            (a.train_loss, a.val_contrastive, &a.val_gw),
-            (b.train_loss, b.val_contrastive, &b.val_gw)
+        support::assert_runs_agree(
+            &[a.train_loss, a.val_contrastive],
+            &[b.train_loss, b.val_contrastive],
+            "epoch losses after the resume",
         );
+        support::assert_runs_agree(&a.val_gw, &b.val_gw, "validation GW after the resume");
     }
     // A different config refuses to resume.
     let other = small(&[

@@ -31,7 +31,7 @@ pub fn config(base: &[&str], extra: &[&str]) -> TrainConfig {
     config_in(&Registry::builtin(), base, extra).unwrap()
 }
 
-/// One trainer at a time within a test binary, for tests that compare runs bit for bit (and
+/// One trainer at a time within a test binary, for tests that compare runs (and
 /// those beside them): burn's CPU kernels share rayon's global pool, whose parallel sums are not
 /// promised to split the same way while another trainer steps beside them.
 #[allow(dead_code)] // not every test file compares runs
@@ -48,4 +48,33 @@ pub fn test_embeddings(t: &Trainer) -> Vec<f64> {
         .iter()
         .flat_map(|a| a.iter().copied())
         .collect()
+}
+
+/// Largest difference two runs of one seed may show in their test embeddings. f32 sums can
+/// round differently from one run to the next when threads interleave differently (burn's CPU
+/// kernels on rayon's global pool beside stage 1's threads; lavapipe's shader threads): seen
+/// 3e-8 on flex and 1.4e-7 on lavapipe, in a few runs of many. Anything a resume could get
+/// wrong (batch order, optimiser moments, lambda, the stage-1 lambda) moves them by far more;
+/// the prefetch test checks that a one-step-old lambda alone exceeds it a hundredfold.
+#[allow(dead_code)] // not every test file compares runs
+pub const RUN_TOL: f64 = 1e-5;
+
+/// The largest entrywise difference of two equally long vectors.
+#[allow(dead_code)] // not every test file compares runs
+pub fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len(), "lengths differ");
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Asserts two runs agree within [`RUN_TOL`], naming what is compared and the difference.
+#[allow(dead_code)] // not every test file compares runs
+pub fn assert_runs_agree(a: &[f64], b: &[f64], what: &str) {
+    let d = max_diff(a, b);
+    assert!(
+        d <= RUN_TOL,
+        "{what}: runs differ by up to {d:e} (> {RUN_TOL:e})"
+    );
 }
