@@ -80,7 +80,7 @@ fn relative_alpha_is_the_gw_share_of_the_first_contrastive_loss() {
         .unwrap();
     let resumed = Trainer::new(cfg, &part, true).unwrap().run(None).unwrap();
     assert_eq!(resumed.alpha, s.alpha);
-    assert_eq!(resumed.lambda, s.lambda);
+    support::assert_runs_agree(&resumed.lambda, &s.lambda, "lambda after the resume");
 }
 
 #[test]
@@ -154,11 +154,19 @@ fn early_stopping_keeps_the_best_epoch() {
     .unwrap();
     t1.run(None).unwrap();
     let kept = t.embed_split("test").unwrap();
-    assert_eq!(kept, t1.embed_split("test").unwrap(), "best weights kept");
+    support::assert_runs_agree(
+        &support::flat(&kept),
+        &support::test_embeddings(&t1),
+        "best weights kept",
+    );
     // What evaluation opens, and what a resume finds: the finished run with those weights.
     let reopened = Trainer::open(&stopped).unwrap();
     assert!(reopened.state.finished);
-    assert_eq!(reopened.embed_split("test").unwrap(), kept);
+    support::assert_runs_agree(
+        &support::test_embeddings(&reopened),
+        &support::flat(&kept),
+        "reopened run",
+    );
     let again = Trainer::new(reopened.cfg.clone(), &stopped, true)
         .unwrap()
         .run(None)
@@ -178,7 +186,11 @@ fn an_evaluation_before_the_first_step_does_not_change_the_run() {
     plain.run(None).unwrap();
     let trained = plain.embed_split("test").unwrap();
     assert_ne!(untrained, trained);
-    assert_eq!(looked.embed_split("test").unwrap(), trained);
+    support::assert_runs_agree(
+        &support::test_embeddings(&looked),
+        &support::flat(&trained),
+        "a run evaluated before its first step",
+    );
 }
 
 /// The defaults the README's "GW-strength keys" table states and measures: a change here is a

@@ -43,11 +43,7 @@ pub fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 /// The run's frozen test-split embeddings, all modalities in one flat vector (to compare runs).
 #[allow(dead_code)] // not every test file compares embeddings
 pub fn test_embeddings(t: &Trainer) -> Vec<f64> {
-    t.embed_split("test")
-        .unwrap()
-        .iter()
-        .flat_map(|a| a.iter().copied())
-        .collect()
+    flat(&t.embed_split("test").unwrap())
 }
 
 /// Largest difference two runs of one seed may show in their test embeddings. f32 sums can
@@ -77,4 +73,10 @@ pub fn assert_runs_agree(a: &[f64], b: &[f64], what: &str) {
         d <= RUN_TOL,
         "{what}: runs differ by up to {d:e} (> {RUN_TOL:e})"
     );
+}
+
+/// Embeddings of all modalities in one flat vector.
+#[allow(dead_code)] // not every test file compares embeddings
+pub fn flat(embeddings: &[ndarray::Array2<f64>]) -> Vec<f64> {
+    embeddings.iter().flat_map(|a| a.iter().copied()).collect()
 }
