@@ -5,27 +5,16 @@
 use std::path::Path;
 
 mod support;
-use support::{s, unioma};
+use support::{s, unioma, TINY_TRAIN};
 
-const TINY: [&str; 12] = [
-    "--set",
-    "optim.epochs=1",
-    "--set",
-    "data.samples=400",
-    "--set",
-    "optim.batch_size=32",
-    "--set",
-    "structure.series_kernel=rbf",
-    "--set",
-    "seed=3",
-    "--set",
-    "log.progress=false",
-];
+/// The tiny schedule at seed 3, without the progress bar.
+const RUN: [&str; 4] = ["--set", "seed=3", "--set", "log.progress=false"];
 
 fn train(out: &Path, device: &str) -> std::process::Output {
     let set = format!("optim.device={device}");
     let mut args = vec!["train", "--out", s(out), "--set", &set];
-    args.extend_from_slice(&TINY);
+    args.extend_from_slice(&TINY_TRAIN);
+    args.extend_from_slice(&RUN);
     unioma(&args)
 }
 

@@ -3,20 +3,10 @@
 use std::path::Path;
 
 mod support;
-use support::{ok, unioma};
+use support::{ok, unioma, TINY_TRAIN};
 
-const TINY: [&str; 10] = [
-    "--set",
-    "optim.epochs=1",
-    "--set",
-    "data.samples=400",
-    "--set",
-    "optim.batch_size=32",
-    "--set",
-    "structure.series_kernel=rbf",
-    "--set",
-    "seed=1",
-];
+/// The tiny schedule at seed 1.
+const SEED: [&str; 2] = ["--set", "seed=1"];
 
 #[test]
 fn train_keeps_the_fitted_tck_beside_its_runs_for_the_next_one() {
@@ -70,7 +60,8 @@ fn train_then_eval_a_run() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let mut args = vec!["train", "--out", run.to_str().unwrap(), "--json"];
-    args.extend_from_slice(&TINY);
+    args.extend_from_slice(&TINY_TRAIN);
+    args.extend_from_slice(&SEED);
     let summary: serde_json::Value = serde_json::from_str(&ok(&unioma(&args))).unwrap();
     assert_eq!(summary["modalities"].as_array().unwrap().len(), 3);
     let out = ok(&unioma(&["eval", run.to_str().unwrap(), "--json"]));
@@ -112,7 +103,7 @@ fn the_shipped_builtin_experiment_runs_and_reports() {
         "--jobs",
         "2",
     ];
-    args.extend_from_slice(&TINY[..8]);
+    args.extend_from_slice(&TINY_TRAIN);
     let text = ok(&unioma(&args));
     assert!(text.contains("12 cells run"), "{text}");
     for f in [

@@ -240,6 +240,14 @@ fn few_label_columns(reports: &[&EvalReport]) -> Vec<Column> {
         .collect()
 }
 
+/// A figure point at `x`: the mean and standard deviation of `v`; none when `v` is empty.
+fn point(x: f64, v: &[f64]) -> Option<(f64, f64, f64)> {
+    (!v.is_empty()).then(|| {
+        let (mu, sd) = mean_std(v);
+        (x, mu, sd)
+    })
+}
+
 /// Mean and sample standard deviation (NaN for no values, 0 for one).
 pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
@@ -613,10 +621,7 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
                                     .iter()
                                     .filter_map(|t| t.get(&e).and_then(|l| l.get(k)).copied())
                                     .collect();
-                                (!v.is_empty()).then(|| {
-                                    let (mu, sd) = mean_std(&v);
-                                    (e as f64, mu, sd)
-                                })
+                                point(e as f64, &v)
                             })
                             .collect(),
                     })
@@ -724,10 +729,7 @@ pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
                             .filter(|f| &f.report.method == m && f.report.modalities.len() == k)
                             .map(|f| f.report.seconds_per_epoch)
                             .collect();
-                        (!v.is_empty()).then(|| {
-                            let (mu, sd) = mean_std(&v);
-                            (k as f64, mu, sd)
-                        })
+                        point(k as f64, &v)
                     })
                     .collect(),
             })
@@ -963,10 +965,7 @@ Each (dataset, method) takes the sweep point with the best mean over seeds of `{
                             .filter(|f| f.report.method == m && numeric(f) == Some(x))
                             .filter_map(|f| read(&f.report))
                             .collect();
-                        (!v.is_empty()).then(|| {
-                            let (mu, sd) = mean_std(&v);
-                            (x, mu, sd)
-                        })
+                        point(x, &v)
                     })
                     .collect(),
                 dashed,

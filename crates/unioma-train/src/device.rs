@@ -92,20 +92,12 @@ fn cpu() -> Result<Device> {
 fn wgpu() -> Result<Device> {
     #[cfg(feature = "wgpu")]
     {
-        use std::sync::OnceLock;
         // burn's wgpu runtime can be initialised once per process: keep the outcome.
-        static WGPU: OnceLock<std::result::Result<Device, String>> = OnceLock::new();
-        WGPU.get_or_init(|| {
-            let device = Device::wgpu_options().init().map_err(|e| {
+        static WGPU: Opened = std::sync::OnceLock::new();
+        open_once(&WGPU, "wgpu", || {
+            Device::wgpu_options().init().map_err(|e| {
                 format!("no usable adapter ({e}); install a Vulkan driver (on Debian: apt-get install mesa-vulkan-drivers libvulkan1) or choose optim.device = \"cpu\"")
-            })?;
-            smoke(&device, "wgpu")?;
-            Ok(device)
-        })
-        .clone()
-        .map_err(|reason| TrainError::Device {
-            device: "wgpu".into(),
-            reason,
+            })
         })
     }
     #[cfg(not(feature = "wgpu"))]
@@ -117,23 +109,37 @@ fn wgpu() -> Result<Device> {
 fn cuda() -> Result<Device> {
     #[cfg(feature = "cuda")]
     {
-        use std::sync::OnceLock;
-        static CUDA: OnceLock<std::result::Result<Device, String>> = OnceLock::new();
-        CUDA.get_or_init(|| {
-            let device = Device::cuda(0);
-            smoke(&device, "cuda")?;
-            Ok(device)
-        })
-        .clone()
-        .map_err(|reason| TrainError::Device {
-            device: "cuda".into(),
-            reason,
-        })
+        static CUDA: Opened = std::sync::OnceLock::new();
+        open_once(&CUDA, "cuda", || Ok(Device::cuda(0)))
     }
     #[cfg(not(feature = "cuda"))]
     {
         Err(missing(ComputeDevice::Cuda, "cuda"))
     }
+}
+
+/// A GPU runtime's outcome of opening, kept for the process.
+#[cfg(any(feature = "wgpu", feature = "cuda"))]
+type Opened = std::sync::OnceLock<std::result::Result<Device, String>>;
+
+/// Opens the device `name` once per process (`init`, then [`smoke`]) and returns the kept
+/// outcome: the device, or the reason as [`TrainError::Device`].
+#[cfg(any(feature = "wgpu", feature = "cuda"))]
+fn open_once(
+    cell: &'static Opened,
+    name: &str,
+    init: impl FnOnce() -> std::result::Result<Device, String>,
+) -> Result<Device> {
+    cell.get_or_init(|| {
+        let device = init()?;
+        smoke(&device, name)?;
+        Ok(device)
+    })
+    .clone()
+    .map_err(|reason| TrainError::Device {
+        device: name.into(),
+        reason,
+    })
 }
 
 /// One small computation on `device`, with the graphics or driver stack's panic caught and

@@ -31,3 +31,17 @@ pub fn ok(out: &Output) -> String {
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
+
+/// `--set` lines of the tiny training schedule the end-to-end tests share (1 epoch, 400
+/// built-in samples, batch 32, RBF for the force series); each test adds its own seed.
+#[allow(dead_code)] // not every test file trains
+pub const TINY_TRAIN: [&str; 8] = [
+    "--set",
+    "optim.epochs=1",
+    "--set",
+    "data.samples=400",
+    "--set",
+    "optim.batch_size=32",
+    "--set",
+    "structure.series_kernel=rbf",
+];
