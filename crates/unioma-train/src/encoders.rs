@@ -8,6 +8,7 @@ use burn::nn::{Linear, LinearConfig, PaddingConfig1d, PaddingConfig2d, Relu};
 use burn::tensor::{Device, Tensor};
 use unioma_data::{ModalityKind, ModalitySpec};
 
+use crate::conv;
 use crate::error::{Result, TrainError};
 
 /// Strided 3×3 convolutions (stride 2, channels doubling) until the map is at most 4×4, then
@@ -46,12 +47,19 @@ impl ImageEncoder {
 
     /// `(N, C, H, W)` → `(N, F)`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = x;
-        for conv in &self.convs {
-            x = self.act.forward(conv.forward(x));
-        }
         let [n, c, h, w] = x.dims();
-        x.reshape([n, c, h * w]).mean_dim(2).reshape([n, c])
+        // Channels last, one row per pixel: the layout of `conv::conv2d`.
+        let mut x = x.permute([0, 2, 3, 1]).reshape([n * h * w, c]);
+        let mut size = [h, w];
+        for layer in &self.convs {
+            let (y, out) = conv::conv2d(layer, x, n, size);
+            x = self.act.forward(y);
+            size = out;
+        }
+        let c = x.dims()[1];
+        x.reshape([n, size[0] * size[1], c])
+            .mean_dim(1)
+            .reshape([n, c])
     }
 }
 
@@ -91,12 +99,16 @@ impl SeriesEncoder {
 
     /// `(N, T, V)` → `(N, F)`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
-        let mut x = x.swap_dims(1, 2);
-        for conv in &self.convs {
-            x = self.act.forward(conv.forward(x));
+        let [n, t, v] = x.dims();
+        // `(N, T, V)` is already channels last: one row per time step.
+        let mut x = x.reshape([n * t, v]);
+        let last = self.convs.len() - 1;
+        for (i, layer) in self.convs.iter().enumerate() {
+            // Only the last step of the last layer is used: compute only that one.
+            let steps = if i == last { t - 1..t } else { 0..t };
+            x = self.act.forward(conv::conv1d(layer, x, n, t, steps));
         }
-        let [n, c, t] = x.dims();
-        x.narrow(2, t - 1, 1).reshape([n, c])
+        x
     }
 }
 

@@ -1,7 +1,7 @@
 //! Training of modality encoders with a contrastive objective and, optionally, the UniOMA
 //! structural term `alpha * sum_m lambda_m GW(C*, K_z^m)` (Algorithm 1; `docs/method.md`).
 //!
-//! Built on burn (`flex` CPU backend by default; `tch` and `wgpu` as build features), the GW
+//! Built on burn (`flex` CPU backend by default; libtorch, wgpu and CUDA as build features), the GW
 //! core (`unioma-ot`), the kernels (`unioma-kernels`) and the data layer (`unioma-data`).
 //!
 //! One batch, file by file: [`trainer`] draws it and runs the step; [`structure::stage1`]
@@ -15,6 +15,7 @@
 pub mod augment;
 pub mod bench;
 pub mod config;
+pub mod conv;
 pub mod device;
 pub mod encoders;
 pub mod error;

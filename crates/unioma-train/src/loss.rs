@@ -13,7 +13,7 @@ use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
 use crate::model::{BatchTensors, Model};
 use crate::objectives::{clamped_scale, values, Objective, ObjectiveBatch, ObjectiveLoss};
-use crate::structure::{embedding_kernel, gw_terms, StructureOptions};
+use crate::structure::{gw_terms, unit_embedding_kernel, StructureOptions};
 
 /// The settings of the loss that are not the objective's own.
 #[derive(Debug, Clone, Copy)]
@@ -125,9 +125,11 @@ pub fn add_gw_term(
         Some(cstar) => {
             let s = &settings.structure;
             let kz: Vec<Tensor<2>> = batch
-                .embeddings()
+                .normalised()
                 .iter()
-                .map(|z| embedding_kernel(z.clone(), s.embedding_kernel, s.embedding_gamma_max))
+                .map(|z| {
+                    unit_embedding_kernel(z.clone(), s.embedding_kernel, s.embedding_gamma_max)
+                })
                 .collect();
             // Wait for the device here, so that the transfer time below is only the copies
             // (a CPU backend has nothing queued).

@@ -35,9 +35,11 @@ pub struct InputFeatures {
     pub features: Array2<f64>,
     /// The whole split's TCK kernel, when precomputed ([`InputFeatures::precompute`]).
     pub gram: Option<Array2<f64>>,
+    /// The whole split's squared distances, for RBF, when precomputed.
+    pub distances: Option<Array2<f64>>,
 }
 
-/// Largest split whose TCK kernel is precomputed (its `N²` f64 entries: 128 MiB).
+/// Largest split whose TCK kernel or RBF distances are precomputed (`N²` f64 entries: 128 MiB).
 pub const PRECOMPUTE_MAX_ROWS: usize = 4096;
 
 impl InputFeatures {
@@ -47,16 +49,26 @@ impl InputFeatures {
             kernel,
             features,
             gram: None,
+            distances: None,
         }
     }
 
-    /// For TCK, computes the split's whole kernel once (the posterior features are thousands
-    /// of columns wide, so a batch's `F Fᵀ` dominates stage 1; a lookup costs nothing).
-    /// Splits above [`PRECOMPUTE_MAX_ROWS`] rows stay per batch.
+    /// Computes the split's whole TCK kernel, or for RBF its squared distances, once: a batch's
+    /// `F Fᵀ` (TCK posteriors are thousands of columns wide) or distances (hundreds, on vector
+    /// data) otherwise dominate stage 1, and a lookup costs nothing. The RBF gamma stays the
+    /// batch's median heuristic. Splits above [`PRECOMPUTE_MAX_ROWS`] rows stay per batch, and
+    /// so do distances beyond f64's range (the per-batch path rescales).
     pub fn precompute(&mut self) {
-        if self.kernel == InputKernel::Tck && self.features.nrows() <= PRECOMPUTE_MAX_ROWS {
-            let f = &self.features;
-            self.gram = Some(unit_diagonal(&f.dot(&f.t())));
+        if self.features.nrows() > PRECOMPUTE_MAX_ROWS {
+            return;
+        }
+        let f = &self.features;
+        match self.kernel {
+            InputKernel::Tck => self.gram = Some(unit_diagonal(&f.dot(&f.t()))),
+            InputKernel::Rbf => {
+                let d2 = unioma_kernels::vector::squared_distances(f.view());
+                self.distances = d2.iter().all(|d| d.is_finite()).then_some(d2);
+            }
         }
     }
 
@@ -66,6 +78,14 @@ impl InputFeatures {
             return Ok(Array2::from_shape_fn((rows.len(), rows.len()), |(i, j)| {
                 g[[rows[i], rows[j]]]
             }));
+        }
+        if let Some(d) = &self.distances {
+            let d2 =
+                Array2::from_shape_fn((rows.len(), rows.len()), |(i, j)| d[[rows[i], rows[j]]]);
+            let gamma = unioma_kernels::vector::median_gamma(&d2)?;
+            if gamma.is_normal() {
+                return Ok(d2.mapv(|v| (-gamma * v).exp()));
+            }
         }
         let f = self.features.select(Axis(0), rows);
         Ok(match self.kernel {
@@ -327,7 +347,12 @@ fn median_off_diagonal(v: &[f64], n: usize) -> f64 {
 /// with gamma and then swamps the contrastive loss, which stalls at ln N (seen on the built-in
 /// data: no decrease in 50 steps uncapped; with a cap of 16 both losses fall).
 pub fn embedding_kernel(z: Tensor<2>, kernel: EmbeddingKernel, gamma_max: f64) -> Tensor<2> {
-    let zn = l2_normalise(z);
+    unit_embedding_kernel(l2_normalise(z), kernel, gamma_max)
+}
+
+/// [`embedding_kernel`] of embeddings that already have unit rows (the objectives' normalised
+/// embeddings, so the step normalises each modality once).
+pub fn unit_embedding_kernel(zn: Tensor<2>, kernel: EmbeddingKernel, gamma_max: f64) -> Tensor<2> {
     let g = zn.clone().matmul(zn.transpose());
     if kernel == EmbeddingKernel::Cosine {
         return (g + 1.0) / 2.0;
@@ -457,39 +482,31 @@ pub fn gw_terms(
             ..GwProblem::new(cstar.view(), k.view())
         })
         .collect();
-    let solved: Vec<std::result::Result<(Array2<f64>, f64), unioma_ot::OtError>> =
-        match opts.couplings {
-            Couplings::Solved => {
-                let gw_opts = opts.gw_options();
-                let batch = match pool {
-                    Some(p) => p.install(|| unioma_ot::solve_batch(&problems, &gw_opts)),
-                    None => unioma_ot::solve_batch(&problems, &gw_opts),
-                };
-                batch
-                    .into_iter()
-                    .map(|r| r.map(|r| (r.plan, r.value)))
-                    .collect()
-            }
-            Couplings::Pairing => detached
-                .iter()
-                .zip(rows)
-                .map(|(k, r)| {
-                    let plan = held_pairing(n, r, "structure.couplings")?;
-                    let value = unioma_ot::gw_value(
-                        cstar.view(),
-                        k.view(),
-                        plan.view(),
-                        unioma_ot::Loss::Square,
-                    )?;
-                    Ok((plan, value))
-                })
-                .collect(),
-        };
+    // The value is the solver's for solved couplings; at the held pairing it follows from
+    // `Tᵀ C* T` below, O(N²), instead of a value-and-gradient pass of the solver core.
+    type Held = std::result::Result<(Array2<f64>, Option<f64>), unioma_ot::OtError>;
+    let solved: Vec<Held> = match opts.couplings {
+        Couplings::Solved => {
+            let gw_opts = opts.gw_options();
+            let batch = match pool {
+                Some(p) => p.install(|| unioma_ot::solve_batch(&problems, &gw_opts)),
+                None => unioma_ot::solve_batch(&problems, &gw_opts),
+            };
+            batch
+                .into_iter()
+                .map(|r| r.map(|r| (r.plan, Some(r.value))))
+                .collect()
+        }
+        Couplings::Pairing => rows
+            .iter()
+            .map(|r| Ok((held_pairing(n, r, "structure.couplings")?, None)))
+            .collect(),
+    };
     let p = 1.0 / n as f64;
     let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() * p * p;
     let mut terms = Vec::with_capacity(kz.len());
     let mut solver_values = Vec::with_capacity(kz.len());
-    for (m, (r, k)) in solved.into_iter().zip(kz).enumerate() {
+    for (m, ((r, k), k_host)) in solved.into_iter().zip(kz).zip(&detached).enumerate() {
         let (plan, value) = r.map_err(|source| TrainError::Ot {
             stage: format!("GW coupling of modality {m}"),
             source,
@@ -498,6 +515,12 @@ pub fn gw_terms(
         let q = 1.0 / nm as f64;
         // G = Tᵀ C* T, computed outside the graph.
         let g = pull_back(&plan, cstar);
+        // Square loss at a plan with marginals p, q: sum C*² p p + sum K² q q - 2 <K, G>.
+        let value = value.unwrap_or_else(|| {
+            let kk: f64 = k_host.iter().map(|v| v * v).sum();
+            let kg: f64 = k_host.iter().zip(g.iter()).map(|(a, b)| a * b).sum();
+            c_term + q * q * kk - 2.0 * kg
+        });
         let t_write = std::time::Instant::now();
         let g = constant(g.iter().copied().collect(), [nm, nm], k);
         transfer_seconds += t_write.elapsed().as_secs_f64();
@@ -761,6 +784,20 @@ mod tests {
         );
         assert!(pairing_coupling(5, &[0, 2, 4]).is_none());
         assert!(pairing_coupling(6, &[0, 1, 4]).is_none());
+    }
+
+    #[test]
+    fn precomputed_rbf_distances_give_the_per_batch_kernel() {
+        let mut f = InputFeatures::new(InputKernel::Rbf, cloud(40, 5, 3));
+        let rows = [7usize, 0, 31, 12, 5, 39, 20];
+        let per_batch = f.kernel_of(&rows).unwrap();
+        f.precompute();
+        assert!(f.distances.is_some());
+        let looked_up = f.kernel_of(&rows).unwrap();
+        let diff = (&per_batch - &looked_up)
+            .mapv(f64::abs)
+            .fold(0.0, |a: f64, &b| a.max(b));
+        assert!(diff < 1e-12, "{diff}");
     }
 
     #[test]

@@ -358,23 +358,54 @@ pub fn l2_normalise(z: Tensor<2>) -> Tensor<2> {
 
 /// Mean over rows of the cross-entropy of `softmax(logits)` against `target[i]`, with label
 /// smoothing `smoothing` (PyTorch's convention: `(1 - s) onehot + s / K`).
+///
+/// Computed as `mean_i [lse_i - (1 - s) L[i, t_i] - (s / K) sum_j L[i, j]]` on logits shifted by
+/// their row maximum: no dense target matrix to build and upload.
 pub fn cross_entropy(logits: Tensor<2>, target: &[usize], smoothing: f64) -> Tensor<1> {
     let [n, k] = logits.dims();
     debug_assert_eq!(target.len(), n);
-    let mut y = vec![smoothing / k as f64; n * k];
-    for (i, &t) in target.iter().enumerate() {
-        y[i * k + t] += 1.0 - smoothing;
+    let idx: Vec<i64> = target.iter().map(|&t| t as i64).collect();
+    let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [n, 1]), &logits.device());
+    summed_cross_entropy(logits, 1, |l| l.gather(1, idx).sum(), smoothing, k) / n as f64
+}
+
+/// The smoothed cross-entropy summed over the rows (`dim` 1) or the columns (`dim` 0) of
+/// `logits`, with `picked` the sum of the targets' entries of a matrix shaped like `logits`.
+///
+/// The logits are shifted by their detached maximum along `dim` first: the shift cancels in
+/// the loss and its gradient, and the log-sum-exp and the picked entries are then both small
+/// near the optimum, so their difference keeps f32 precision (unshifted, a loss of 2.5e-4
+/// from logits of size 10 lost three digits).
+fn summed_cross_entropy(
+    logits: Tensor<2>,
+    dim: usize,
+    picked: impl FnOnce(Tensor<2>) -> Tensor<1>,
+    smoothing: f64,
+    k: usize,
+) -> Tensor<1> {
+    let m = logits.clone().detach().max_dim(dim);
+    let shifted = logits - m;
+    let lse = shifted.clone().exp().sum_dim(dim).log().sum();
+    let hard = lse - picked(shifted.clone()).mul_scalar(1.0 - smoothing);
+    if smoothing == 0.0 {
+        hard
+    } else {
+        hard - shifted.sum().mul_scalar(smoothing / k as f64)
     }
-    let y = constant(y, [n, k], &logits);
-    let logp = burn::tensor::activation::log_softmax(logits, 1);
-    (logp * y).sum().neg() / n as f64
+}
+
+/// The sum of the diagonal of a square matrix.
+fn trace(logits: Tensor<2>) -> Tensor<1> {
+    let n = logits.dims()[0];
+    let idx: Vec<i64> = (0..n as i64).collect();
+    let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [n, 1]), &logits.device());
+    logits.gather(1, idx).sum()
 }
 
 /// [`cross_entropy`] with the target on the diagonal (`CE(L)` of `docs/objectives.md`).
 pub fn cross_entropy_diag(logits: Tensor<2>, smoothing: f64) -> Tensor<1> {
-    let n = logits.dims()[0];
-    let target: Vec<usize> = (0..n).collect();
-    cross_entropy(logits, &target, smoothing)
+    let [n, k] = logits.dims();
+    summed_cross_entropy(logits, 1, trace, smoothing, k) / n as f64
 }
 
 /// The values of a tensor as f64, row-major.
@@ -387,10 +418,14 @@ pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
 
 /// `[CE(L) + CE(Lᵀ)] / 2`: the symmetric loss of CLIP, GRAM and TRIANGLE (rows as anchors,
 /// then columns).
+///
+/// The columns' direction reduces along dim 0 instead of transposing the logits.
 pub fn symmetric_cross_entropy(logits: Tensor<2>, smoothing: f64) -> Tensor<1> {
-    (cross_entropy_diag(logits.clone(), smoothing)
-        + cross_entropy_diag(logits.transpose(), smoothing))
-        / 2.0
+    let [n, k] = logits.dims();
+    debug_assert_eq!(n, k, "the symmetric loss pairs row i with column i");
+    let rows = summed_cross_entropy(logits.clone(), 1, trace, smoothing, k);
+    let cols = summed_cross_entropy(logits, 0, trace, smoothing, n);
+    (rows + cols) / (2 * n) as f64
 }
 
 /// A constant tensor with the device and float type of `like`.
