@@ -339,6 +339,8 @@ pub enum ComputeDevice {
     /// burn's flex backend on the CPU (always built).
     #[default]
     Cpu,
+    /// PyTorch's libtorch on the CPU, through burn's tch backend: cargo feature `libtorch`.
+    Libtorch,
     /// A GPU through wgpu (Vulkan, Metal, DX12; lavapipe in CI): cargo feature `gpu`.
     Wgpu,
     /// An NVIDIA GPU through CUDA: cargo feature `cuda`.
@@ -350,6 +352,7 @@ impl ComputeDevice {
     pub fn name(self) -> &'static str {
         match self {
             ComputeDevice::Cpu => "cpu",
+            ComputeDevice::Libtorch => "libtorch",
             ComputeDevice::Wgpu => "wgpu",
             ComputeDevice::Cuda => "cuda",
         }

@@ -23,6 +23,7 @@ use crate::error::{Result, TrainError};
 pub fn open(choice: ComputeDevice) -> Result<Device> {
     let device = match choice {
         ComputeDevice::Cpu => cpu(),
+        ComputeDevice::Libtorch => libtorch(),
         ComputeDevice::Wgpu => wgpu(),
         ComputeDevice::Cuda => cuda(),
     }?;
@@ -40,6 +41,7 @@ fn pin_default(choice: ComputeDevice) {
         if std::env::var_os("BURN_DEVICE").is_none() {
             let name = match choice {
                 ComputeDevice::Cpu => "flex",
+                ComputeDevice::Libtorch => "tch",
                 ComputeDevice::Wgpu => "wgpu",
                 ComputeDevice::Cuda => "cuda",
             };
@@ -48,14 +50,18 @@ fn pin_default(choice: ComputeDevice) {
     });
 }
 
-/// The device the tests of this workspace run on: `UNIOMA_TEST_DEVICE` (`cpu`, `wgpu`, `cuda`),
+/// The device the tests of this workspace run on: `UNIOMA_TEST_DEVICE` (a device's config
+/// spelling),
 /// else `cpu`. Only tests read it; a run's device is its config's `optim.device`.
 pub fn test_choice() -> ComputeDevice {
     match std::env::var("UNIOMA_TEST_DEVICE").as_deref() {
         Ok("wgpu") => ComputeDevice::Wgpu,
         Ok("cuda") => ComputeDevice::Cuda,
+        Ok("libtorch") => ComputeDevice::Libtorch,
         Ok("cpu") | Ok("") | Err(_) => ComputeDevice::Cpu,
-        Ok(other) => panic!("UNIOMA_TEST_DEVICE={other}: expected cpu, wgpu or cuda"),
+        Ok(other) => {
+            panic!("UNIOMA_TEST_DEVICE={other}: expected cpu, libtorch, wgpu or cuda")
+        }
     }
 }
 
@@ -65,7 +71,7 @@ pub fn test_device() -> Device {
     open(test_choice()).unwrap_or_else(|e| panic!("{e}"))
 }
 
-#[cfg(not(all(feature = "wgpu", feature = "cuda")))]
+#[cfg(not(all(feature = "wgpu", feature = "cuda", feature = "libtorch")))]
 fn missing(choice: ComputeDevice, feature: &str) -> TrainError {
     TrainError::Device {
         device: choice.name().to_string(),
@@ -86,6 +92,22 @@ fn cpu() -> Result<Device> {
             device: "cpu".into(),
             reason: "this build left out the `flex` feature of unioma-train".into(),
         })
+    }
+}
+
+fn libtorch() -> Result<Device> {
+    #[cfg(feature = "libtorch")]
+    {
+        static TORCH: Opened = std::sync::OnceLock::new();
+        // burn 0.22 marks its tch backend deprecated (in favour of cubecl's CPU backend, which
+        // builds LLVM/MLIR); it is still the fastest CPU backend we measured (docs/gpu.md).
+        #[allow(deprecated)]
+        let init = || Ok(Device::libtorch());
+        open_once(&TORCH, "libtorch", init)
+    }
+    #[cfg(not(feature = "libtorch"))]
+    {
+        Err(missing(ComputeDevice::Libtorch, "libtorch"))
     }
 }
 
@@ -119,12 +141,12 @@ fn cuda() -> Result<Device> {
 }
 
 /// A GPU runtime's outcome of opening, kept for the process.
-#[cfg(any(feature = "wgpu", feature = "cuda"))]
+#[cfg(any(feature = "wgpu", feature = "cuda", feature = "libtorch"))]
 type Opened = std::sync::OnceLock<std::result::Result<Device, String>>;
 
 /// Opens the device `name` once per process (`init`, then [`smoke`]) and returns the kept
 /// outcome: the device, or the reason as [`TrainError::Device`].
-#[cfg(any(feature = "wgpu", feature = "cuda"))]
+#[cfg(any(feature = "wgpu", feature = "cuda", feature = "libtorch"))]
 fn open_once(
     cell: &'static Opened,
     name: &str,
@@ -144,7 +166,7 @@ fn open_once(
 
 /// One small computation on `device`, with the graphics or driver stack's panic caught and
 /// returned as a reason: lazily initialised runtimes (CUDA) only fail on first use.
-#[cfg(any(feature = "wgpu", feature = "cuda"))]
+#[cfg(any(feature = "wgpu", feature = "cuda", feature = "libtorch"))]
 fn smoke(device: &Device, name: &str) -> std::result::Result<(), String> {
     let device = device.clone();
     let hook = std::panic::take_hook();
