@@ -61,6 +61,7 @@ run() {
 run builtin "$seeds"
 run gap_defaults "$seeds"
 run gap_alpha "$seeds"
+run gap_barycenter "$seeds"
 run ablation_async "$aseeds"
 run table2_scalability "$tseeds"
 run table1_cpu "$mseeds"
