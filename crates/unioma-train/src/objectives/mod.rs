@@ -394,7 +394,7 @@ fn summed_cross_entropy(
     }
 }
 
-/// The sum of the diagonal of a square matrix.
+/// The sum of the entries `(i, i)` over the rows (the matrix has at least as many columns).
 fn trace(logits: Tensor<2>) -> Tensor<1> {
     let n = logits.dims()[0];
     let idx: Vec<i64> = (0..n as i64).collect();
