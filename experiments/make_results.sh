@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Runs the shipped experiments that RESULTS.md reports and writes RESULTS.md with their tables
 # and figures, all at the trainer's defaults (README, "GW-strength keys") and each file's own
-# schedule: the built-in comparison, the structural-gap set at the defaults and with alpha swept
-# (selected on validation), the asynchronous ablation and the scalability study (M = 4..7 on the
+# schedule: the built-in comparison, the structural-gap set at the defaults, with alpha swept and
+# with the stage-1 barycenter solved or at the held pairing (both selected on validation), the
+# asynchronous ablation and the scalability study (M = 4..7 on the
 # widened built-in data), and the CPU-sized Tables I and III on the MuJoCo stand-ins (push, vfd,
 # vfp, vat; vip), generated here when missing. Finished cells are kept, so a re-run only redoes
 # what is missing.

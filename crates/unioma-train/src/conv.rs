@@ -19,7 +19,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 
 /// Where a convolution reads: input size, kernel, stride, dilation, zero padding before each
 /// axis, and which output positions to compute.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct Geometry {
     /// Input height and width.
     pub input: [usize; 2],
@@ -153,9 +153,10 @@ pub fn conv(
 /// (`None`) on `device`, built once per geometry and batch size: every step of a run asks for
 /// the same few.
 fn indices(g: &Geometry, n: Option<usize>, device: &Device) -> Tensor<1, Int> {
-    type Cache = Mutex<HashMap<(String, Option<usize>, String), Tensor<1, Int>>>;
+    // burn's device has no `Hash`: its debug form names it.
+    type Cache = Mutex<HashMap<(Geometry, Option<usize>, String), Tensor<1, Int>>>;
     static CACHE: OnceLock<Cache> = OnceLock::new();
-    let key = (format!("{g:?}"), n, format!("{device:?}"));
+    let key = (g.clone(), n, format!("{device:?}"));
     let cache = CACHE.get_or_init(Default::default);
     if let Some(t) = cache.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
         return t.clone();
@@ -239,13 +240,17 @@ mod tests {
     use burn::module::Module;
     use burn::nn::conv::{Conv1dConfig, Conv2dConfig};
 
-    fn close(a: Tensor<2>, b: Tensor<2>) -> f64 {
-        let (a, b) = (values(a), values(b));
+    /// The largest entrywise difference of two equally long vectors.
+    fn max_diff(a: &[f64], b: &[f64]) -> f64 {
         assert_eq!(a.len(), b.len());
         a.iter()
-            .zip(&b)
+            .zip(b)
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f64::max)
+    }
+
+    fn close(a: Tensor<2>, b: Tensor<2>) -> f64 {
+        max_diff(&values(a), &values(b))
     }
 
     fn input(n: usize, c: usize, h: usize, w: usize, device: &burn::tensor::Device) -> Tensor<4> {
@@ -307,15 +312,9 @@ mod tests {
         let (y, _) = conv2d(&layer, rows(x.clone()), 2, [6, 6]);
         let g_ours = y.powi_scalar(2).sum().backward();
         let grad = |g: &burn::tensor::Gradients, t: Tensor<4>| values(t.grad(g).unwrap());
-        let diff = |a: Vec<f64>, b: Vec<f64>| {
-            a.iter()
-                .zip(&b)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0.0, f64::max)
-        };
-        assert!(diff(grad(&g_burn, x.clone()), grad(&g_ours, x)) < 1e-4);
+        assert!(max_diff(&grad(&g_burn, x.clone()), &grad(&g_ours, x)) < 1e-4);
         let w = layer.weight.val();
-        assert!(diff(grad(&g_burn, w.clone()), grad(&g_ours, w)) < 1e-4);
+        assert!(max_diff(&grad(&g_burn, w.clone()), &grad(&g_ours, w)) < 1e-4);
         let _ = layer.into_record();
     }
 }

@@ -51,8 +51,7 @@ fn pin_default(choice: ComputeDevice) {
 }
 
 /// The device the tests of this workspace run on: `UNIOMA_TEST_DEVICE` (a device's config
-/// spelling),
-/// else `cpu`. Only tests read it; a run's device is its config's `optim.device`.
+/// spelling), else `cpu`. Only tests read it; a run's device is its config's `optim.device`.
 pub fn test_choice() -> ComputeDevice {
     match std::env::var("UNIOMA_TEST_DEVICE").as_deref() {
         Ok("wgpu") => ComputeDevice::Wgpu,
@@ -140,7 +139,7 @@ fn cuda() -> Result<Device> {
     }
 }
 
-/// A GPU runtime's outcome of opening, kept for the process.
+/// A runtime's outcome of opening (wgpu, CUDA, libtorch), kept for the process.
 #[cfg(any(feature = "wgpu", feature = "cuda", feature = "libtorch"))]
 type Opened = std::sync::OnceLock<std::result::Result<Device, String>>;
 

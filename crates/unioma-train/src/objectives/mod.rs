@@ -364,9 +364,13 @@ pub fn l2_normalise(z: Tensor<2>) -> Tensor<2> {
 pub fn cross_entropy(logits: Tensor<2>, target: &[usize], smoothing: f64) -> Tensor<1> {
     let [n, k] = logits.dims();
     debug_assert_eq!(target.len(), n);
-    let idx: Vec<i64> = target.iter().map(|&t| t as i64).collect();
-    let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [n, 1]), &logits.device());
-    summed_cross_entropy(logits, 1, |l| l.gather(1, idx).sum(), smoothing, k) / n as f64
+    summed_cross_entropy(
+        logits,
+        1,
+        |l| picked(l, target.iter().copied()),
+        smoothing,
+        k,
+    ) / n as f64
 }
 
 /// The smoothed cross-entropy summed over the rows (`dim` 1) or the columns (`dim` 0) of
@@ -394,12 +398,18 @@ fn summed_cross_entropy(
     }
 }
 
+/// The sum over rows `i` of `logits[i, target[i]]`.
+fn picked(logits: Tensor<2>, target: impl IntoIterator<Item = usize>) -> Tensor<1> {
+    let idx: Vec<i64> = target.into_iter().map(|t| t as i64).collect();
+    let n = idx.len();
+    let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [n, 1]), &logits.device());
+    logits.gather(1, idx).sum()
+}
+
 /// The sum of the entries `(i, i)` over the rows (the matrix has at least as many columns).
 fn trace(logits: Tensor<2>) -> Tensor<1> {
     let n = logits.dims()[0];
-    let idx: Vec<i64> = (0..n as i64).collect();
-    let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [n, 1]), &logits.device());
-    logits.gather(1, idx).sum()
+    picked(logits, 0..n)
 }
 
 /// [`cross_entropy`] with the target on the diagonal (`CE(L)` of `docs/objectives.md`).
