@@ -127,20 +127,36 @@ fn unscaled_squared_distances(x: ArrayView2<'_, f64>) -> Array2<f64> {
 /// `1 / median` of the off-diagonal squared distances.
 pub fn median_gamma(d2: &Array2<f64>) -> Result<f64> {
     let n = d2.nrows();
-    let mut off: Vec<f64> = (0..n)
-        .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
-        .map(|(i, j)| d2[[i, j]])
-        .collect();
-    if off.is_empty() {
+    median_gamma_of(
+        (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+            .map(|(i, j)| d2[[i, j]])
+            .collect(),
+    )
+}
+
+/// `1 / median` of the pairwise squared distances `upper` (each pair once, in any order): what
+/// [`median_gamma`] computes from the upper triangle of a distance matrix.
+///
+/// ```
+/// use unioma_kernels::vector::median_gamma_of;
+/// assert_eq!(median_gamma_of(vec![4.0, 1.0, 2.0]).unwrap(), 0.5);
+/// assert_eq!(median_gamma_of(vec![4.0, 1.0, 3.0, 2.0]).unwrap(), 0.4);
+/// ```
+pub fn median_gamma_of(mut upper: Vec<f64>) -> Result<f64> {
+    if upper.is_empty() {
         return Err(KernelError::Bandwidth("needs at least two samples".into()));
     }
-    let mid = off.len() / 2;
-    off.select_nth_unstable_by(mid, f64::total_cmp);
-    let med = if off.len() % 2 == 1 {
-        off[mid]
+    let mid = upper.len() / 2;
+    upper.select_nth_unstable_by(mid, f64::total_cmp);
+    let med = if upper.len() % 2 == 1 {
+        upper[mid]
     } else {
-        let lower = off[..mid].iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        0.5 * (lower + off[mid])
+        let lower = upper[..mid]
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lower + upper[mid])
     };
     if med > 0.0 {
         Ok(1.0 / med)

@@ -123,6 +123,36 @@ pub fn gw_barycenter(
     init: Option<ArrayView2<'_, f64>>,
     opts: &BarycenterOptions,
 ) -> Result<BarycenterResult> {
+    gw_barycenter_from(inputs, weights, size, init, &[], opts)
+}
+
+/// [`gw_barycenter`] whose first round of coupling solves starts from `starts[s]` (`size x n_s`,
+/// with the marginals `1/size` and input `s`'s; `None` or a missing entry: `p qᵀ`); later rounds
+/// start as [`CouplingStart`] says. A start that is already optimal for the first `C` stops the
+/// barycenter after its first round (no coupling moved and the C they give is the start's), and
+/// Frank–Wolfe only descends from it, so the result is never worse than the start's objective:
+/// the way to start from a known pairing of the points.
+///
+/// ```
+/// use ndarray::{array, Array2};
+/// use unioma_ot::{gw_barycenter_from, BarycenterInput, BarycenterOptions, CouplingStart};
+/// let a = array![[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 0.0]];
+/// let inputs = [BarycenterInput { c: a.view(), p: None }; 2];
+/// let pairing = Array2::<f64>::eye(3) / 3.0;
+/// let opts = BarycenterOptions { start: CouplingStart::Warm, ..BarycenterOptions::default() };
+/// let starts = [Some(pairing.view()), Some(pairing.view())];
+/// let r = gw_barycenter_from(&inputs, &[0.5, 0.5], 3, None, &starts, &opts).unwrap();
+/// // The pairing is optimal here: one round, no confirming second one.
+/// assert!(r.objective < 1e-12 && r.iterations == 1);
+/// ```
+pub fn gw_barycenter_from(
+    inputs: &[BarycenterInput<'_>],
+    weights: &[f64],
+    size: usize,
+    init: Option<ArrayView2<'_, f64>>,
+    starts: &[Option<ArrayView2<'_, f64>>],
+    opts: &BarycenterOptions,
+) -> Result<BarycenterResult> {
     if size
         .checked_mul(size)
         .is_none_or(|c| c > isize::MAX as usize / 8)
@@ -136,7 +166,7 @@ pub fn gw_barycenter(
     let scale = validate::pow2_scale(reach);
     // As in GwSolver::solve: square losses whose terms overflow are refused by the solver.
     if scale == 1.0 || (opts.loss == Loss::Square && !(reach * reach).is_finite()) {
-        return barycenter_in_range(inputs, weights, size, init, opts);
+        return barycenter_in_range(inputs, weights, size, init, starts, opts);
     }
     let cs: Vec<Array2<f64>> = inputs.iter().map(|i| i.c.mapv(|v| v / scale)).collect();
     let scaled: Vec<BarycenterInput<'_>> = cs
@@ -153,6 +183,7 @@ pub fn gw_barycenter(
         weights,
         size,
         init.as_ref().map(|c| c.view()),
+        starts,
         opts,
     )?;
     let f = match opts.loss {
@@ -178,6 +209,7 @@ fn barycenter_in_range(
     weights: &[f64],
     size: usize,
     init: Option<ArrayView2<'_, f64>>,
+    starts: &[Option<ArrayView2<'_, f64>>],
     opts: &BarycenterOptions,
 ) -> Result<BarycenterResult> {
     if inputs.is_empty() {
@@ -267,14 +299,46 @@ fn barycenter_in_range(
         parallel: opts.parallel,
     };
     let none = vec![None; data.len()];
+    if starts.len() > data.len() {
+        return Err(OtError::ShapeMismatch {
+            name: "starts",
+            got: starts.len(),
+            expected: data.len(),
+            against: "inputs",
+        });
+    }
     let mut couplings: Vec<Option<Vec<f64>>> = none.clone();
+    for (index, (slot, start)) in couplings.iter_mut().zip(starts).enumerate() {
+        let Some(t) = start else { continue };
+        let checked = (|| {
+            let d = &data[index];
+            if t.dim() != (size, d.n) {
+                return Err(OtError::InvalidOption {
+                    name: "init",
+                    reason: format!(
+                        "the start coupling is {:?}, the barycenter and input need ({size}, {})",
+                        t.dim(),
+                        d.n
+                    ),
+                });
+            }
+            let plan: Vec<f64> = t.iter().copied().collect();
+            validate::plan_marginals(&plan, &pb, &d.p, 1e-8)?;
+            Ok(plan)
+        })();
+        *slot = Some(checked.map_err(|source| OtError::BarycenterInput {
+            index,
+            source: Box::new(source),
+        })?);
+    }
     let mut best: Option<(f64, Vec<f64>, Vec<CoreResult>)> = None;
     let mut stall = 0;
     let mut converged = false;
     let mut it = 0;
     loop {
         it += 1;
-        let warm_start = if opts.start == CouplingStart::Cold {
+        // A given start applies to the first round in every mode.
+        let warm_start = if opts.start == CouplingStart::Cold && it > 1 {
             &none
         } else {
             &couplings
@@ -287,6 +351,13 @@ fn barycenter_in_range(
         let obj: f64 = results.iter().zip(weights).map(|(r, w)| w * r.value).sum();
         let best_obj = best.as_ref().map_or(f64::INFINITY, |b| b.0);
         let improved = !best_obj.is_finite() || best_obj - obj > opts.tol_rel * best_obj.abs();
+        // No coupling moved from its warm start: the C these couplings give is this round's own
+        // (then the next round would only repeat it; checked after the update below).
+        let unmoved = opts.start != CouplingStart::Cold
+            && results
+                .iter()
+                .zip(warm_start)
+                .all(|(r, w)| w.as_ref().is_some_and(|w| *w == r.plan));
         for (slot, r) in couplings.iter_mut().zip(&results) {
             *slot = Some(r.plan.clone());
         }
@@ -307,7 +378,13 @@ fn barycenter_in_range(
         if it > opts.max_iter {
             break;
         }
-        c = update(&data, weights, &couplings, size, &pb, opts.loss);
+        let c_next = update(&data, weights, &couplings, size, &pb, opts.loss);
+        if unmoved && same_up_to_rounding(&c_next, &c) {
+            // The start was already optimal for this C, and this C is the one it gives.
+            converged = true;
+            break;
+        }
+        c = c_next;
     }
     let (mut best_obj, mut c, mut results) = best.expect("at least one outer iteration");
     if opts.start == CouplingStart::Cold {
@@ -474,6 +551,13 @@ fn update(
 
 /// Weighted mean of the inputs of `size` points (the samples are paired: identity coupling);
 /// when none has that size, all inputs mapped through their north-west-corner couplings.
+/// Entrywise equal to 1e-12 of the larger magnitude: the same barycenter up to the rounding of
+/// two ways of computing it (the weighted mean of the start, the update from the couplings).
+fn same_up_to_rounding(a: &[f64], b: &[f64]) -> bool {
+    let scale = a.iter().chain(b).fold(0.0f64, |m, v| m.max(v.abs()));
+    a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-12 * scale)
+}
+
 fn default_init(data: &[Input], weights: &[f64], pb: &[f64], loss: Loss) -> Vec<f64> {
     let size = pb.len();
     let same: Vec<usize> = (0..data.len())

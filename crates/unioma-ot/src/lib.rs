@@ -41,7 +41,8 @@ pub mod lp;
 mod validate;
 
 pub use barycenter::{
-    gw_barycenter, BarycenterInput, BarycenterOptions, BarycenterResult, CouplingStart,
+    gw_barycenter, gw_barycenter_from, BarycenterInput, BarycenterOptions, BarycenterResult,
+    CouplingStart,
 };
 pub use batch::{solve_batch, GwProblem};
 pub use entropic::{entropic_gromov_wasserstein, EntropicOptions, EntropicScheme, LogSinkhorn};

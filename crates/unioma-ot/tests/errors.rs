@@ -207,6 +207,32 @@ fn barycenter_errors() {
     // Identical inputs: the barycenter is the input, at zero cost.
     let r = gw_barycenter(&inputs, &[0.5, 0.5], 3, None, &o).unwrap();
     assert!(r.objective.abs() < 1e-12);
+    // Start couplings: one per input at most, each `size x n_s` with both marginals.
+    let eye = Array2::<f64>::eye(3) / 3.0;
+    let w = [0.5, 0.5];
+    let three = [Some(eye.view()); 3];
+    assert!(matches!(
+        gw_barycenter_from(&inputs, &w, 3, None, &three, &o),
+        Err(OtError::ShapeMismatch { name: "starts", .. })
+    ));
+    let wide = Array2::<f64>::from_elem((3, 4), 1.0 / 12.0);
+    assert!(matches!(
+        gw_barycenter_from(&inputs, &w, 3, None, &[None, Some(wide.view())], &o),
+        Err(OtError::BarycenterInput { index: 1, .. })
+    ));
+    let heavy = Array2::<f64>::eye(3);
+    assert!(matches!(
+        gw_barycenter_from(&inputs, &w, 3, None, &[Some(heavy.view())], &o),
+        Err(OtError::BarycenterInput { index: 0, .. })
+    ));
+    let mut nan = eye.clone();
+    nan[[0, 1]] = f64::NAN;
+    assert!(matches!(
+        gw_barycenter_from(&inputs, &w, 3, None, &[Some(nan.view())], &o),
+        Err(OtError::BarycenterInput { index: 0, .. })
+    ));
+    let r = gw_barycenter_from(&inputs, &w, 3, None, &[Some(eye.view())], &o).unwrap();
+    assert!(r.objective.abs() < 1e-12);
 }
 
 #[test]

@@ -13,7 +13,7 @@ use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
 use crate::model::{BatchTensors, Model};
 use crate::objectives::{clamped_scale, values, Objective, ObjectiveBatch, ObjectiveLoss};
-use crate::structure::{gw_terms, unit_embedding_kernel, StructureOptions};
+use crate::structure::{gw_terms, StructureOptions};
 
 /// The settings of the loss that are not the objective's own.
 #[derive(Debug, Clone, Copy)]
@@ -106,8 +106,8 @@ pub fn contrastive<'a>(
 }
 
 /// The GW term `sum_m lambda_m d_m` against the consensus `cstar` (when given) beside the
-/// objective's loss: `K_z^m` in the graph, the couplings solved on detached copies (on `pool`,
-/// else the caller's rayon pool).
+/// objective's loss: the embedding kernels, couplings and the term's gradient computed on the
+/// host from the detached embeddings ([`gw_terms`], on `pool`, else the caller's rayon pool).
 pub fn add_gw_term(
     batch: &ObjectiveBatch<'_>,
     loss: ObjectiveLoss,
@@ -123,31 +123,21 @@ pub fn add_gw_term(
     let (mut coupling_seconds, mut transfer_seconds) = (0.0, 0.0);
     let structural = match cstar {
         Some(cstar) => {
-            let s = &settings.structure;
-            let kz: Vec<Tensor<2>> = batch
-                .normalised()
-                .iter()
-                .map(|z| {
-                    unit_embedding_kernel(z.clone(), s.embedding_kernel, s.embedding_gamma_max)
-                })
-                .collect();
+            let zn = batch.normalised();
             // Wait for the device here, so that the transfer time below is only the copies
             // (a CPU backend has nothing queued).
-            if let Some(k) = kz.first() {
-                k.device().sync().map_err(|e| TrainError::Device {
-                    device: format!("{:?}", k.device()),
+            if let Some(z) = zn.first() {
+                z.device().sync().map_err(|e| TrainError::Device {
+                    device: format!("{:?}", z.device()),
                     reason: format!("the encoders' work failed: {e:?}"),
                 })?;
             }
             let t0 = std::time::Instant::now();
-            let solved = gw_terms(cstar, &kz, &batch.inputs.rows, s, pool)?;
+            let solved = gw_terms(cstar, zn, &batch.inputs.rows, &settings.structure, pool)?;
             transfer_seconds = solved.transfer_seconds;
             coupling_seconds = t0.elapsed().as_secs_f64() - transfer_seconds;
+            gw = solved.values;
             let terms = solved.terms;
-            gw = terms
-                .iter()
-                .map(|t| values(t.clone().detach())[0])
-                .collect();
             let d = Tensor::cat(terms, 0);
             let term = (lambda_t * d).sum();
             Some(

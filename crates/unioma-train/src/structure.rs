@@ -1,9 +1,10 @@
 //! The UniOMA structural term (`docs/method.md`): stage 1 builds each modality's input kernel and
-//! their weighted GW barycenter `C*`; stage 2 builds the embedding kernels `K_z^m` in the graph,
-//! solves `T_m = argmin GW(C*, K_z^m)` on detached copies, and forms
-//! `d_m = sum(C*² p pᵀ) + sum(K_z² q qᵀ) - 2 sum(K_z ⊙ T_mᵀ C* T_m)` with `T_m` held fixed.
+//! their weighted GW barycenter `C*`; stage 2 builds the embedding kernels `K_z^m` of the
+//! encoders' detached embeddings, solves `T_m = argmin GW(C*, K_z^m)` (or holds the pairing), and
+//! forms `d_m = sum(C*² p pᵀ) + sum(K_z² q qᵀ) - 2 sum(K_z ⊙ T_mᵀ C* T_m)` with `T_m` held fixed,
+//! its gradient with respect to the embeddings in closed form ([`gw_terms`]).
 
-use ndarray::{Array2, ArrayD, Axis, Ix4};
+use ndarray::{Array2, ArrayD, ArrayView2, Axis, Ix4};
 use rayon::prelude::*;
 use unioma_data::{ModalityKind, ModalitySpec};
 use unioma_kernels::{pooled_pixels, rbf_kernel, unit_diagonal, Standardizer, Tck, TckOptions};
@@ -15,7 +16,7 @@ use burn::tensor::Tensor;
 
 use crate::config::{CouplingInit, Couplings, EmbeddingKernel, SeriesKernel, StructureConfig};
 use crate::error::{Result, TrainError};
-use crate::objectives::{constant, l2_normalise, values};
+use crate::objectives::{constant, values};
 
 /// How a modality's input kernel is computed from its per-sample features.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -339,29 +340,82 @@ fn median_off_diagonal(v: &[f64], n: usize) -> f64 {
     off[mid]
 }
 
-/// The embedding kernel `K_z` of `(N, d)` embeddings, in the graph: RBF on L2-normalised rows
-/// with `gamma = min(1 / median(d²), gamma_max)` from detached values, or `(1 + cos) / 2`.
+/// The embedding kernel `K_z` of `(N, d)` embeddings with unit rows (the objectives' normalised
+/// embeddings), on the host: RBF on `d² = max(2 - 2 zᵢ·zⱼ, 0)` with
+/// `gamma = min(1 / median(d²), gamma_max)`, or `(1 + cos) / 2`.
 ///
 /// Why the cap: freshly initialised encoders map all samples to nearly one direction, so the
 /// median distance is tiny and the median heuristic's gamma huge; the GW term's gradient grows
 /// with gamma and then swamps the contrastive loss, which stalls at ln N (seen on the built-in
 /// data: no decrease in 50 steps uncapped; with a cap of 16 both losses fall).
-pub fn embedding_kernel(z: Tensor<2>, kernel: EmbeddingKernel, gamma_max: f64) -> Tensor<2> {
-    unit_embedding_kernel(l2_normalise(z), kernel, gamma_max)
+///
+/// ```
+/// use ndarray::array;
+/// use unioma_train::config::EmbeddingKernel;
+/// use unioma_train::structure::embedding_kernel;
+/// let z = array![[1.0, 0.0], [0.0, 1.0]];
+/// let k = embedding_kernel(z.view(), EmbeddingKernel::Cosine, 16.0);
+/// assert_eq!(k, array![[1.0, 0.5], [0.5, 1.0]]);
+/// ```
+pub fn embedding_kernel(
+    zn: ArrayView2<'_, f64>,
+    kernel: EmbeddingKernel,
+    gamma_max: f64,
+) -> Array2<f64> {
+    UnitKernel::of(zn, kernel, gamma_max).k
 }
 
-/// [`embedding_kernel`] of embeddings that already have unit rows (the objectives' normalised
-/// embeddings, so the step normalises each modality once).
-pub fn unit_embedding_kernel(zn: Tensor<2>, kernel: EmbeddingKernel, gamma_max: f64) -> Tensor<2> {
-    let g = zn.clone().matmul(zn.transpose());
-    if kernel == EmbeddingKernel::Cosine {
-        return (g + 1.0) / 2.0;
+/// An embedding kernel with what its gradient needs.
+struct UnitKernel {
+    /// `K_z`.
+    k: Array2<f64>,
+    /// `zn znᵀ`.
+    gram: Array2<f64>,
+    /// The RBF's gamma (`None`: the cosine kernel).
+    gamma: Option<f64>,
+}
+
+impl UnitKernel {
+    fn of(zn: ArrayView2<'_, f64>, kernel: EmbeddingKernel, gamma_max: f64) -> Self {
+        let gram = zn.dot(&zn.t());
+        if kernel == EmbeddingKernel::Cosine {
+            let k = gram.mapv(|g| (g + 1.0) / 2.0);
+            return UnitKernel {
+                k,
+                gram,
+                gamma: None,
+            };
+        }
+        let n = gram.nrows();
+        let d2 = gram.mapv(|g| (2.0 - 2.0 * g).max(0.0));
+        let med = median_off_diagonal(d2.as_slice().expect("standard layout"), n);
+        let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
+        let k = d2.mapv(|d| (-gamma * d).exp());
+        UnitKernel {
+            k,
+            gram,
+            gamma: Some(gamma),
+        }
     }
-    let n = g.dims()[0];
-    let d2 = (g.mul_scalar(-2.0) + 2.0).clamp_min(0.0);
-    let med = median_off_diagonal(&values(d2.clone().detach()), n);
-    let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
-    d2.mul_scalar(-gamma).exp()
+
+    /// `∂d/∂zn` of `d = q² ΣK² - 2 <K, P> + c` at a fixed plan (`P = Tᵀ C* T`), gamma held
+    /// (the median is a statistic of detached values, as it always was). The diagonal is left
+    /// out: its gradient is radial, which the normalisation's backward removes, and `d²`'s clamp
+    /// at 0 passes no gradient where two embeddings coincide.
+    fn gradient(&self, zn: ArrayView2<'_, f64>, pull: &Array2<f64>, q: f64) -> Array2<f64> {
+        let n = self.k.nrows();
+        let a = Array2::from_shape_fn((n, n), |(i, j)| {
+            let k = self.k[[i, j]];
+            let h = 2.0 * q * q * k - 2.0 * pull[[i, j]];
+            match self.gamma {
+                _ if i == j => 0.0,
+                None => 0.5 * h,
+                Some(_) if self.gram[[i, j]] >= 1.0 => 0.0,
+                Some(g) => 2.0 * g * h * k,
+            }
+        });
+        (&a + &a.t()).dot(&zn)
+    }
 }
 
 /// The pairing coupling of `n` batch positions with a modality's rows at positions `rows`
@@ -445,105 +499,141 @@ fn held_pairing(
     })
 }
 
-/// The GW terms `d_m` (one scalar tensor each) of embedding kernels against `C*`, with the
-/// couplings solved on detached copies in parallel and held fixed. `rows[m]` are the batch
-/// positions of modality m; with [`CouplingInit::Pairing`] each solve starts from
-/// the pairing of samples (else from `p qᵀ`). Also returns the solver values, which equal the
-/// graph values at the same plan. The solves run on `pool` (else the caller's rayon pool).
+/// The GW terms `d_m` (one scalar tensor each) of the embedding kernels of unit-row embeddings
+/// `zn` against `C*`, with the couplings held fixed: solved on the host in parallel (with
+/// [`CouplingInit::Pairing`] each solve starts from the pairing of samples, else from `p qᵀ`) or
+/// held at the pairing. `rows[m]` are the batch positions of modality m. The solves run on
+/// `pool` (else the caller's rayon pool).
+///
+/// `K_z^m`, `d_m` and `∂d_m/∂zn_m` are computed on the host from the embeddings, and the graph
+/// holds only `d_m + <zn_m - zn_m⁰, ∂d_m/∂zn_m>` (`zn_m⁰` the detached values): the same value and
+/// gradient as the kernel built in the graph, without its ~15 `N x N` ops per modality forward
+/// and back, and only `N x d` crosses the device boundary each way.
 pub fn gw_terms(
     cstar: &Array2<f64>,
-    kz: &[Tensor<2>],
+    zn: &[Tensor<2>],
     rows: &[Vec<usize>],
     opts: &StructureOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<GwTerms> {
     let n = cstar.nrows();
     let t_read = std::time::Instant::now();
-    let detached: Vec<Array2<f64>> = kz
+    let hosts: Vec<Array2<f64>> = zn
         .iter()
-        .map(|k| {
-            let m = k.dims()[0];
-            Array2::from_shape_vec((m, m), values(k.clone().detach())).expect("square kernel")
+        .map(|z| {
+            let [m, d] = z.dims();
+            Array2::from_shape_vec((m, d), values(z.clone().detach())).expect("(rows, dim) data")
         })
         .collect();
     let mut transfer_seconds = t_read.elapsed().as_secs_f64();
-    let starts: Vec<Option<Array2<f64>>> = rows
-        .iter()
-        .map(|r| match opts.coupling_start {
-            CouplingInit::Pairing => pairing_coupling(n, r),
-            CouplingInit::Product => None,
-        })
-        .collect();
-    let problems: Vec<GwProblem<'_>> = detached
-        .iter()
-        .zip(&starts)
-        .map(|(k, s)| GwProblem {
-            init: s.as_ref().map(|s| s.view()),
-            ..GwProblem::new(cstar.view(), k.view())
-        })
-        .collect();
-    // The value is the solver's for solved couplings; at the held pairing it follows from
-    // `Tᵀ C* T` below, O(N²), instead of a value-and-gradient pass of the solver core.
-    type Held = std::result::Result<(Array2<f64>, Option<f64>), unioma_ot::OtError>;
-    let solved: Vec<Held> = match opts.couplings {
-        Couplings::Solved => {
-            let gw_opts = opts.gw_options();
-            let batch = match pool {
-                Some(p) => p.install(|| unioma_ot::solve_batch(&problems, &gw_opts)),
-                None => unioma_ot::solve_batch(&problems, &gw_opts),
-            };
-            batch
-                .into_iter()
-                .map(|r| r.map(|r| (r.plan, Some(r.value))))
-                .collect()
-        }
-        Couplings::Pairing => rows
-            .iter()
-            .map(|r| Ok((held_pairing(n, r, "structure.couplings")?, None)))
-            .collect(),
+    let run = |f: &(dyn Fn() -> Result<Vec<HostTerm>> + Sync)| match pool {
+        Some(p) => p.install(f),
+        None => f(),
     };
-    let p = 1.0 / n as f64;
-    let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() * p * p;
-    let mut terms = Vec::with_capacity(kz.len());
-    let mut solver_values = Vec::with_capacity(kz.len());
-    for (m, ((r, k), k_host)) in solved.into_iter().zip(kz).zip(&detached).enumerate() {
-        let (plan, value) = r.map_err(|source| TrainError::Ot {
-            stage: format!("GW coupling of modality {m}"),
-            source,
-        })?;
-        let nm = k.dims()[0];
-        let q = 1.0 / nm as f64;
-        // G = Tᵀ C* T, computed outside the graph.
-        let g = pull_back(&plan, cstar);
-        // Square loss at a plan with marginals p, q: sum C*² p p + sum K² q q - 2 <K, G>.
-        let value = value.unwrap_or_else(|| {
-            let kk: f64 = k_host.iter().map(|v| v * v).sum();
-            let kg: f64 = k_host.iter().zip(g.iter()).map(|(a, b)| a * b).sum();
-            c_term + q * q * kk - 2.0 * kg
-        });
-        let t_write = std::time::Instant::now();
-        let g = constant(g.iter().copied().collect(), [nm, nm], k);
-        transfer_seconds += t_write.elapsed().as_secs_f64();
-        let d = k.clone().square().sum().mul_scalar(q * q) - (k.clone() * g).sum().mul_scalar(2.0)
-            + c_term;
-        terms.push(d);
-        solver_values.push(value);
+    let held = run(&|| {
+        let kernels: Vec<UnitKernel> = hosts
+            .par_iter()
+            .map(|z| UnitKernel::of(z.view(), opts.embedding_kernel, opts.embedding_gamma_max))
+            .collect();
+        // The value is the solver's for solved couplings; at the held pairing it follows from
+        // `Tᵀ C* T` below.
+        let plans: Vec<(Array2<f64>, Option<f64>)> = match opts.couplings {
+            Couplings::Solved => {
+                let starts: Vec<Option<Array2<f64>>> = rows
+                    .iter()
+                    .map(|r| match opts.coupling_start {
+                        CouplingInit::Pairing => pairing_coupling(n, r),
+                        CouplingInit::Product => None,
+                    })
+                    .collect();
+                let problems: Vec<GwProblem<'_>> = kernels
+                    .iter()
+                    .zip(&starts)
+                    .map(|(k, s)| GwProblem {
+                        init: s.as_ref().map(|s| s.view()),
+                        ..GwProblem::new(cstar.view(), k.k.view())
+                    })
+                    .collect();
+                unioma_ot::solve_batch(&problems, &opts.gw_options())
+                    .into_iter()
+                    .enumerate()
+                    .map(|(m, r)| {
+                        r.map(|r| (r.plan, Some(r.value)))
+                            .map_err(|e| ot_error(m, e))
+                    })
+                    .collect::<Result<_>>()?
+            }
+            Couplings::Pairing => rows
+                .iter()
+                .enumerate()
+                .map(|(m, r)| {
+                    held_pairing(n, r, "structure.couplings")
+                        .map(|t| (t, None))
+                        .map_err(|e| ot_error(m, e))
+                })
+                .collect::<Result<_>>()?,
+        };
+        let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() / (n * n) as f64;
+        Ok(kernels
+            .par_iter()
+            .zip(plans.into_par_iter())
+            .zip(hosts.par_iter())
+            .map(|((k, (plan, value)), z)| {
+                let q = 1.0 / k.k.nrows() as f64;
+                let pull = pull_back(&plan, cstar);
+                // Square loss at a plan with marginals p, q: sum C*² p p + sum K² q q - 2 <K, G>.
+                let value = value.unwrap_or_else(|| {
+                    let kk: f64 = k.k.iter().map(|v| v * v).sum();
+                    let kg: f64 = k.k.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
+                    c_term + q * q * kk - 2.0 * kg
+                });
+                let grad = k.gradient(z.view(), &pull, q);
+                let offset = value - (z * &grad).sum();
+                HostTerm {
+                    value,
+                    grad,
+                    offset,
+                }
+            })
+            .collect())
+    })?;
+    let mut terms = Vec::with_capacity(zn.len());
+    let t_write = std::time::Instant::now();
+    for (z, h) in zn.iter().zip(&held) {
+        let grad = constant(h.grad.iter().copied().collect(), z.dims(), z);
+        terms.push((z.clone() * grad).sum().add_scalar(h.offset));
     }
+    transfer_seconds += t_write.elapsed().as_secs_f64();
     Ok(GwTerms {
         terms,
-        values: solver_values,
+        values: held.iter().map(|h| h.value).collect(),
         transfer_seconds,
     })
+}
+
+/// One modality's GW term on the host: its value, `∂d/∂zn` and the graph term's offset.
+struct HostTerm {
+    value: f64,
+    grad: Array2<f64>,
+    offset: f64,
+}
+
+fn ot_error(m: usize, source: unioma_ot::OtError) -> TrainError {
+    TrainError::Ot {
+        stage: format!("GW coupling of modality {m}"),
+        source,
+    }
 }
 
 /// What [`gw_terms`] returns.
 pub struct GwTerms {
     /// `d_m` per modality, in the graph (couplings held fixed).
     pub terms: Vec<Tensor<1>>,
-    /// The solver's value of each `d_m` (equal to the graph value at the same plan).
+    /// The value of each `d_m`, computed on the host in f64 (the graph's equals it to the
+    /// device's rounding).
     pub values: Vec<f64>,
-    /// Seconds spent copying the `K_z^m` to the host and `Tᵀ C* T` back to the device: all
-    /// that crosses the device boundary per step.
+    /// Seconds spent copying the embeddings to the host and `∂d_m/∂zn_m` back to the device:
+    /// all that crosses the device boundary per step.
     pub transfer_seconds: f64,
 }
 
@@ -607,6 +697,7 @@ pub fn stage1(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::objectives::l2_normalise;
     use burn::tensor::{DType, TensorData};
 
     /// f64 on the CPU; f32 on GPU test devices (wgpu has no f64 on most adapters), where a
@@ -637,78 +728,108 @@ mod tests {
         }
     }
 
-    #[test]
-    fn graph_value_equals_solver_value_and_gradient_matches_finite_differences() {
+    /// `d` of the embeddings `z` (rows normalised here) at a fixed plan and kernel bandwidth.
+    fn term_at(
+        z: &Array2<f64>,
+        cstar: &Array2<f64>,
+        plan: &Array2<f64>,
+        gamma: Option<f64>,
+    ) -> f64 {
+        let zn = z / &z
+            .map_axis(Axis(1), |r| r.dot(&r).sqrt())
+            .insert_axis(Axis(1));
+        let g = zn.dot(&zn.t());
+        let k = match gamma {
+            Some(gamma) => g.mapv(|g| (-gamma * (2.0 - 2.0 * g).max(0.0)).exp()),
+            None => g.mapv(|g| (g + 1.0) / 2.0),
+        };
+        unioma_ot::gw_value(cstar.view(), k.view(), plan.view(), unioma_ot::Loss::Square).unwrap()
+    }
+
+    /// The graph term's value equals the host value, and its gradient (through the graph's
+    /// normalisation) the finite differences of `d` with the plan and gamma held.
+    fn check_term_and_gradient(kernel: EmbeddingKernel, couplings: Couplings, rows: Vec<usize>) {
         let device = crate::device::test_device().autodiff();
         let (dtype, tol) = precision(1e-10, 1e-5);
-        let n = 12;
+        let (n, nm, d) = (12, rows.len(), 4);
         let cstar = rbf_kernel(cloud(n, 3, 1).view(), None).unwrap().0;
-        let z0 = cloud(n, 4, 2);
-        let make = |z: &Array2<f64>| {
-            Tensor::<2>::from_data(
-                TensorData::new(z.iter().copied().collect::<Vec<_>>(), [n, 4]),
-                (&device, dtype),
-            )
-            .require_grad()
+        let z0 = cloud(nm, d, 2);
+        let z = Tensor::<2>::from_data(
+            TensorData::new(z0.iter().copied().collect::<Vec<_>>(), [nm, d]),
+            (&device, dtype),
+        )
+        .require_grad();
+        let o = StructureOptions {
+            embedding_kernel: kernel,
+            couplings,
+            ..opts()
         };
-        let z = make(&z0);
-        let kz = embedding_kernel(z.clone(), EmbeddingKernel::Rbf, 1e12);
-        let all: Vec<usize> = (0..n).collect();
         let GwTerms {
             terms,
             values: vals,
             ..
-        } = gw_terms(&cstar, std::slice::from_ref(&kz), &[all], &opts(), None).unwrap();
+        } = gw_terms(
+            &cstar,
+            &[l2_normalise(z.clone())],
+            &[rows.clone()],
+            &o,
+            None,
+        )
+        .unwrap();
         let graph = values(terms[0].clone())[0];
         assert!((graph - vals[0]).abs() < tol, "{graph} vs {}", vals[0]);
-        let grads = terms[0].backward();
-        let g = values(z.grad(&grads).unwrap());
+        let g = values(z.grad(&terms[0].backward()).unwrap());
 
-        // Finite differences of the term with the coupling (and gamma) held fixed.
-        let kz_det = Array2::from_shape_vec((n, n), values(kz.clone().detach())).unwrap();
-        let plan = unioma_ot::gromov_wasserstein(
-            cstar.view(),
-            kz_det.view(),
-            None,
-            None,
-            &opts().gw_options(),
-        )
-        .unwrap()
-        .plan;
-        let d2 = |z: &Array2<f64>| {
-            let zn = z / &z
+        let zn0 = &z0
+            / &z0
                 .map_axis(Axis(1), |r| r.dot(&r).sqrt())
                 .insert_axis(Axis(1));
-            zn.dot(&zn.t()).mapv(|g| (2.0 - 2.0 * g).max(0.0))
-        };
-        let base_d2 = d2(&z0);
-        let mut off: Vec<f64> = (0..n * n)
-            .filter(|k| k / n != k % n)
-            .map(|k| base_d2[[k / n, k % n]])
-            .collect();
-        let mid = off.len() / 2;
-        off.select_nth_unstable_by(mid, f64::total_cmp);
-        let gamma = 1.0 / off[mid];
-        let term = |z: &Array2<f64>| {
-            let k = d2(z).mapv(|d| (-gamma * d).exp());
-            unioma_ot::gw_value(cstar.view(), k.view(), plan.view(), unioma_ot::Loss::Square)
+        let uk = UnitKernel::of(zn0.view(), kernel, o.embedding_gamma_max);
+        let plan = match couplings {
+            Couplings::Solved => {
+                unioma_ot::gromov_wasserstein(
+                    cstar.view(),
+                    uk.k.view(),
+                    None,
+                    None,
+                    &o.gw_options(),
+                )
                 .unwrap()
+                .plan
+            }
+            Couplings::Pairing => pairing_coupling(n, &rows).unwrap(),
         };
+        let exact = term_at(&z0, &cstar, &plan, uk.gamma);
+        assert!((vals[0] - exact).abs() < 1e-12, "{} vs {exact}", vals[0]);
         let h = 1e-6;
-        for (idx, &(i, j)) in [(0usize, 0usize), (3, 2), (11, 3)].iter().enumerate() {
+        for (i, j) in [(0usize, 0usize), (3, 2), (nm - 1, 3)] {
             let mut zp = z0.clone();
             zp[[i, j]] += h;
             let mut zm = z0.clone();
             zm[[i, j]] -= h;
-            let fd = (term(&zp) - term(&zm)) / (2.0 * h);
-            let an = g[i * 4 + j];
-            // f32: the autodiff gradient rounds at ~1e-7 relative per op, FD is in f64.
+            let fd = (term_at(&zp, &cstar, &plan, uk.gamma)
+                - term_at(&zm, &cstar, &plan, uk.gamma))
+                / (2.0 * h);
+            let an = g[i * d + j];
+            // f32: the graph's normalisation rounds at ~1e-7 relative per op, FD is in f64.
             let tol = precision(1e-6, 1e-4).1;
             assert!(
                 (fd - an).abs() < tol * (1.0 + fd.abs()),
-                "entry {idx}: fd {fd} vs autodiff {an}"
+                "{kernel:?} {couplings:?} ({i}, {j}): fd {fd} vs graph {an}"
             );
         }
+    }
+
+    #[test]
+    fn graph_term_has_the_host_value_and_the_gradient_of_finite_differences() {
+        let all: Vec<usize> = (0..12).collect();
+        check_term_and_gradient(EmbeddingKernel::Rbf, Couplings::Solved, all.clone());
+        check_term_and_gradient(EmbeddingKernel::Cosine, Couplings::Solved, all.clone());
+        check_term_and_gradient(EmbeddingKernel::Rbf, Couplings::Pairing, all);
+        // A modality on every second batch position (q = 2 / n).
+        let half: Vec<usize> = (0..12).step_by(2).collect();
+        check_term_and_gradient(EmbeddingKernel::Cosine, Couplings::Pairing, half.clone());
+        check_term_and_gradient(EmbeddingKernel::Rbf, Couplings::Pairing, half);
     }
 
     #[test]
@@ -717,9 +838,13 @@ mod tests {
         let (dtype, tol) = precision(1e-10, 1e-6);
         let n = 10;
         let cstar = rbf_kernel(cloud(n, 3, 4).view(), None).unwrap().0;
-        let k = rbf_kernel(cloud(n, 2, 5).view(), None).unwrap().0;
-        let kz = Tensor::<2>::from_data(
-            TensorData::new(k.iter().copied().collect::<Vec<_>>(), [n, n]),
+        let z = cloud(n, 3, 5);
+        let zn = &z
+            / &z.map_axis(Axis(1), |r| r.dot(&r).sqrt())
+                .insert_axis(Axis(1));
+        let k = embedding_kernel(zn.view(), EmbeddingKernel::Rbf, 1e12);
+        let zt = Tensor::<2>::from_data(
+            TensorData::new(zn.iter().copied().collect::<Vec<_>>(), [n, 3]),
             (&device, dtype),
         );
         let all: Vec<usize> = (0..n).collect();
@@ -733,7 +858,7 @@ mod tests {
             ..
         } = gw_terms(
             &cstar,
-            std::slice::from_ref(&kz),
+            std::slice::from_ref(&zt),
             std::slice::from_ref(&all),
             &held,
             None,
@@ -741,12 +866,12 @@ mod tests {
         .unwrap();
         // T = I / n: d = sum_ik (C*_ik - K_ik)^2 / n^2.
         let want = (&cstar - &k).mapv(|d| d * d).sum() / (n * n) as f64;
-        // f32: K_z's entries round at ~6e-8 before the value is taken in f64.
+        // f32: the embeddings round at ~6e-8 before the value is taken in f64.
         let exact = precision(1e-12, 1e-6).1;
         assert!((vals[0] - want).abs() < exact, "{} vs {want}", vals[0]);
         assert!((values(terms[0].clone())[0] - want).abs() < tol);
         // The solved coupling can only do better.
-        let solved = gw_terms(&cstar, &[kz], &[all], &opts(), None)
+        let solved = gw_terms(&cstar, &[zt], &[all], &opts(), None)
             .unwrap()
             .values;
         assert!(solved[0] <= want + exact, "{} vs {want}", solved[0]);

@@ -36,7 +36,7 @@ use crate::config::{AlphaScale, LambdaOptimizer, TrainConfig};
 use crate::error::{Result, TrainError};
 use crate::loss::{add_gw_term, contrastive, LossParts, LossSettings};
 use crate::model::{BatchTensors, InputScaler, Model};
-use crate::objectives::{values, Objective, Registry};
+use crate::objectives::{l2_normalise, values, Objective, Registry};
 use crate::structure::{stage1, InputFeatures};
 
 /// Outcome of [`train`].
@@ -792,13 +792,14 @@ impl Trainer {
                 .embed(&self.inputs(batch, &device), &self.data.specs)
                 .into_iter()
                 .map(|z| {
-                    let n = z.dims()[0];
-                    let kz = crate::structure::embedding_kernel(
-                        z,
+                    let [n, d] = z.dims();
+                    let zn = Array2::from_shape_vec((n, d), values(l2_normalise(z)))
+                        .expect("(rows, dim) data");
+                    crate::structure::embedding_kernel(
+                        zn.view(),
                         s.embedding_kernel,
                         s.embedding_gamma_max,
-                    );
-                    Array2::from_shape_vec((n, n), values(kz)).expect("square kernel")
+                    )
                 })
                 .collect();
             out.push(BatchKernels { input, embedding });
