@@ -3,7 +3,9 @@
 # and step in PyTorch + POT, on the same data and machine; prints step times and the ratio.
 # Series use the RBF input kernel on both sides (the reference TCK is far too slow for a step),
 # and the couplings are solved on both sides (POT's gromov_wasserstein; unioma's default holds
-# them at the pairing, which would skip the work the PyTorch side does).
+# them at the pairing, which would skip the work the PyTorch side does), as is POT's start of the
+# barycenter's couplings (p qᵀ; unioma's default starts them at the pairing).
+# UNIOMA_SET="k=v k=v" adds --set overrides on unioma's side (e.g. "structure.prefetch=false").
 # COMPARE_LIBTORCH=1 also times unioma on its libtorch backend (optim.device = "libtorch"),
 # built against the torch of the same venv. STEPS (default 30) timed steps per cell.
 set -euo pipefail
@@ -28,12 +30,23 @@ if [ "${COMPARE_LIBTORCH:-0}" = 1 ]; then
 fi
 out="$root/bench/out"
 mkdir -p "$out"
+sets=()
+for kv in ${UNIOMA_SET:-}; do sets+=(--set "$kv"); done
 ./target/release/unioma data generate push-builtin --samples 1500 --out "$out/push" >/dev/null
+rm -f "$out"/unioma_step_*.json
 for b in "${bins[@]}"; do
   IFS=: read -r name device bin <<<"$b"
-  "$bin" bench train --methods pairwise,pairwise+gw --modalities 3 --batch 128 --steps "$steps" \
-    --samples 1500 --set structure.series_kernel=rbf --set structure.couplings=solved \
-    --set optim.device="$device" --json-out "$out/unioma_step_$name.json" >/dev/null
+  # One method per invocation, as the PyTorch side times each alone (bench train interleaves
+  # the methods it is given, which shares caches between them).
+  for method in pairwise pairwise+gw; do
+    "$bin" bench train --methods "$method" --modalities 3 --batch 128 --steps "$steps" \
+      --samples 1500 --set structure.series_kernel=rbf --set structure.couplings=solved \
+      --set structure.barycenter_start=product --set optim.device="$device" ${sets[@]+"${sets[@]}"} \
+      --json-out "$out/unioma_step_${name}_$method.json" >/dev/null
+  done
+  python3 -c 'import json, sys; print(json.dumps(json.load(open(sys.argv[1])) + json.load(open(sys.argv[2]))))' \
+    "$out/unioma_step_${name}_pairwise.json" "$out/unioma_step_${name}_pairwise+gw.json" > "$out/unioma_step_$name.json"
+  rm "$out/unioma_step_${name}_pairwise.json" "$out/unioma_step_${name}_pairwise+gw.json"
 done
 "$venv/bin/python" "$root/bench/torch_step.py" "$out/push/train.safetensors" 128 "$steps" > "$out/torch_step.json"
 python3 - "$out/torch_step.json" "$out"/unioma_step_*.json <<'PY'

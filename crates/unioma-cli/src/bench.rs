@@ -51,7 +51,7 @@ pub struct TrainBench {
     /// Batch size.
     #[arg(long, default_value_t = 128)]
     batch: usize,
-    /// Timed steps per cell (after 2 untimed ones).
+    /// Timed steps per method and M (after 2 untimed ones), interleaved across the methods
     #[arg(long, default_value_t = 10)]
     steps: usize,
     /// Samples of the built-in data.
@@ -157,27 +157,29 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
         )
     );
     println!(
-        "step time (ms) per phase, batch {}, mean of {} steps; stage 1 (kernels, barycenter) runs beside the forward pass, so only its wait adds to the step",
+        "step time (ms) per phase, batch {}, mean of {} steps per method, the methods' steps interleaved one by one; median: of the step totals, which the per-modality time and the ratio to Pairwise use; stage 1 (kernels, barycenter) runs beside the encoders (or the step before, with structure.prefetch) and the couplings beside the objective's loss, so only their waits add to the step",
         a.batch, a.steps
     );
     println!(
-        "{:<14} {:>2} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>9}",
+        "{:<14} {:>2} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>9}",
         "method",
         "M",
         "kernels",
         "bary",
-        "wait",
+        "s1-wait",
         "forward",
         "coupl",
+        "c-wait",
         "transfer",
         "backward",
         "optim",
-        "total",
+        "mean",
+        "median",
         "per mod",
         "/pairwise"
     );
     for &m in &a.modalities {
-        let mut pairwise_total = None;
+        let mut timers = Vec::new();
         for method in &a.methods {
             let mut sets = vec![
                 format!("objective.name={method}"),
@@ -193,20 +195,34 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
                 Some(_) => unioma_train::bench::first_modalities(&cfg, m)?,
                 None => unioma_train::bench::widened_push(m, a.samples, cfg.seed)?,
             };
-            let t: PhaseTimes = unioma_train::bench::time_steps(
+            let out = scratch.join(format!("{method}-{m}"));
+            timers.push(unioma_train::bench::StepTimer::new(
                 cfg,
                 data,
-                &scratch.join(format!("{method}-{m}")),
-                2,
-                a.steps,
-            )?;
-            if method == "pairwise" {
-                pairwise_total = Some(t.total);
-            }
-            let ratio = pairwise_total.map(|p| t.total / p);
+                &out,
+                2 + a.steps,
+            )?);
+        }
+        let timed = unioma_train::bench::interleaved(&mut timers, 2, a.steps)?;
+        let median = |steps: &[PhaseTimes]| {
+            let mut t: Vec<f64> = steps.iter().map(|s| s.total).collect();
+            t.sort_by(f64::total_cmp);
+            t.get(t.len() / 2).copied().unwrap_or(f64::NAN)
+        };
+        let pairwise = a
+            .methods
+            .iter()
+            .position(|m| m == "pairwise")
+            .map(|i| median(&timed[i]));
+        for (method, steps) in a.methods.iter().zip(&timed) {
+            let mut t = PhaseTimes::default();
+            steps.iter().for_each(|s| t.add(s));
+            t.scale(1.0 / steps.len().max(1) as f64);
+            let med = median(steps);
+            let ratio = pairwise.map(|p| med / p);
             let ms = |x: f64| x * 1e3;
             println!(
-                "{:<14} {:>2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.2} {:>8.1} {:>8.1} {:>8.1} {:>8.1}  {:>9}",
+                "{:<14} {:>2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.2} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}  {:>9}",
                 method,
                 m,
                 ms(t.kernels),
@@ -214,11 +230,13 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
                 ms(t.stage1_wait),
                 ms(t.forward),
                 ms(t.couplings),
+                ms(t.couplings_wait),
                 ms(t.transfer),
                 ms(t.backward),
                 ms(t.optimiser),
                 ms(t.total),
-                ms(t.total) / m as f64,
+                ms(med),
+                ms(med) / m as f64,
                 ratio.map_or("-".into(), |r| format!("{r:.2}x"))
             );
             let phases: serde_json::Map<String, Value> = PhaseTimes::NAMES
@@ -226,7 +244,7 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
                 .zip(t.fields())
                 .map(|(n, v)| (n.to_string(), json!(v)))
                 .collect();
-            rows.push(json!({"method": method, "modalities": m, "batch": a.batch, "seconds": phases, "ratio_to_pairwise": ratio}));
+            rows.push(json!({"method": method, "modalities": m, "batch": a.batch, "seconds": phases, "median_seconds": med, "ratio_to_pairwise": ratio}));
         }
     }
     let _ = std::fs::remove_dir_all(&scratch);

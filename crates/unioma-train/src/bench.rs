@@ -1,6 +1,6 @@
 //! Step-time benchmark of the objectives over the number of modalities (the scalability study):
-//! the built-in pushing data widened to M modalities ([`unioma_data::push::widen`]), one timed
-//! optimiser step at a time.
+//! the built-in pushing data widened to M modalities ([`unioma_data::push::widen`]) or the
+//! first M of a dataset, one timed optimiser step at a time, the methods' steps interleaved.
 
 use std::path::Path;
 
@@ -53,28 +53,78 @@ pub fn first_modalities(cfg: &TrainConfig, m: usize) -> Result<RunData> {
     Ok(all)
 }
 
-/// Mean phase times of `steps` optimiser steps after `warmup` untimed ones.
-pub fn time_steps(
-    cfg: TrainConfig,
-    data: RunData,
-    out: &Path,
+/// A trainer and the batches it steps through, one optimiser step per call, so that the steps
+/// of several methods can be interleaved and share the machine's drift.
+pub struct StepTimer {
+    trainer: Trainer,
+    batches: Vec<unioma_data::Batch>,
+    next: usize,
+}
+
+impl StepTimer {
+    /// A trainer on `data` with at least `steps` batches drawn (epoch after epoch).
+    pub fn new(cfg: TrainConfig, data: RunData, out: &Path, steps: usize) -> Result<Self> {
+        let trainer = Trainer::from_data(cfg, data, out, false)?;
+        let mut batches = Vec::new();
+        let mut epoch = 0;
+        while batches.len() < steps {
+            let drawn = trainer.batches("train", epoch)?;
+            if drawn.is_empty() {
+                return Err(TrainError::invalid("optim.batch_size", "no training batch"));
+            }
+            batches.extend(drawn);
+            epoch += 1;
+        }
+        Ok(StepTimer {
+            trainer,
+            batches,
+            next: 0,
+        })
+    }
+
+    /// The phase times of the next optimiser step (learning rate 1e-3).
+    pub fn step(&mut self) -> Result<PhaseTimes> {
+        let i = self.next % self.batches.len();
+        let next = self.batches.get(i + 1);
+        let (_, _, times) = self.trainer.step(&self.batches[i], next, 1e-3)?;
+        self.next += 1;
+        Ok(times)
+    }
+}
+
+/// Steps per trainer in one block of [`interleaved`].
+pub const BLOCK: usize = 5;
+
+/// The phase times of `steps` optimiser steps of each trainer after `warmup` untimed ones,
+/// interleaved in blocks of [`BLOCK`] steps (trainer 0, 1, ..., 0, 1, ...), so that all share
+/// the machine's drift. Each block starts with one untimed step and ends by waiting for the
+/// trainer's prefetched stage 1 (`structure.prefetch`), so that no trainer's background work
+/// runs beside another's timed steps and each timed step overlaps only its own neighbours, as
+/// in a run alone.
+pub fn interleaved(
+    timers: &mut [StepTimer],
     warmup: usize,
     steps: usize,
-) -> Result<PhaseTimes> {
-    let mut t = Trainer::from_data(cfg, data, out, false)?;
-    let mut batches = Vec::new();
-    let mut epoch = 0;
-    while batches.len() < warmup + steps {
-        batches.extend(t.batches("train", epoch)?);
-        epoch += 1;
+) -> Result<Vec<Vec<PhaseTimes>>> {
+    let mut out: Vec<Vec<PhaseTimes>> = vec![Vec::with_capacity(steps); timers.len()];
+    for t in timers.iter_mut() {
+        for _ in 0..warmup {
+            t.step()?;
+        }
+        t.trainer.settle_prefetch();
     }
-    let mut sum = PhaseTimes::default();
-    for (i, b) in batches.iter().take(warmup + steps).enumerate() {
-        let (_, _, times) = t.step(b, batches.get(i + 1), 1e-3)?;
-        if i >= warmup {
-            sum.add(&times);
+    while out.iter().any(|o| o.len() < steps) {
+        for (t, times) in timers.iter_mut().zip(out.iter_mut()) {
+            let todo = BLOCK.min(steps - times.len());
+            if todo == 0 {
+                continue;
+            }
+            t.step()?;
+            for _ in 0..todo {
+                times.push(t.step()?);
+            }
+            t.trainer.settle_prefetch();
         }
     }
-    sum.scale(1.0 / steps.max(1) as f64);
-    Ok(sum)
+    Ok(out)
 }

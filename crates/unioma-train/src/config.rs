@@ -217,6 +217,12 @@ pub struct StructureConfig {
     /// the paper's) or `pairing` (held at the pairing of samples, like `couplings = pairing`:
     /// `C*` is then the lambda-weighted mean of the input kernels, with no solve).
     pub barycenter_couplings: Couplings,
+    /// Start of the solved barycenter's first coupling solves: `pairing` (sample i of the batch
+    /// to row i of each modality; the barycenter then only descends from the pairing's
+    /// objective, and stops after one round where the pairing is optimal) or `product`
+    /// (`p qᵀ`, POT's start, and the only one before issue 15: on the six-view and
+    /// structural-gap data it ended 1.2-4x above the pairing's objective).
+    pub barycenter_start: CouplingInit,
     /// Outer iterations of the barycenter (paper: 5).
     pub barycenter_iters: usize,
     /// Frank–Wolfe iteration cap of every GW solve.
@@ -226,9 +232,10 @@ pub struct StructureConfig {
     /// When empty, `unioma train` uses `.tck-cache` beside the run folder and `unioma
     /// experiment` `OUT/tck-cache` (one fit per dataset and seed for the grid).
     pub tck_cache: String,
-    /// Compute stage 1 (input kernels, `C*`) of the next batch while this one runs forward,
-    /// backward and the optimiser, with this step's lambda: `C*` then uses lambda one step
-    /// old (the first batch of an epoch is computed in its own step).
+    /// Compute stage 1 (input kernels, `C*`) of the next batch beside this step's backward pass
+    /// and optimiser and the next step's encoders, with this step's lambda: `C*` then uses
+    /// lambda one step old (the first batch of an epoch is computed in its own step). On by
+    /// default since issue 15; `false` computes it beside the step's own encoders only.
     pub prefetch: bool,
 }
 
@@ -428,10 +435,11 @@ impl Default for StructureConfig {
             // the objective does to lambda").
             couplings: Couplings::Pairing,
             barycenter_couplings: Couplings::Solved,
+            barycenter_start: CouplingInit::Pairing,
             barycenter_iters: 5,
             gw_max_iter: 1000,
             tck_cache: String::new(),
-            prefetch: false,
+            prefetch: true,
         }
     }
 }

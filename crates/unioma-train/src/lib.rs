@@ -6,9 +6,10 @@
 //!
 //! One batch, file by file: [`trainer`] draws it and runs the step; [`structure::stage1`]
 //! builds the input kernels and their barycenter `C*` on a second thread while
-//! [`loss::contrastive`] runs the encoders ([`model`], [`encoders`]) and the objective
-//! ([`objectives`]); [`loss::add_gw_term`] builds `K_z^m`, solves the couplings
-//! ([`structure::gw_terms`]) and adds the GW term; the trainer then steps AdamW.
+//! [`loss::BatchLoss::forward`] runs the encoders ([`model`], [`encoders`]); then the GW terms'
+//! host work ([`structure::host_terms`]: `K_z^m`, the couplings, values and gradients) runs on
+//! a thread of its own while the objective ([`objectives`]) builds its loss, and
+//! [`structure::graph_terms`] adds the GW term to the graph; the trainer then steps AdamW.
 
 #![forbid(unsafe_code)]
 

@@ -4,6 +4,9 @@
 //! objective shares through [`ObjectiveBatch`].
 
 use burn::tensor::activation::{log_softmax, softmax};
+use std::sync::Mutex;
+use std::time::Instant;
+
 use burn::tensor::Tensor;
 use ndarray::Array2;
 use rand_chacha::ChaCha8Rng;
@@ -13,7 +16,9 @@ use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
 use crate::model::{BatchTensors, Model};
 use crate::objectives::{clamped_scale, values, Objective, ObjectiveBatch, ObjectiveLoss};
-use crate::structure::{gw_terms, StructureOptions};
+use crate::structure::{
+    detach, graph_terms, host_term, ot_error, HostTerm, Stage1, StructureOptions,
+};
 
 /// The settings of the loss that are not the objective's own.
 #[derive(Debug, Clone, Copy)]
@@ -58,15 +63,10 @@ pub struct LossParts {
     pub contrastive: f64,
     /// Pairwise-OT term (0 unless pairwise-ot).
     pub ot: f64,
-    /// `d_m` per modality (empty without the GW term).
+    /// `d_m` per modality, computed on the host in f64 (empty without the GW term).
     pub gw: Vec<f64>,
     /// lambda used.
     pub lambda: Vec<f64>,
-    /// Seconds spent solving the couplings (without the transfers).
-    pub coupling_seconds: f64,
-    /// Seconds spent moving the `K_z^m` to the host and `Tᵀ C* T` back (after the device
-    /// finished the encoders' work, which counts as forward time).
-    pub transfer_seconds: f64,
 }
 
 impl LossParts {
@@ -84,82 +84,238 @@ impl LossParts {
     }
 }
 
-/// The objective's loss of a batch; returns the batch view (holding the embeddings, for the
-/// GW term) with it.
-pub fn contrastive<'a>(
-    model: &'a Model,
-    objective: &dyn Objective,
-    inputs: &'a BatchTensors,
-    specs: &'a [ModalitySpec],
-    settings: &LossSettings,
-    rng: &mut ChaCha8Rng,
-) -> (ObjectiveBatch<'a>, ObjectiveLoss) {
-    let log_scale = if settings.learn_temperature {
-        model.log_scale.val()
-    } else {
-        model.log_scale.val().detach()
-    };
-    let scale = clamped_scale(log_scale, settings.max_logit_scale);
-    let batch = ObjectiveBatch::new(model, inputs, specs, scale, settings.temperature);
-    let loss = objective.loss(&batch, rng);
-    (batch, loss)
+/// Seconds the forward pass of a batch spent on the GW term beside the encoders and the loss.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ForwardTimes {
+    /// The GW worker's wait for stage 1 (beside the encoders).
+    pub stage1_wait: f64,
+    /// Copies across the device boundary: the embeddings up, the GW gradients down (after the
+    /// device finished each encoder's work, which counts as forward time).
+    pub transfer: f64,
+    /// The GW worker's time from stage 1's end to its last host term, beside the encoders and
+    /// the objective's loss.
+    pub couplings: f64,
+    /// Waiting for that work after the objective's loss.
+    pub couplings_wait: f64,
 }
 
-/// The GW term `sum_m lambda_m d_m` against the consensus `cstar` (when given) beside the
-/// objective's loss: the embedding kernels, couplings and the term's gradient computed on the
-/// host from the detached embeddings ([`gw_terms`], on `pool`, else the caller's rayon pool).
-pub fn add_gw_term(
+/// What [`BatchLoss::forward`] returns.
+pub struct Forward {
+    /// The loss and its parts.
+    pub parts: LossParts,
+    /// Stage 1 of the batch, when the GW term was computed.
+    pub stage1: Option<Stage1>,
+    /// Where the GW term's time went.
+    pub times: ForwardTimes,
+}
+
+/// What the loss of a batch is computed with: the model, the objective, the modalities and the
+/// settings, and the rayon pool of the GW terms' host work (`None`: the global one).
+pub struct BatchLoss<'a> {
+    /// The model.
+    pub model: &'a Model,
+    /// The objective.
+    pub objective: &'a dyn Objective,
+    /// The modalities, in model order.
+    pub specs: &'a [ModalitySpec],
+    /// The loss settings.
+    pub settings: &'a LossSettings,
+    /// Pool of the GW terms' host work.
+    pub pool: Option<&'a rayon::ThreadPool>,
+}
+
+impl BatchLoss<'_> {
+    /// The loss of one batch: the objective's, and with `stage1` (which yields the batch's
+    /// consensus `C*`) the GW term `sum_m lambda_m d_m`.
+    ///
+    /// The order hides the GW work behind the graph: a worker thread waits for `stage1` (which
+    /// the caller computes beside this step, or had prefetched) while the encoders run, and
+    /// takes each modality's embeddings as soon as its encoder finished; their host work
+    /// ([`host_term`]: `K_z^m`, the coupling, value and gradient) runs on the pool while the
+    /// next encoders and then the objective's loss build on this thread. The graph takes one
+    /// product per modality ([`graph_terms`]).
+    pub fn forward(
+        &self,
+        inputs: &BatchTensors,
+        rng: &mut ChaCha8Rng,
+        stage1: Option<impl FnOnce() -> Result<Stage1> + Send>,
+    ) -> Result<Forward> {
+        let (model, settings) = (self.model, self.settings);
+        let log_scale = if settings.learn_temperature {
+            model.log_scale.val()
+        } else {
+            model.log_scale.val().detach()
+        };
+        let scale = clamped_scale(log_scale, settings.max_logit_scale);
+        let batch = ObjectiveBatch::new(model, inputs, self.specs, scale, settings.temperature);
+        let mut times = ForwardTimes::default();
+        let Some(stage1) = stage1 else {
+            let loss = self.objective.loss(&batch, rng);
+            let parts = parts(&batch, loss, None, settings);
+            return Ok(Forward {
+                parts,
+                stage1: None,
+                times,
+            });
+        };
+        let (rows, opts, pool) = (&inputs.rows, &settings.structure, self.pool);
+        let (tx, rx) = std::sync::mpsc::channel::<(usize, Array2<f64>)>();
+        let (zn, loss, worked) = std::thread::scope(|scope| {
+            let worker = scope.spawn(move || host_worker(stage1, rx, rows, opts, pool));
+            let mut read = Ok(());
+            let zn = batch.normalised_each(|m, z| {
+                // On a GPU this waits for the encoder (forward time); a failed device shows here.
+                match z.device().sync() {
+                    Ok(()) => {
+                        let t = Instant::now();
+                        let host = detach(std::slice::from_ref(z)).remove(0);
+                        times.transfer += t.elapsed().as_secs_f64();
+                        // A worker that stopped early (stage 1 failed) reports why on join.
+                        let _ = tx.send((m, host));
+                    }
+                    Err(e) if read.is_ok() => {
+                        read = Err(TrainError::Device {
+                            device: format!("{:?}", z.device()),
+                            reason: format!("the encoders' work failed: {e:?}"),
+                        })
+                    }
+                    Err(_) => {}
+                }
+            });
+            drop(tx);
+            let loss = self.objective.loss(&batch, rng);
+            let t = Instant::now();
+            let worked = worker.join().expect("the GW worker does not panic");
+            times.couplings_wait = t.elapsed().as_secs_f64();
+            (read.map(|()| zn), loss, worked)
+        });
+        let zn = zn?;
+        let Worked {
+            stage1,
+            terms: host,
+            stage1_wait,
+            busy,
+        } = worked?;
+        times.stage1_wait = stage1_wait;
+        times.couplings = busy;
+        let t = Instant::now();
+        let terms = graph_terms(zn, &host);
+        times.transfer += t.elapsed().as_secs_f64();
+        let gw = host.iter().map(|h| h.value).collect();
+        let parts = parts(&batch, loss, Some((terms, gw)), settings);
+        Ok(Forward {
+            parts,
+            stage1: Some(stage1),
+            times,
+        })
+    }
+}
+
+type Slot = Mutex<Option<Result<HostTerm>>>;
+
+/// Spawns each modality's host term into `scope` as its embeddings arrive on `rx`.
+fn spawn_terms<'s>(
+    scope: &rayon::Scope<'s>,
+    rx: &std::sync::mpsc::Receiver<(usize, Array2<f64>)>,
+    slots: &'s [Slot],
+    cstar: &'s Array2<f64>,
+    rows: &'s [Vec<usize>],
+    opts: &'s StructureOptions,
+) {
+    for (m, z) in rx.iter() {
+        let (slot, r) = (&slots[m], &rows[m]);
+        scope.spawn(move |_| {
+            let term = host_term(cstar, &z, r, opts).map_err(|e| ot_error(m, e));
+            *slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(term);
+        });
+    }
+}
+
+/// What the GW worker of a step returns.
+struct Worked {
+    stage1: Stage1,
+    terms: Vec<HostTerm>,
+    /// Seconds it waited for stage 1.
+    stage1_wait: f64,
+    /// Seconds from stage 1's end to the last host term.
+    busy: f64,
+}
+
+/// The GW worker: waits for stage 1, then computes each modality's host term on `pool` (else
+/// rayon's global pool) as its embeddings arrive, in parallel; the results in modality order.
+fn host_worker(
+    stage1: impl FnOnce() -> Result<Stage1>,
+    rx: std::sync::mpsc::Receiver<(usize, Array2<f64>)>,
+    rows: &[Vec<usize>],
+    opts: &StructureOptions,
+    pool: Option<&rayon::ThreadPool>,
+) -> Result<Worked> {
+    let t = Instant::now();
+    let stage1 = stage1()?;
+    let stage1_wait = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let cstar = &stage1.cstar;
+    let slots: Vec<Slot> = rows.iter().map(|_| Mutex::new(None)).collect();
+    // In place: this thread keeps receiving while the pool's threads compute; the scope ends
+    // when every spawned term is done.
+    match pool {
+        Some(p) => p.in_place_scope(|scope| spawn_terms(scope, &rx, &slots, cstar, rows, opts)),
+        None => rayon::in_place_scope(|scope| spawn_terms(scope, &rx, &slots, cstar, rows, opts)),
+    }
+    let terms = slots
+        .into_iter()
+        .enumerate()
+        .map(|(m, s)| {
+            s.into_inner()
+                .unwrap_or_else(|p| p.into_inner())
+                .unwrap_or_else(|| {
+                    Err(TrainError::invalid(
+                        "structure",
+                        format!("modality {m}'s embeddings never reached the GW term"),
+                    ))
+                })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Worked {
+        stage1,
+        terms,
+        stage1_wait,
+        busy: t.elapsed().as_secs_f64(),
+    })
+}
+
+/// The loss parts from the objective's loss and, when computed, the GW terms (in the graph and
+/// their values).
+fn parts(
     batch: &ObjectiveBatch<'_>,
     loss: ObjectiveLoss,
-    cstar: Option<&Array2<f64>>,
+    gw_terms: Option<(Vec<Tensor<1>>, Vec<f64>)>,
     settings: &LossSettings,
-    pool: Option<&rayon::ThreadPool>,
-) -> Result<LossParts> {
+) -> LossParts {
     let ObjectiveLoss { loss, ot } = loss;
-    let contrastive_value = values(loss.clone().detach())[0];
+    let contrastive = values(loss.clone().detach())[0];
     let lambda_t = batch.model.lambda(settings.learn_lambda);
     let lambda = values(lambda_t.clone().detach());
-    let mut gw = Vec::new();
-    let (mut coupling_seconds, mut transfer_seconds) = (0.0, 0.0);
-    let structural = match cstar {
-        Some(cstar) => {
-            let zn = batch.normalised();
-            // Wait for the device here, so that the transfer time below is only the copies
-            // (a CPU backend has nothing queued).
-            if let Some(z) = zn.first() {
-                z.device().sync().map_err(|e| TrainError::Device {
-                    device: format!("{:?}", z.device()),
-                    reason: format!("the encoders' work failed: {e:?}"),
-                })?;
-            }
-            let t0 = std::time::Instant::now();
-            let solved = gw_terms(cstar, zn, &batch.inputs.rows, &settings.structure, pool)?;
-            transfer_seconds = solved.transfer_seconds;
-            coupling_seconds = t0.elapsed().as_secs_f64() - transfer_seconds;
-            gw = solved.values;
-            let terms = solved.terms;
-            let d = Tensor::cat(terms, 0);
-            let term = (lambda_t * d).sum();
-            Some(
-                if settings.learn_lambda && settings.lambda_temperature > 0.0 {
-                    let w = batch.model.lambda_logits.val();
-                    let neg_entropy = (softmax(w.clone(), 0) * log_softmax(w, 0)).sum();
-                    term + neg_entropy.mul_scalar(settings.lambda_temperature)
-                } else {
-                    term
-                },
-            )
+    let (structural, gw) = match gw_terms {
+        Some((terms, gw)) => {
+            let term = (lambda_t * Tensor::cat(terms, 0)).sum();
+            let term = if settings.learn_lambda && settings.lambda_temperature > 0.0 {
+                let w = batch.model.lambda_logits.val();
+                let neg_entropy = (softmax(w.clone(), 0) * log_softmax(w, 0)).sum();
+                term + neg_entropy.mul_scalar(settings.lambda_temperature)
+            } else {
+                term
+            };
+            (Some(term), gw)
         }
-        None => None,
+        None => (None, Vec::new()),
     };
-    Ok(LossParts {
+    LossParts {
         objective: loss,
         structural,
-        contrastive: contrastive_value,
+        contrastive,
         ot,
         gw,
         lambda,
-        coupling_seconds,
-        transfer_seconds,
-    })
+    }
 }

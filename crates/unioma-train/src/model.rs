@@ -89,6 +89,33 @@ impl Model {
             .collect()
     }
 
+    /// [`Model::embed`], handing each modality's embeddings to `ready` as soon as they exist:
+    /// without a fusion head right after that modality's encoder (so that work on them can start
+    /// while the next encoder runs), with one after all of them.
+    pub fn embed_each(
+        &self,
+        inputs: &[Tensor<2>],
+        specs: &[ModalitySpec],
+        mut ready: impl FnMut(usize, &Tensor<2>),
+    ) -> Vec<Tensor<2>> {
+        if self.fusion.is_some() {
+            let z = self.embed(inputs, specs);
+            z.iter().enumerate().for_each(|(m, z)| ready(m, z));
+            return z;
+        }
+        self.encoders
+            .iter()
+            .zip(inputs)
+            .zip(specs)
+            .enumerate()
+            .map(|(m, ((e, x), s))| {
+                let z = e.project(e.features(x.clone(), &s.shape));
+                ready(m, &z);
+                z
+            })
+            .collect()
+    }
+
     /// Embeddings of each modality's rows (CoMM: the fusion of that modality alone).
     pub fn embed(&self, inputs: &[Tensor<2>], specs: &[ModalitySpec]) -> Vec<Tensor<2>> {
         let feats = self.features(inputs, specs);

@@ -8,9 +8,7 @@ use ndarray::{Array2, ArrayD, ArrayView2, Axis, Ix4};
 use rayon::prelude::*;
 use unioma_data::{ModalityKind, ModalitySpec};
 use unioma_kernels::{pooled_pixels, rbf_kernel, unit_diagonal, Standardizer, Tck, TckOptions};
-use unioma_ot::{
-    gw_barycenter, BarycenterInput, BarycenterOptions, CouplingStart, GwOptions, GwProblem,
-};
+use unioma_ot::{gw_barycenter_from, BarycenterInput, BarycenterOptions, CouplingStart, GwOptions};
 
 use burn::tensor::Tensor;
 
@@ -81,11 +79,27 @@ impl InputFeatures {
             }));
         }
         if let Some(d) = &self.distances {
-            let d2 =
-                Array2::from_shape_fn((rows.len(), rows.len()), |(i, j)| d[[rows[i], rows[j]]]);
-            let gamma = unioma_kernels::vector::median_gamma(&d2)?;
+            // The upper triangle only: the kernel is symmetric.
+            let n = rows.len();
+            let upper: Vec<f64> = (0..n)
+                .flat_map(|i| {
+                    let row = d.row(rows[i]);
+                    rows[i + 1..].iter().map(move |&r| row[r])
+                })
+                .collect();
+            let gamma = unioma_kernels::vector::median_gamma_of(upper.clone())?;
             if gamma.is_normal() {
-                return Ok(d2.mapv(|v| (-gamma * v).exp()));
+                let mut k = Array2::ones((n, n));
+                let mut pair = 0;
+                for i in 0..n {
+                    for j in i + 1..n {
+                        let v = (-gamma * upper[pair]).exp();
+                        k[[i, j]] = v;
+                        k[[j, i]] = v;
+                        pair += 1;
+                    }
+                }
+                return Ok(k);
             }
         }
         let f = self.features.select(Axis(0), rows);
@@ -268,6 +282,18 @@ pub fn consensus(
             p: None,
         })
         .collect();
+    // The pairing start where every modality's rows allow one (else `p qᵀ` for that one).
+    let starts: Vec<Option<Array2<f64>>> = rows
+        .iter()
+        .map(|r| match opts.barycenter_start {
+            CouplingInit::Pairing => pairing_coupling(size, r),
+            CouplingInit::Product => None,
+        })
+        .collect();
+    let starts: Vec<Option<ArrayView2<'_, f64>>> = starts
+        .iter()
+        .map(|s| s.as_ref().map(|s| s.view()))
+        .collect();
     let bopts = BarycenterOptions {
         max_iter: opts.barycenter_iters,
         gw: opts.gw_options(),
@@ -276,11 +302,12 @@ pub fn consensus(
         parallel: true,
         ..BarycenterOptions::default()
     };
-    let r =
-        gw_barycenter(&inputs, lambda, size, None, &bopts).map_err(|source| TrainError::Ot {
+    let r = gw_barycenter_from(&inputs, lambda, size, None, &starts, &bopts).map_err(|source| {
+        TrainError::Ot {
             stage: "barycenter of the input kernels".into(),
             source,
-        })?;
+        }
+    })?;
     Ok(r.c)
 }
 
@@ -301,6 +328,8 @@ pub struct StructureOptions {
     pub couplings: Couplings,
     /// The barycenter's couplings: solved (the GW barycenter) or held at the pairing.
     pub barycenter_couplings: Couplings,
+    /// Start of the solved barycenter's first coupling solves.
+    pub barycenter_start: CouplingInit,
 }
 
 impl StructureOptions {
@@ -314,6 +343,7 @@ impl StructureOptions {
             coupling_start: c.coupling_start,
             couplings: c.couplings,
             barycenter_couplings: c.barycenter_couplings,
+            barycenter_start: c.barycenter_start,
         }
     }
 
@@ -324,20 +354,6 @@ impl StructureOptions {
             ..GwOptions::default()
         }
     }
-}
-
-/// Median of the off-diagonal entries of a square matrix (row-major values).
-fn median_off_diagonal(v: &[f64], n: usize) -> f64 {
-    let mut off: Vec<f64> = (0..n * n)
-        .filter(|k| k / n != k % n)
-        .map(|k| v[k])
-        .collect();
-    if off.is_empty() {
-        return 1.0;
-    }
-    let mid = off.len() / 2;
-    off.select_nth_unstable_by(mid, f64::total_cmp);
-    off[mid]
 }
 
 /// The embedding kernel `K_z` of `(N, d)` embeddings with unit rows (the objectives' normalised
@@ -365,56 +381,92 @@ pub fn embedding_kernel(
     UnitKernel::of(zn, kernel, gamma_max).k
 }
 
+/// `f` of the upper triangle (with the diagonal) of a row-major `n x n` matrix, mirrored.
+fn mirrored(g: &[f64], n: usize, f: impl Fn(f64) -> f64) -> Array2<f64> {
+    let mut out = Array2::zeros((n, n));
+    let o = out.as_slice_mut().expect("standard layout");
+    for i in 0..n {
+        for j in i..n {
+            o[i * n + j] = f(g[i * n + j]);
+        }
+        for j in 0..i {
+            o[i * n + j] = o[j * n + i];
+        }
+    }
+    out
+}
+
 /// An embedding kernel with what its gradient needs.
 struct UnitKernel {
-    /// `K_z`.
+    /// `K_z`, symmetric by construction.
     k: Array2<f64>,
-    /// `zn znᵀ`.
-    gram: Array2<f64>,
-    /// The RBF's gamma (`None`: the cosine kernel).
-    gamma: Option<f64>,
+    /// The RBF's clamped squared distances and gamma (`None`: the cosine kernel).
+    rbf: Option<(Array2<f64>, f64)>,
 }
 
 impl UnitKernel {
+    /// Built from the upper triangle of `zn znᵀ` and mirrored; the RBF's median is that of the
+    /// `N (N - 1) / 2` pairwise squared distances.
     fn of(zn: ArrayView2<'_, f64>, kernel: EmbeddingKernel, gamma_max: f64) -> Self {
+        let n = zn.nrows();
         let gram = zn.dot(&zn.t());
+        let g = gram.as_slice().expect("standard layout");
         if kernel == EmbeddingKernel::Cosine {
-            let k = gram.mapv(|g| (g + 1.0) / 2.0);
             return UnitKernel {
-                k,
-                gram,
-                gamma: None,
+                k: mirrored(g, n, |g| (g + 1.0) / 2.0),
+                rbf: None,
             };
         }
-        let n = gram.nrows();
-        let d2 = gram.mapv(|g| (2.0 - 2.0 * g).max(0.0));
-        let med = median_off_diagonal(d2.as_slice().expect("standard layout"), n);
+        let d2 = mirrored(g, n, |g| (2.0 - 2.0 * g).max(0.0));
+        let ds = d2.as_slice().expect("standard layout");
+        let mut upper: Vec<f64> = (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| ds[i * n + j]))
+            .collect();
+        let med = if upper.is_empty() {
+            1.0
+        } else {
+            let mid = upper.len() / 2;
+            *upper.select_nth_unstable_by(mid, f64::total_cmp).1
+        };
         let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
-        let k = d2.mapv(|d| (-gamma * d).exp());
+        let k = mirrored(ds, n, |d| (-gamma * d).exp());
         UnitKernel {
             k,
-            gram,
-            gamma: Some(gamma),
+            rbf: Some((d2, gamma)),
         }
     }
 
     /// `∂d/∂zn` of `d = q² ΣK² - 2 <K, P> + c` at a fixed plan (`P = Tᵀ C* T`), gamma held
-    /// (the median is a statistic of detached values, as it always was). The diagonal is left
-    /// out: its gradient is radial, which the normalisation's backward removes, and `d²`'s clamp
-    /// at 0 passes no gradient where two embeddings coincide.
+    /// (the median is a statistic of detached values, as it always was): `2 A zn` with
+    /// `A_ij = (∂K_ij/∂G_ij) (2 q² K_ij - P_ij - P_ji)` for the Gram matrix `G = zn znᵀ`. The
+    /// diagonal is left out: its gradient is radial, which the normalisation's backward removes;
+    /// `d²`'s clamp at 0 passes no gradient where two embeddings coincide.
     fn gradient(&self, zn: ArrayView2<'_, f64>, pull: &Array2<f64>, q: f64) -> Array2<f64> {
         let n = self.k.nrows();
-        let a = Array2::from_shape_fn((n, n), |(i, j)| {
-            let k = self.k[[i, j]];
-            let h = 2.0 * q * q * k - 2.0 * pull[[i, j]];
-            match self.gamma {
-                _ if i == j => 0.0,
-                None => 0.5 * h,
-                Some(_) if self.gram[[i, j]] >= 1.0 => 0.0,
-                Some(g) => 2.0 * g * h * k,
+        let (k, p) = (
+            self.k.as_slice().expect("standard layout"),
+            pull.as_slice().expect("standard layout"),
+        );
+        let rbf = self
+            .rbf
+            .as_ref()
+            .map(|(d2, gamma)| (d2.as_slice().expect("standard layout"), *gamma));
+        let mut a = Array2::<f64>::zeros((n, n));
+        let o = a.as_slice_mut().expect("standard layout");
+        for i in 0..n {
+            for j in i + 1..n {
+                let kij = k[i * n + j];
+                let slope = match rbf {
+                    None => 0.5,
+                    Some((d2, gamma)) if d2[i * n + j] > 0.0 => 2.0 * gamma * kij,
+                    Some(_) => 0.0,
+                };
+                let v = slope * (2.0 * q * q * kij - p[i * n + j] - p[j * n + i]);
+                o[i * n + j] = v;
+                o[j * n + i] = v;
             }
-        });
-        (&a + &a.t()).dot(&zn)
+        }
+        a.dot(&zn) * 2.0
     }
 }
 
@@ -423,23 +475,71 @@ impl UnitKernel {
 /// takes the positions before it). `None` unless every row then receives exactly
 /// `1/rows.len()` (all rows, or every k-th row of a batch of k * rows.len()).
 pub fn pairing_coupling(n: usize, rows: &[usize]) -> Option<Array2<f64>> {
+    let col = pairing_columns(n, rows)?;
+    let mut t = Array2::zeros((n, rows.len()));
+    for (p, &c) in col.iter().enumerate() {
+        t[[p, c]] = 1.0 / n as f64;
+    }
+    Some(t)
+}
+
+/// The row each batch position is paired with ([`pairing_coupling`]'s single non-zero per row).
+fn pairing_columns(n: usize, rows: &[usize]) -> Option<Vec<usize>> {
     let nm = rows.len();
     if nm == 0 || !n.is_multiple_of(nm) {
         return None;
     }
-    let mut t = Array2::zeros((n, nm));
-    let mut col = 0;
+    let mut col = Vec::with_capacity(n);
+    let mut c = 0;
     for p in 0..n {
-        while col + 1 < nm && rows[col + 1] <= p {
-            col += 1;
+        while c + 1 < nm && rows[c + 1] <= p {
+            c += 1;
         }
-        t[[p, col]] = 1.0 / n as f64;
+        col.push(c);
     }
-    let want = 1.0 / nm as f64;
-    t.sum_axis(Axis(0))
-        .iter()
-        .all(|c| (c - want).abs() < 1e-12)
-        .then_some(t)
+    let mut count = vec![0usize; nm];
+    col.iter().for_each(|&c| count[c] += 1);
+    count.iter().all(|&k| k == n / nm).then_some(col)
+}
+
+/// A coupling held for the GW term: dense, or with one non-zero per row (the pairing, a
+/// permutation plan), where `Tᵀ C T` is a gather.
+enum Plan {
+    Dense(Array2<f64>),
+    Assigned {
+        col: Vec<usize>,
+        mass: Vec<f64>,
+        cols: usize,
+    },
+}
+
+impl Plan {
+    fn of(t: Array2<f64>) -> Self {
+        match row_assignment(&t) {
+            Some((col, mass)) => Plan::Assigned {
+                col,
+                mass,
+                cols: t.ncols(),
+            },
+            None => Plan::Dense(t),
+        }
+    }
+
+    /// `Tᵀ C T` (`nm x nm`).
+    fn pull_back(&self, c: &Array2<f64>) -> Array2<f64> {
+        match self {
+            Plan::Dense(t) => t.t().dot(c).dot(t),
+            Plan::Assigned { col, mass, cols } => {
+                let mut g = Array2::zeros((*cols, *cols));
+                for (i, c_row) in c.rows().into_iter().enumerate() {
+                    for (k, &v) in c_row.iter().enumerate() {
+                        g[[col[i], col[k]]] += mass[i] * mass[k] * v;
+                    }
+                }
+                g
+            }
+        }
+    }
 }
 
 /// `(col, mass)` of each row when every row of `t` has exactly one non-zero (the shape of the
@@ -461,17 +561,9 @@ fn row_assignment(t: &Array2<f64>) -> Option<(Vec<usize>, Vec<f64>)> {
 }
 
 /// `Tᵀ C T` (`nm x nm`) for a coupling `t` (`n x nm`) and `C` (`n x n`).
+#[cfg(test)]
 fn pull_back(t: &Array2<f64>, c: &Array2<f64>) -> Array2<f64> {
-    let Some((col, mass)) = row_assignment(t) else {
-        return t.t().dot(c).dot(t);
-    };
-    let mut g = Array2::zeros((t.ncols(), t.ncols()));
-    for (i, c_row) in c.rows().into_iter().enumerate() {
-        for (k, &v) in c_row.iter().enumerate() {
-            g[[col[i], col[k]]] += mass[i] * mass[k] * v;
-        }
-    }
-    g
+    Plan::of(t.clone()).pull_back(c)
 }
 
 /// `T K Tᵀ` (`n x n`) for a coupling `t` (`n x nm`) and `K` (`nm x nm`).
@@ -490,25 +582,22 @@ fn held_pairing(
     rows: &[usize],
     key: &'static str,
 ) -> std::result::Result<Array2<f64>, unioma_ot::OtError> {
-    pairing_coupling(n, rows).ok_or_else(|| unioma_ot::OtError::InvalidOption {
+    pairing_coupling(n, rows).ok_or_else(|| uneven_rows(n, rows.len(), key))
+}
+
+fn uneven_rows(n: usize, rows: usize, key: &'static str) -> unioma_ot::OtError {
+    unioma_ot::OtError::InvalidOption {
         name: key,
         reason: format!(
-            "`pairing` needs each modality's rows spread evenly over the batch ({} of {n})",
-            rows.len()
+            "`pairing` needs each modality's rows spread evenly over the batch ({rows} of {n})"
         ),
-    })
+    }
 }
 
 /// The GW terms `d_m` (one scalar tensor each) of the embedding kernels of unit-row embeddings
-/// `zn` against `C*`, with the couplings held fixed: solved on the host in parallel (with
-/// [`CouplingInit::Pairing`] each solve starts from the pairing of samples, else from `p qᵀ`) or
-/// held at the pairing. `rows[m]` are the batch positions of modality m. The solves run on
-/// `pool` (else the caller's rayon pool).
-///
-/// `K_z^m`, `d_m` and `∂d_m/∂zn_m` are computed on the host from the embeddings, and the graph
-/// holds only `d_m + <zn_m - zn_m⁰, ∂d_m/∂zn_m>` (`zn_m⁰` the detached values): the same value and
-/// gradient as the kernel built in the graph, without its ~15 `N x N` ops per modality forward
-/// and back, and only `N x d` crosses the device boundary each way.
+/// `zn` against `C*`, with the couplings held fixed: [`detach`], [`host_terms`] on `pool` (else
+/// the caller's rayon pool), then [`graph_terms`]. The trainer runs the three apart, the host
+/// work beside the objective's loss.
 pub fn gw_terms(
     cstar: &Array2<f64>,
     zn: &[Tensor<2>],
@@ -516,109 +605,124 @@ pub fn gw_terms(
     opts: &StructureOptions,
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<GwTerms> {
-    let n = cstar.nrows();
-    let t_read = std::time::Instant::now();
-    let hosts: Vec<Array2<f64>> = zn
-        .iter()
+    let hosts = detach(zn);
+    let host = match pool {
+        Some(p) => p.install(|| host_terms(cstar, &hosts, rows, opts))?,
+        None => host_terms(cstar, &hosts, rows, opts)?,
+    };
+    Ok(GwTerms {
+        terms: graph_terms(zn, &host),
+        values: host.iter().map(|h| h.value).collect(),
+    })
+}
+
+/// The embeddings' values on the host, `(rows, dim)` each.
+pub fn detach(zn: &[Tensor<2>]) -> Vec<Array2<f64>> {
+    zn.iter()
         .map(|z| {
             let [m, d] = z.dims();
             Array2::from_shape_vec((m, d), values(z.clone().detach())).expect("(rows, dim) data")
         })
-        .collect();
-    let mut transfer_seconds = t_read.elapsed().as_secs_f64();
-    let run = |f: &(dyn Fn() -> Result<Vec<HostTerm>> + Sync)| match pool {
-        Some(p) => p.install(f),
-        None => f(),
+        .collect()
+}
+
+/// Each modality's GW term against `C*` ([`host_term`]), on rayon's threads.
+pub fn host_terms(
+    cstar: &Array2<f64>,
+    zn: &[Array2<f64>],
+    rows: &[Vec<usize>],
+    opts: &StructureOptions,
+) -> Result<Vec<HostTerm>> {
+    zn.par_iter()
+        .zip(rows.par_iter())
+        .enumerate()
+        .map(|(m, (z, r))| host_term(cstar, z, r, opts).map_err(|e| ot_error(m, e)))
+        .collect()
+}
+
+/// One modality's GW term `d_m` against `C*` and its gradient with respect to the unit-row
+/// embeddings `zn` (host values): `K_z^m` from `zn`, the coupling solved (exact GW, started from
+/// the pairing of samples with [`CouplingInit::Pairing`], else from `p qᵀ`) or held at the
+/// pairing, then the value and `∂d_m/∂zn_m` in closed form with the coupling held. `rows` are
+/// the modality's batch positions.
+pub fn host_term(
+    cstar: &Array2<f64>,
+    zn: &Array2<f64>,
+    rows: &[usize],
+    opts: &StructureOptions,
+) -> std::result::Result<HostTerm, unioma_ot::OtError> {
+    let n = cstar.nrows();
+    let k = UnitKernel::of(zn.view(), opts.embedding_kernel, opts.embedding_gamma_max);
+    // The value is the solver's for solved couplings; at the held pairing it follows from
+    // `Tᵀ C* T` below.
+    let (plan, value) = match opts.couplings {
+        Couplings::Solved => {
+            let start = match opts.coupling_start {
+                CouplingInit::Pairing => pairing_coupling(n, rows),
+                CouplingInit::Product => None,
+            };
+            let r = unioma_ot::gromov_wasserstein_from(
+                cstar.view(),
+                k.k.view(),
+                None,
+                None,
+                start.as_ref().map(|s| s.view()),
+                &opts.gw_options(),
+            )?;
+            (Plan::of(r.plan), Some(r.value))
+        }
+        Couplings::Pairing => {
+            let col = pairing_columns(n, rows)
+                .ok_or_else(|| uneven_rows(n, rows.len(), "structure.couplings"))?;
+            let (mass, cols) = (vec![1.0 / n as f64; n], rows.len());
+            (Plan::Assigned { col, mass, cols }, None)
+        }
     };
-    let held = run(&|| {
-        let kernels: Vec<UnitKernel> = hosts
-            .par_iter()
-            .map(|z| UnitKernel::of(z.view(), opts.embedding_kernel, opts.embedding_gamma_max))
-            .collect();
-        // The value is the solver's for solved couplings; at the held pairing it follows from
-        // `Tᵀ C* T` below.
-        let plans: Vec<(Array2<f64>, Option<f64>)> = match opts.couplings {
-            Couplings::Solved => {
-                let starts: Vec<Option<Array2<f64>>> = rows
-                    .iter()
-                    .map(|r| match opts.coupling_start {
-                        CouplingInit::Pairing => pairing_coupling(n, r),
-                        CouplingInit::Product => None,
-                    })
-                    .collect();
-                let problems: Vec<GwProblem<'_>> = kernels
-                    .iter()
-                    .zip(&starts)
-                    .map(|(k, s)| GwProblem {
-                        init: s.as_ref().map(|s| s.view()),
-                        ..GwProblem::new(cstar.view(), k.k.view())
-                    })
-                    .collect();
-                unioma_ot::solve_batch(&problems, &opts.gw_options())
-                    .into_iter()
-                    .enumerate()
-                    .map(|(m, r)| {
-                        r.map(|r| (r.plan, Some(r.value)))
-                            .map_err(|e| ot_error(m, e))
-                    })
-                    .collect::<Result<_>>()?
-            }
-            Couplings::Pairing => rows
-                .iter()
-                .enumerate()
-                .map(|(m, r)| {
-                    held_pairing(n, r, "structure.couplings")
-                        .map(|t| (t, None))
-                        .map_err(|e| ot_error(m, e))
-                })
-                .collect::<Result<_>>()?,
-        };
+    let q = 1.0 / k.k.nrows() as f64;
+    let pull = plan.pull_back(cstar);
+    // Square loss at a plan with marginals p, q: sum C*² p p + sum K² q q - 2 <K, G>.
+    let value = value.unwrap_or_else(|| {
         let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() / (n * n) as f64;
-        Ok(kernels
-            .par_iter()
-            .zip(plans.into_par_iter())
-            .zip(hosts.par_iter())
-            .map(|((k, (plan, value)), z)| {
-                let q = 1.0 / k.k.nrows() as f64;
-                let pull = pull_back(&plan, cstar);
-                // Square loss at a plan with marginals p, q: sum C*² p p + sum K² q q - 2 <K, G>.
-                let value = value.unwrap_or_else(|| {
-                    let kk: f64 = k.k.iter().map(|v| v * v).sum();
-                    let kg: f64 = k.k.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
-                    c_term + q * q * kk - 2.0 * kg
-                });
-                let grad = k.gradient(z.view(), &pull, q);
-                let offset = value - (z * &grad).sum();
-                HostTerm {
-                    value,
-                    grad,
-                    offset,
-                }
-            })
-            .collect())
-    })?;
-    let mut terms = Vec::with_capacity(zn.len());
-    let t_write = std::time::Instant::now();
-    for (z, h) in zn.iter().zip(&held) {
-        let grad = constant(h.grad.iter().copied().collect(), z.dims(), z);
-        terms.push((z.clone() * grad).sum().add_scalar(h.offset));
-    }
-    transfer_seconds += t_write.elapsed().as_secs_f64();
-    Ok(GwTerms {
-        terms,
-        values: held.iter().map(|h| h.value).collect(),
-        transfer_seconds,
+        let kk: f64 = k.k.iter().map(|v| v * v).sum();
+        let kg: f64 = k.k.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
+        c_term + q * q * kk - 2.0 * kg
+    });
+    let grad = k.gradient(zn.view(), &pull, q);
+    let offset = value - (zn * &grad).sum();
+    Ok(HostTerm {
+        value,
+        grad,
+        offset,
     })
 }
 
-/// One modality's GW term on the host: its value, `∂d/∂zn` and the graph term's offset.
-struct HostTerm {
-    value: f64,
-    grad: Array2<f64>,
-    offset: f64,
+/// `d_m + <zn_m - zn_m⁰, ∂d_m/∂zn_m>` per modality in the graph (`zn_m⁰` the values the host
+/// terms were computed from): the value `d_m` and the gradient of the kernel built in the graph,
+/// with one product per modality instead of that kernel's `N x N` ops forward and back, and
+/// only `N x d` values crossing the device boundary each way.
+pub fn graph_terms(zn: &[Tensor<2>], host: &[HostTerm]) -> Vec<Tensor<1>> {
+    zn.iter()
+        .zip(host)
+        .map(|(z, h)| {
+            let grad = constant(h.grad.iter().copied().collect(), z.dims(), z);
+            (z.clone() * grad).sum().add_scalar(h.offset)
+        })
+        .collect()
 }
 
-fn ot_error(m: usize, source: unioma_ot::OtError) -> TrainError {
+/// One modality's GW term computed on the host ([`host_terms`]).
+#[derive(Debug, Clone)]
+pub struct HostTerm {
+    /// `d_m`.
+    pub value: f64,
+    /// `∂d_m/∂zn_m`, `(rows, dim)`.
+    pub grad: Array2<f64>,
+    /// `d_m - <zn_m⁰, ∂d_m/∂zn_m>`: what [`graph_terms`] adds so its value is `d_m`.
+    pub offset: f64,
+}
+
+/// A failed GW term of modality `m`.
+pub fn ot_error(m: usize, source: unioma_ot::OtError) -> TrainError {
     TrainError::Ot {
         stage: format!("GW coupling of modality {m}"),
         source,
@@ -632,9 +736,6 @@ pub struct GwTerms {
     /// The value of each `d_m`, computed on the host in f64 (the graph's equals it to the
     /// device's rounding).
     pub values: Vec<f64>,
-    /// Seconds spent copying the embeddings to the host and `∂d_m/∂zn_m` back to the device:
-    /// all that crosses the device boundary per step.
-    pub transfer_seconds: f64,
 }
 
 /// The input kernels of every modality at its split rows, on rayon's threads.
@@ -725,7 +826,72 @@ mod tests {
             coupling_start: CouplingInit::Product,
             couplings: Couplings::Solved,
             barycenter_couplings: Couplings::Solved,
+            barycenter_start: CouplingInit::Product,
         }
+    }
+
+    #[test]
+    fn the_barycenter_started_at_the_pairing_ends_at_or_below_the_pairing_objective() {
+        let n = 16;
+        let ks: Vec<Array2<f64>> = (0..3)
+            .map(|s| rbf_kernel(cloud(n, 3, 30 + s).view(), None).unwrap().0)
+            .collect();
+        let rows = vec![(0..n).collect::<Vec<usize>>(); 3];
+        let lambda = [0.5, 0.3, 0.2];
+        let objective = |c: &Array2<f64>| -> f64 {
+            // Each GW from the pairing (Frank–Wolfe only descends from its start).
+            ks.iter()
+                .zip(lambda)
+                .map(|(k, l)| {
+                    let t = pairing_coupling(n, &rows[0]).unwrap();
+                    let r = unioma_ot::gromov_wasserstein_from(
+                        c.view(),
+                        k.view(),
+                        None,
+                        None,
+                        Some(t.view()),
+                        &opts().gw_options(),
+                    )
+                    .unwrap();
+                    l * r.value
+                })
+                .sum()
+        };
+        let at = |couplings, start| StructureOptions {
+            barycenter_couplings: couplings,
+            barycenter_start: start,
+            ..opts()
+        };
+        let held = consensus(
+            &ks,
+            &rows,
+            &lambda,
+            n,
+            &at(Couplings::Pairing, CouplingInit::Pairing),
+        );
+        let pairing_objective: f64 = ks
+            .iter()
+            .zip(lambda)
+            .map(|(k, l)| {
+                let t = Array2::<f64>::eye(n) / n as f64;
+                let c = held.as_ref().unwrap();
+                l * unioma_ot::gw_value(c.view(), k.view(), t.view(), unioma_ot::Loss::Square)
+                    .unwrap()
+            })
+            .sum();
+        let solved = consensus(
+            &ks,
+            &rows,
+            &lambda,
+            n,
+            &at(Couplings::Solved, CouplingInit::Pairing),
+        )
+        .unwrap();
+        assert!(
+            objective(&solved) <= pairing_objective + 1e-12,
+            "{} vs {pairing_objective}",
+            objective(&solved)
+        );
     }
 
     /// `d` of the embeddings `z` (rows normalised here) at a fixed plan and kernel bandwidth.
@@ -771,7 +937,7 @@ mod tests {
         } = gw_terms(
             &cstar,
             &[l2_normalise(z.clone())],
-            &[rows.clone()],
+            std::slice::from_ref(&rows),
             &o,
             None,
         )
@@ -799,16 +965,22 @@ mod tests {
             }
             Couplings::Pairing => pairing_coupling(n, &rows).unwrap(),
         };
-        let exact = term_at(&z0, &cstar, &plan, uk.gamma);
-        assert!((vals[0] - exact).abs() < 1e-12, "{} vs {exact}", vals[0]);
+        let gamma = uk.rbf.as_ref().map(|r| r.1);
+        let exact = term_at(&z0, &cstar, &plan, gamma);
+        // f32 devices: the embeddings round at ~6e-8 before the host takes them.
+        let exact_tol = precision(1e-12, 1e-6).1;
+        assert!(
+            (vals[0] - exact).abs() < exact_tol,
+            "{} vs {exact}",
+            vals[0]
+        );
         let h = 1e-6;
         for (i, j) in [(0usize, 0usize), (3, 2), (nm - 1, 3)] {
             let mut zp = z0.clone();
             zp[[i, j]] += h;
             let mut zm = z0.clone();
             zm[[i, j]] -= h;
-            let fd = (term_at(&zp, &cstar, &plan, uk.gamma)
-                - term_at(&zm, &cstar, &plan, uk.gamma))
+            let fd = (term_at(&zp, &cstar, &plan, gamma) - term_at(&zm, &cstar, &plan, gamma))
                 / (2.0 * h);
             let an = g[i * d + j];
             // f32: the graph's normalisation rounds at ~1e-7 relative per op, FD is in f64.

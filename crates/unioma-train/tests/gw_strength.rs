@@ -197,7 +197,7 @@ fn an_evaluation_before_the_first_step_does_not_change_the_run() {
 /// change of the measured configuration, so it has to be re-measured and the table updated.
 #[test]
 fn the_defaults_are_the_measured_ones() {
-    use unioma_train::config::{AlphaScale, Couplings, LambdaOptimizer};
+    use unioma_train::config::{AlphaScale, CouplingInit, Couplings, LambdaOptimizer};
     let d = TrainConfig::from_toml_with_overrides("", "test", &[]).unwrap();
     assert_eq!(d.objective.name, "pairwise+gw");
     assert_eq!(d.objective.alpha, 0.1);
@@ -207,5 +207,8 @@ fn the_defaults_are_the_measured_ones() {
     assert_eq!(d.objective.lambda_lr, 10.0);
     assert_eq!(d.objective.lambda_temperature, 0.05);
     assert_eq!(d.structure.couplings, Couplings::Pairing);
+    assert_eq!(d.structure.barycenter_couplings, Couplings::Solved);
+    assert_eq!(d.structure.barycenter_start, CouplingInit::Pairing);
+    assert!(d.structure.prefetch);
     assert_eq!((d.optim.epochs, d.data.samples), (5, 4000));
 }

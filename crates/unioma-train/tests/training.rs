@@ -77,7 +77,7 @@ fn prefetched_stage1_is_the_in_step_one_and_a_prefetching_run_resumes_exactly() 
     };
     // With lambda held uniform the prefetched C* is the in-step one: the same run, bit for bit.
     let fixed = ["objective.learn_lambda=false"];
-    let (a, sa) = run("in-step", &fixed, None);
+    let (a, sa) = run("in-step", &[fixed[0], "structure.prefetch=false"], None);
     let (b, sb) = run("prefetch", &[fixed[0], "structure.prefetch=true"], None);
     support::assert_runs_agree(&a, &b, "prefetching a run whose lambda does not move");
     support::assert_runs_agree(&sa.epochs[1].val_gw, &sb.epochs[1].val_gw, "validation GW");
@@ -89,7 +89,7 @@ fn prefetched_stage1_is_the_in_step_one_and_a_prefetching_run_resumes_exactly() 
     let (resumed, send) = run("part", &learned, Some(0));
     support::assert_runs_agree(&full, &resumed, "resuming a prefetching run");
     support::assert_runs_agree(&sfull.lambda, &send.lambda, "lambda after the resume");
-    let (plain, _) = run("plain", &[], None);
+    let (plain, _) = run("plain", &["structure.prefetch=false"], None);
     let moved = support::max_diff(&full, &plain);
     assert!(
         moved > 100.0 * support::RUN_TOL,
@@ -229,6 +229,8 @@ fn every_objective_trains_with_and_without_gw_and_async_batches_work() {
         "barycenter",
         "forward",
         "couplings",
+        "couplings_wait",
+        "transfer",
         "backward",
         "optimiser",
     ] {

@@ -151,6 +151,29 @@ impl<'a> ObjectiveBatch<'a> {
         })
     }
 
+    /// [`ObjectiveBatch::normalised`], handing each modality's unit-row embeddings to `ready`
+    /// as soon as they exist ([`Model::embed_each`]; all at once when already computed).
+    pub fn normalised_each(&self, mut ready: impl FnMut(usize, &Tensor<2>)) -> &[Tensor<2>] {
+        if let Some(n) = self.normalised.get() {
+            n.iter().enumerate().for_each(|(m, z)| ready(m, z));
+            return n;
+        }
+        let mut normed = Vec::new();
+        let mut hand = |m: usize, z: &Tensor<2>| {
+            let zn = l2_normalise(z.clone());
+            ready(m, &zn);
+            normed.push(zn);
+        };
+        match self.embeddings.get() {
+            Some(e) => e.iter().enumerate().for_each(|(m, z)| hand(m, z)),
+            None => {
+                let e = self.model.embed_each(&self.inputs.x, self.specs, hand);
+                self.embeddings.get_or_init(|| e);
+            }
+        }
+        self.normalised.get_or_init(|| normed)
+    }
+
     /// Every pair `a < b` of modalities as the normalised embeddings of their common rows.
     pub fn pairs(&self) -> Vec<(Tensor<2>, Tensor<2>)> {
         let normed = self.normalised();

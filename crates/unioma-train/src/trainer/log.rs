@@ -20,18 +20,22 @@ pub const FILE: &str = "log.jsonl";
 pub struct PhaseTimes {
     /// Batch assembly and host-to-device copies.
     pub data: f64,
-    /// Input kernels (stage 1; overlaps the forward pass).
+    /// Input kernels (stage 1; on its own thread, by default during the step before).
     pub kernels: f64,
-    /// Barycenter (stage 1; overlaps the forward pass).
+    /// Barycenter (stage 1; on its own thread, by default during the step before).
     pub barycenter: f64,
-    /// Waiting for stage 1 after the forward pass.
+    /// The GW worker's wait for stage 1 (beside the encoders and the objective's loss: it adds
+    /// to the step only through `couplings_wait`).
     pub stage1_wait: f64,
     /// Encoders and loss graph.
     pub forward: f64,
-    /// GW couplings of the embedding kernels.
+    /// The GW terms' host work: `K_z^m`, the couplings, values and gradients (on their own
+    /// thread beside the objective's loss, so only `couplings_wait` adds to the step).
     pub couplings: f64,
-    /// Copies across the device boundary: the `K_z^m` to the host, `Tᵀ C* T` back (a memcpy
-    /// on the CPU backend).
+    /// Waiting for the GW terms' host work after the objective's loss.
+    pub couplings_wait: f64,
+    /// Copies across the device boundary: the embeddings to the host, the GW gradients back (a
+    /// memcpy on the CPU backend).
     #[serde(default)]
     pub transfer: f64,
     /// Backward pass.
@@ -58,13 +62,14 @@ impl PhaseTimes {
     }
 
     /// Phase names, in the order of [`PhaseTimes::fields`].
-    pub const NAMES: [&'static str; 10] = [
+    pub const NAMES: [&'static str; 11] = [
         "data",
         "kernels",
         "barycenter",
         "stage1_wait",
         "forward",
         "couplings",
+        "couplings_wait",
         "transfer",
         "backward",
         "optimiser",
@@ -72,7 +77,7 @@ impl PhaseTimes {
     ];
 
     /// The phases in [`PhaseTimes::NAMES`] order.
-    pub fn fields(&self) -> [f64; 10] {
+    pub fn fields(&self) -> [f64; 11] {
         [
             self.data,
             self.kernels,
@@ -80,6 +85,7 @@ impl PhaseTimes {
             self.stage1_wait,
             self.forward,
             self.couplings,
+            self.couplings_wait,
             self.transfer,
             self.backward,
             self.optimiser,
@@ -87,7 +93,7 @@ impl PhaseTimes {
         ]
     }
 
-    fn fields_mut(&mut self) -> [&mut f64; 10] {
+    fn fields_mut(&mut self) -> [&mut f64; 11] {
         [
             &mut self.data,
             &mut self.kernels,
@@ -95,6 +101,7 @@ impl PhaseTimes {
             &mut self.stage1_wait,
             &mut self.forward,
             &mut self.couplings,
+            &mut self.couplings_wait,
             &mut self.transfer,
             &mut self.backward,
             &mut self.optimiser,

@@ -34,10 +34,10 @@ pub use log::{EpochRecord, PhaseTimes};
 
 use crate::config::{AlphaScale, LambdaOptimizer, TrainConfig};
 use crate::error::{Result, TrainError};
-use crate::loss::{add_gw_term, contrastive, LossParts, LossSettings};
+use crate::loss::{BatchLoss, Forward, LossParts, LossSettings};
 use crate::model::{BatchTensors, InputScaler, Model};
 use crate::objectives::{l2_normalise, values, Objective, Registry};
-use crate::structure::{stage1, InputFeatures};
+use crate::structure::{stage1, InputFeatures, Stage1};
 
 /// Outcome of [`train`].
 #[derive(Debug, Clone, Serialize)]
@@ -119,6 +119,23 @@ fn install<R: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> R + Se
     match pool {
         Some(p) => p.install(f),
         None => f(),
+    }
+}
+
+/// Stage 1 of a step's batch: prefetched by the step before, or running beside this step's
+/// encoders.
+enum Pending<'s> {
+    Ahead(std::thread::JoinHandle<Result<Stage1>>),
+    Here(std::thread::ScopedJoinHandle<'s, Result<Stage1>>),
+}
+
+impl Pending<'_> {
+    fn join(self) -> Result<Stage1> {
+        match self {
+            Pending::Ahead(h) => h.join(),
+            Pending::Here(h) => h.join(),
+        }
+        .expect("stage 1 thread does not panic")
     }
 }
 
@@ -413,7 +430,8 @@ impl Trainer {
     /// CoMM's weights then differ from run to run in the last bits.
     ///
     /// `next` is the batch of the following step: with `structure.prefetch` its stage 1 runs
-    /// beside this step, at this step's lambda.
+    /// beside this step, at this step's lambda. Advances the step counter (which seeds the
+    /// step's augmentations and matches a prefetched stage 1 to its step).
     pub fn step(
         &mut self,
         batch: &unioma_data::Batch,
@@ -442,7 +460,32 @@ impl Trainer {
             (Some(l), true) => l.clone(),
             _ => lambda.clone(),
         };
-        // The next batch's stage 1 starts now and runs through this whole step.
+        let t_fwd = Instant::now();
+        let features = &self.features["train"];
+        let (specs, settings) = (&self.data.specs, &self.settings);
+        let loss_fn = BatchLoss {
+            model: &self.model,
+            objective: self.objective.as_ref(),
+            specs,
+            settings,
+            pool: self.pool.as_deref(),
+        };
+        let gw = self.gw;
+        let forward = std::thread::scope(|scope| {
+            // Stage 1 runs on its own thread while the encoders run; the join waits outside
+            // the pool, so stage 1 can use the pool's threads (all of them, with one).
+            let pending = gw.then(|| match ready {
+                Some(h) => Pending::Ahead(h),
+                None => Pending::Here(scope.spawn(|| {
+                    install(loss_fn.pool, || {
+                        stage1(features, specs, &settings.structure, batch, &here_lambda)
+                    })
+                })),
+            });
+            loss_fn.forward(&bt, &mut rng, pending.map(|p| move || p.join()))
+        });
+        // The next batch's stage 1 starts after this forward pass (whose GW work has the pool
+        // first) and runs beside the backward pass and the optimiser.
         let upcoming = next.filter(|_| prefetching).map(|next| {
             let (features, specs) = (Arc::clone(&self.features), self.data.specs.clone());
             let (opts, pool) = (self.settings.structure, self.pool.clone());
@@ -453,31 +496,6 @@ impl Trainer {
                 })
             })
         });
-
-        let t_fwd = Instant::now();
-        let features = &self.features["train"];
-        let (specs, settings) = (&self.data.specs, &self.settings);
-        let pool = self.pool.as_deref();
-        let (model, objective) = (&self.model, self.objective.as_ref());
-        let ((objective_batch, loss), stage1, wait) = std::thread::scope(|scope| {
-            // Stage 1 runs on its own thread while the encoders run; the join waits outside
-            // the pool, so stage 1 can use the pool's threads (all of them, with one).
-            let handle = (self.gw && ready.is_none()).then(|| {
-                scope.spawn(|| {
-                    install(pool, || {
-                        stage1(features, specs, &settings.structure, batch, &here_lambda)
-                    })
-                })
-            });
-            let fwd = contrastive(model, objective, &bt, specs, settings, &mut rng);
-            let t_wait = Instant::now();
-            let s1 = match (handle, ready) {
-                (Some(h), _) => Some(h.join().expect("stage 1 thread does not panic")),
-                (None, Some(h)) => Some(h.join().expect("stage 1 thread does not panic")),
-                (None, None) => None,
-            };
-            (fwd, s1, t_wait.elapsed().as_secs_f64())
-        });
         if prefetching {
             self.state.stage1_lambda = upcoming.is_some().then(|| lambda.clone());
             self.prefetch = upcoming.map(|handle| Prefetch {
@@ -485,20 +503,21 @@ impl Trainer {
                 handle,
             });
         }
-        let stage1 = stage1.transpose()?;
-        let cstar = stage1.as_ref().map(|s| &s.cstar);
-        let parts = add_gw_term(&objective_batch, loss, cstar, settings, pool);
-        drop(objective_batch);
-        let parts = parts?;
+        let Forward {
+            parts,
+            stage1,
+            times: ft,
+        } = forward?;
         if let Some(s) = &stage1 {
             times.kernels = s.kernel_seconds;
             times.barycenter = s.barycenter_seconds;
-            times.stage1_wait = wait;
         }
-        times.couplings = parts.coupling_seconds;
-        times.transfer = parts.transfer_seconds;
-        times.forward =
-            t_fwd.elapsed().as_secs_f64() - times.couplings - times.transfer - times.stage1_wait;
+        times.stage1_wait = ft.stage1_wait;
+        times.couplings = ft.couplings;
+        times.couplings_wait = ft.couplings_wait;
+        times.transfer = ft.transfer;
+        // The stage-1 wait is the GW worker's, beside the encoders: not on this thread.
+        times.forward = t_fwd.elapsed().as_secs_f64() - times.couplings_wait - times.transfer;
 
         let alpha = self.alpha_for(&parts)?;
         let total = parts.total(alpha);
@@ -530,7 +549,21 @@ impl Trainer {
         }
         times.optimiser = t_opt.elapsed().as_secs_f64();
         times.total = t_start.elapsed().as_secs_f64();
+        self.state.step += 1;
         Ok((loss, parts, times))
+    }
+
+    /// Blocks until the prefetched stage 1 of the next step (if any) has finished and returns
+    /// the seconds waited: what a benchmark that interleaves several trainers charges to this
+    /// one, so that its background work does not run into another trainer's step.
+    pub fn settle_prefetch(&self) -> f64 {
+        let t = Instant::now();
+        if let Some(p) = &self.prefetch {
+            while !p.handle.is_finished() {
+                std::thread::sleep(std::time::Duration::from_micros(20));
+            }
+        }
+        t.elapsed().as_secs_f64()
     }
 
     /// The alpha of this step: the configured one, or (`relative`) the one fixed on the first
@@ -594,12 +627,12 @@ impl Trainer {
                 }
                 let lr = schedule::learning_rate(&self.cfg.optim, self.state.step, total_steps);
                 let next = batches.get(self.state.batch_in_epoch + 1);
+                let step = self.state.step;
                 let (loss, parts, times) = self.step(batch, next, lr)?;
                 self.state.epoch_loss_sum += loss;
                 self.state.epoch_samples += batch.indices.len();
                 seen_now += batch.indices.len();
-                log.step(self.state.step, epoch + 1, lr, loss, &parts, &times)?;
-                self.state.step += 1;
+                log.step(step, epoch + 1, lr, loss, &parts, &times)?;
                 self.state.batch_in_epoch += 1;
                 bar.set_message(log::progress_message(
                     loss,
@@ -730,25 +763,26 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed ^ 0x5EED_0F0A_11DA_7A00);
         for batch in &batches {
             let bt = self.tensors(batch, &mut rng, &device);
-            let s1 = install(pool, || {
-                stage1(
-                    &self.features[split],
-                    &self.data.specs,
-                    &self.settings.structure,
-                    batch,
-                    &lambda,
-                )
-            })?;
-            let (ob, loss) = contrastive(
-                &model,
-                self.objective.as_ref(),
-                &bt,
-                &self.data.specs,
-                &self.settings,
-                &mut rng,
-            );
+            let loss_fn = BatchLoss {
+                model: &model,
+                objective: self.objective.as_ref(),
+                specs: &self.data.specs,
+                settings: &self.settings,
+                pool,
+            };
             // The GW term is measured whatever the objective.
-            let parts = add_gw_term(&ob, loss, Some(&s1.cstar), &self.settings, pool)?;
+            let s1 = || {
+                install(pool, || {
+                    stage1(
+                        &self.features[split],
+                        &self.data.specs,
+                        &self.settings.structure,
+                        batch,
+                        &lambda,
+                    )
+                })
+            };
+            let parts = loss_fn.forward(&bt, &mut rng, Some(s1))?.parts;
             out.contrastive += parts.contrastive;
             for (acc, g) in out.gw.iter_mut().zip(&parts.gw) {
                 *acc += g;
