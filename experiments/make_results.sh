@@ -2,7 +2,8 @@
 # Runs the shipped experiments that RESULTS.md reports and writes RESULTS.md with their tables
 # and figures, all at the trainer's defaults (README, "GW-strength keys") and each file's own
 # schedule: the built-in comparison, the structural-gap set at the defaults, with alpha swept and
-# with the stage-1 barycenter solved or at the held pairing (both selected on validation), the
+# with the stage-1 barycenter solved or at the held pairing and the solved one started from p qᵀ
+# or the pairing (on gap, and on vip), all selected on validation, the
 # asynchronous ablation and the scalability study (M = 4..7 on the
 # widened built-in data), and the CPU-sized Tables I and III on the MuJoCo stand-ins (push, vfd,
 # vfp, vat; vip), generated here when missing. Finished cells are kept, so a re-run only redoes
@@ -63,6 +64,8 @@ run builtin "$seeds"
 run gap_defaults "$seeds"
 run gap_alpha "$seeds"
 run gap_barycenter "$seeds"
+run gap_barycenter_start "$seeds"
+run vip_barycenter_start 5
 run ablation_async "$aseeds"
 run table2_scalability "$tseeds"
 run table1_cpu "$mseeds"
