@@ -157,8 +157,10 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
         )
     );
     println!(
-        "step time (ms) per phase, batch {}, mean of {} steps per method, the methods' steps interleaved one by one; median: of the step totals, which the per-modality time and the ratio to Pairwise use; stage 1 (kernels, barycenter) runs beside the encoders (or the step before, with structure.prefetch) and the couplings beside the objective's loss, so only their waits add to the step",
-        a.batch, a.steps
+        "step time (ms) per phase, batch {}, mean of {} steps per method, the methods interleaved in blocks of {} steps; median: of the step totals, which the per-modality time and the ratio to Pairwise use; stage 1 (kernels, barycenter) runs beside the encoders (or the step before, with structure.prefetch) and the couplings beside the objective's loss, so only their waits add to the step",
+        a.batch,
+        a.steps,
+        unioma_train::bench::BLOCK
     );
     println!(
         "{:<14} {:>2} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>9}",

@@ -17,7 +17,7 @@ use crate::error::{Result, TrainError};
 use crate::model::{BatchTensors, Model};
 use crate::objectives::{clamped_scale, values, Objective, ObjectiveBatch, ObjectiveLoss};
 use crate::structure::{
-    detach, graph_terms, host_term, ot_error, HostTerm, Stage1, StructureOptions,
+    detach_one, graph_terms, host_term, ot_error, HostTerm, Stage1, StructureOptions,
 };
 
 /// The settings of the loss that are not the objective's own.
@@ -168,7 +168,7 @@ impl BatchLoss<'_> {
                 match z.device().sync() {
                     Ok(()) => {
                         let t = Instant::now();
-                        let host = detach(std::slice::from_ref(z)).remove(0);
+                        let host = detach_one(z);
                         times.transfer += t.elapsed().as_secs_f64();
                         // A worker that stopped early (stage 1 failed) reports why on join.
                         let _ = tx.send((m, host));

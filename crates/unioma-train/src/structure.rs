@@ -618,12 +618,13 @@ pub fn gw_terms(
 
 /// The embeddings' values on the host, `(rows, dim)` each.
 pub fn detach(zn: &[Tensor<2>]) -> Vec<Array2<f64>> {
-    zn.iter()
-        .map(|z| {
-            let [m, d] = z.dims();
-            Array2::from_shape_vec((m, d), values(z.clone().detach())).expect("(rows, dim) data")
-        })
-        .collect()
+    zn.iter().map(detach_one).collect()
+}
+
+/// One modality's embeddings on the host, `(rows, dim)`.
+pub fn detach_one(z: &Tensor<2>) -> Array2<f64> {
+    let [m, d] = z.dims();
+    Array2::from_shape_vec((m, d), values(z.clone().detach())).expect("(rows, dim) data")
 }
 
 /// Each modality's GW term against `C*` ([`host_term`]), on rayon's threads.

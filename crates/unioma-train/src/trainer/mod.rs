@@ -553,17 +553,15 @@ impl Trainer {
         Ok((loss, parts, times))
     }
 
-    /// Blocks until the prefetched stage 1 of the next step (if any) has finished and returns
-    /// the seconds waited: what a benchmark that interleaves several trainers charges to this
-    /// one, so that its background work does not run into another trainer's step.
-    pub fn settle_prefetch(&self) -> f64 {
-        let t = Instant::now();
+    /// Blocks until the prefetched stage 1 of the next step (if any) has finished, so that a
+    /// benchmark interleaving several trainers keeps this one's background work out of
+    /// another's timed steps.
+    pub fn settle_prefetch(&self) {
         if let Some(p) = &self.prefetch {
             while !p.handle.is_finished() {
                 std::thread::sleep(std::time::Duration::from_micros(20));
             }
         }
-        t.elapsed().as_secs_f64()
     }
 
     /// The alpha of this step: the configured one, or (`relative`) the one fixed on the first
@@ -826,9 +824,7 @@ impl Trainer {
                 .embed(&self.inputs(batch, &device), &self.data.specs)
                 .into_iter()
                 .map(|z| {
-                    let [n, d] = z.dims();
-                    let zn = Array2::from_shape_vec((n, d), values(l2_normalise(z)))
-                        .expect("(rows, dim) data");
+                    let zn = crate::structure::detach_one(&l2_normalise(z));
                     crate::structure::embedding_kernel(
                         zn.view(),
                         s.embedding_kernel,
