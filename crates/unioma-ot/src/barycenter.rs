@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::error::{OtError, Result};
 use crate::grad::plan_permutation;
-use crate::gw::{CoreResult, GwOptions, GwSolver, Structures, Symmetry};
+use crate::gw::{C1Shift, CoreResult, GwOptions, GwSolver, Structures, Symmetry};
 use crate::linalg::{gemm, gemm_bt};
 use crate::loss::Loss;
 use crate::validate;
@@ -291,6 +291,8 @@ fn barycenter_in_range(
     };
     let mut couplings_of = Couplings {
         solvers: (0..data.len()).map(|_| GwSolver::new()).collect(),
+        problems: vec![None; data.len()],
+        last_c: None,
         data: &data,
         size,
         pb: &pb,
@@ -308,6 +310,7 @@ fn barycenter_in_range(
         });
     }
     let mut couplings: Vec<Option<Vec<f64>>> = none.clone();
+    let mut sigmas: Vec<Option<Vec<usize>>> = vec![None; data.len()];
     for (index, (slot, start)) in couplings.iter_mut().zip(starts).enumerate() {
         let Some(t) = start else { continue };
         let checked = (|| {
@@ -358,8 +361,9 @@ fn barycenter_in_range(
                 .iter()
                 .zip(warm_start)
                 .all(|(r, w)| w.as_ref().is_some_and(|w| *w == r.plan));
-        for (slot, r) in couplings.iter_mut().zip(&results) {
+        for ((slot, sigma), r) in couplings.iter_mut().zip(&mut sigmas).zip(&results) {
             *slot = Some(r.plan.clone());
+            sigma.clone_from(&r.sigma);
         }
         if obj < best_obj {
             best = Some((obj, c.clone(), results));
@@ -378,7 +382,7 @@ fn barycenter_in_range(
         if it > opts.max_iter {
             break;
         }
-        let c_next = update(&data, weights, &couplings, size, &pb, opts.loss);
+        let c_next = update(&data, weights, &couplings, &sigmas, size, &pb, opts.loss);
         if unmoved && same_up_to_rounding(&c_next, &c) {
             // The start was already optimal for this C, and this C is the one it gives.
             converged = true;
@@ -394,7 +398,8 @@ fn barycenter_in_range(
             it += 1;
             let warm: Vec<Option<Vec<f64>>> =
                 results.iter().map(|r| Some(r.plan.clone())).collect();
-            let c_next = update(&data, weights, &warm, size, &pb, opts.loss);
+            let sigmas: Vec<Option<Vec<usize>>> = results.iter().map(|r| r.sigma.clone()).collect();
+            let c_next = update(&data, weights, &warm, &sigmas, size, &pb, opts.loss);
             let next = couplings_of.solve(&c_next, &warm)?;
             let obj: f64 = next.iter().zip(weights).map(|(r, w)| w * r.value).sum();
             if best_obj - obj <= opts.tol_rel * best_obj.abs() {
@@ -464,6 +469,10 @@ fn check_weights(weights: &[f64], n: usize) -> Result<()> {
 /// The coupling solves of one barycenter run: one warm solver per input.
 struct Couplings<'a> {
     solvers: Vec<GwSolver>,
+    /// Each input's prepared problem, built in the first round; later rounds swap in `C`.
+    problems: Vec<Option<Structures>>,
+    /// The `C` of the last round, which every solver's state refers to.
+    last_c: Option<Vec<f64>>,
     data: &'a [Input],
     size: usize,
     pb: &'a [f64],
@@ -476,66 +485,115 @@ impl Couplings<'_> {
     /// `GW(C, C_s)` for every input, each from its start (`None`: from p qᵀ).
     fn solve(&mut self, c: &[f64], starts: &[Option<Vec<f64>>]) -> Result<Vec<CoreResult>> {
         let (size, pb, opts, symmetry) = (self.size, self.pb, &self.opts, self.symmetry);
-        let job = |(solver, (d, t0)): (&mut GwSolver, (&Input, &Option<Vec<f64>>))| -> Result<CoreResult> {
-            let s = Structures::new(c.to_vec(), size, d.c.clone(), d.n, pb.to_vec(), d.p.clone(), opts.loss, symmetry)?;
-            Ok(solver.solve_prepared(&s, t0.as_deref(), opts))
+        // Where C moved since the last round: a solve from its last vertex updates its cross
+        // term by the change instead of recomputing it.
+        let shift = self.last_c.as_deref().map(|old_c1| C1Shift {
+            old_c1,
+            changed: old_c1.iter().zip(c).filter(|(a, b)| a != b).count(),
+        });
+        type Job<'j> = (
+            (&'j mut GwSolver, &'j mut Option<Structures>),
+            (&'j Input, &'j Option<Vec<f64>>),
+        );
+        let job = |((solver, problem), (d, t0)): Job<'_>| -> Result<CoreResult> {
+            let s = match problem {
+                Some(s) => {
+                    s.replace_c1(c, opts.loss)?;
+                    s
+                }
+                None => problem.insert(Structures::new(
+                    c.to_vec(),
+                    size,
+                    d.c.clone(),
+                    d.n,
+                    pb.to_vec(),
+                    d.p.clone(),
+                    opts.loss,
+                    symmetry,
+                )?),
+            };
+            Ok(solver.solve_prepared_after(s, t0.as_deref(), shift, opts))
         };
-        if self.parallel {
+        let results = if self.parallel {
             self.solvers
                 .par_iter_mut()
+                .zip(self.problems.par_iter_mut())
                 .zip(self.data.par_iter().zip(starts.par_iter()))
                 .map(job)
                 .collect()
         } else {
             self.solvers
                 .iter_mut()
+                .zip(self.problems.iter_mut())
                 .zip(self.data.iter().zip(starts.iter()))
                 .map(job)
                 .collect()
+        };
+        match &mut self.last_c {
+            Some(last) => last.copy_from_slice(c),
+            None => self.last_c = Some(c.to_vec()),
         }
+        results
     }
 }
 
-/// `T C_s Tᵀ` for a `size×n` coupling (O(size²) when `T` is a scaled permutation).
-fn transported(t: &[f64], cs: &[f64], size: usize, n: usize) -> Vec<f64> {
-    if let Some(sigma) = plan_permutation(t, size, n) {
-        let w = 1.0 / (size * size) as f64;
-        let mut out = vec![0.0; size * size];
-        for i in 0..size {
-            for k in 0..size {
-                out[i * size + k] = w * cs[sigma[i] * n + sigma[k]];
+/// `acc += w · T C_s Tᵀ` for a `size×n` coupling (O(size²) when `T` is a scaled permutation,
+/// given as `sigma` or found in `t`).
+#[allow(clippy::too_many_arguments)]
+fn add_transported(
+    acc: &mut [f64],
+    w: f64,
+    t: &[f64],
+    sigma: Option<&[usize]>,
+    cs: &[f64],
+    size: usize,
+    n: usize,
+) {
+    let found;
+    let sigma = match sigma {
+        Some(s) => Some(s),
+        None => {
+            found = plan_permutation(t, size, n);
+            found.as_deref()
+        }
+    };
+    if let Some(sigma) = sigma {
+        let w = w / (size * size) as f64;
+        for (row, &si) in acc.chunks_exact_mut(size).zip(sigma) {
+            let src = &cs[si * n..(si + 1) * n];
+            for (a, &sk) in row.iter_mut().zip(sigma) {
+                *a += w * src[sk];
             }
         }
-        return out;
+        return;
     }
     let mut tmp = vec![0.0; size * n];
-    let mut out = vec![0.0; size * size];
     gemm(size, n, n, 1.0, t, cs, 0.0, &mut tmp);
-    gemm_bt(size, n, size, 1.0, &tmp, t, 0.0, &mut out);
-    out
+    gemm_bt(size, n, size, w, &tmp, t, 1.0, acc);
 }
 
+/// The closed-form update of `C` from the couplings (`sigmas[s]`: coupling `s` as a
+/// permutation, when known).
 fn update(
     data: &[Input],
     weights: &[f64],
     couplings: &[Option<Vec<f64>>],
+    sigmas: &[Option<Vec<usize>>],
     size: usize,
     pb: &[f64],
     loss: Loss,
 ) -> Vec<f64> {
     let mut acc = vec![0.0; size * size];
-    for ((d, w), t) in data.iter().zip(weights).zip(couplings) {
+    for (((d, w), t), sigma) in data.iter().zip(weights).zip(couplings).zip(sigmas) {
         if *w == 0.0 {
             continue;
         }
         let t = t.as_ref().expect("couplings solved before the update");
-        let cs: Vec<f64> = match loss {
-            Loss::Square => d.c.clone(),
+        let cs: std::borrow::Cow<'_, [f64]> = match loss {
+            Loss::Square => std::borrow::Cow::Borrowed(&d.c),
             Loss::Kl => d.c.iter().map(|v| v.ln()).collect(),
         };
-        for (a, v) in acc.iter_mut().zip(transported(t, &cs, size, d.n)) {
-            *a += w * v;
-        }
+        add_transported(&mut acc, *w, t, sigma.as_deref(), &cs, size, d.n);
     }
     for i in 0..size {
         for k in 0..size {
@@ -570,16 +628,25 @@ fn default_init(data: &[Input], weights: &[f64], pb: &[f64], loss: Loss) -> Vec<
     };
     let wsum: f64 = chosen.iter().map(|&s| weights[s]).sum();
     let mut couplings = vec![None; data.len()];
+    let mut sigmas = vec![None; data.len()];
+    for &s in &chosen {
+        // Equal marginals: the north-west corner is the identity pairing, applied in O(n²).
+        if data[s].p == pb {
+            couplings[s] = Some(Vec::new());
+            sigmas[s] = Some((0..size).collect());
+        } else {
+            couplings[s] = Some(northwest(pb, &data[s].p));
+        }
+    }
     let mut w = vec![0.0; data.len()];
     for &s in &chosen {
-        couplings[s] = Some(northwest(pb, &data[s].p));
         w[s] = if wsum > 0.0 {
             weights[s] / wsum
         } else {
             1.0 / chosen.len() as f64
         };
     }
-    update(data, &w, &couplings, size, pb, loss)
+    update(data, &w, &couplings, &sigmas, size, pb, loss)
 }
 
 /// The north-west-corner coupling of `a` and `b` in index order, dense.

@@ -123,6 +123,8 @@ pub(crate) struct Structures {
     pub h2t: Vec<f64>,
     /// `pᵀ f1(C1) p + qᵀ f2(C2) q`.
     pub c0: f64,
+    /// Its second term, `qᵀ f2(C2) q`, kept for [`Structures::replace_c1`].
+    pub c0_2: f64,
 }
 
 impl Structures {
@@ -172,7 +174,8 @@ impl Structures {
             Symmetry::Asymmetric => false,
             Symmetry::Auto => is_symmetric_rel(&c1, n1) && is_symmetric_rel(&c2, n2),
         };
-        let c0 = quad_form(&c1, n1, &p, |a| loss.f1(a)) + quad_form(&c2, n2, &q, |b| loss.f2(b));
+        let c0_2 = quad_form(&c2, n2, &q, |b| loss.f2(b));
+        let c0 = quad_form(&c1, n1, &p, |a| loss.f1(a)) + c0_2;
         if !c0.is_finite() {
             return Err(OtError::Numerical {
                 stage: "GW set-up",
@@ -198,7 +201,35 @@ impl Structures {
             c1t,
             h2t,
             c0,
+            c0_2,
         })
+    }
+
+    /// The same problem with another first structure of the same size (checked as [`Self::new`]
+    /// checks it): a barycenter's rounds change `C` and keep every input's `h2(C2)`.
+    pub(crate) fn replace_c1(&mut self, c1: &[f64], loss: Loss) -> Result<()> {
+        let n1 = self.n1;
+        debug_assert_eq!(c1.len(), n1 * n1);
+        loss.check_domain(c1, n1, &[], 0)?;
+        if self.symmetric && !is_symmetric_rel(c1, n1) {
+            return Err(OtError::InvalidOption {
+                name: "symmetric",
+                reason: "C1 is not symmetric; use auto or no".into(),
+            });
+        }
+        let c0 = quad_form(c1, n1, &self.p, |a| loss.f1(a)) + self.c0_2;
+        if !c0.is_finite() {
+            return Err(OtError::Numerical {
+                stage: "GW set-up",
+                reason: "the loss of the entries overflows f64; rescale C1 and C2 (the square-loss GW scales with the square of the entries)".into(),
+            });
+        }
+        self.c1.copy_from_slice(c1);
+        if !self.symmetric {
+            self.c1t = transpose(c1, n1, n1);
+        }
+        self.c0 = c0;
+        Ok(())
     }
 
     /// A user's start coupling as row-major storage: shape `n1×n2`, finite, non-negative, with
@@ -278,6 +309,14 @@ pub(crate) fn line_search_quad(a: f64, b: f64) -> f64 {
     }
 }
 
+/// How a problem's `C1` moved since a solver's last solve (see
+/// [`GwSolver::solve_prepared_after`]): the previous `C1` and how many entries differ.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct C1Shift<'a> {
+    pub old_c1: &'a [f64],
+    pub changed: usize,
+}
+
 /// Raw result of a solve on prepared structures.
 #[derive(Debug, Clone)]
 pub(crate) struct CoreResult {
@@ -285,6 +324,8 @@ pub(crate) struct CoreResult {
     pub plan: Vec<f64>,
     pub iterations: usize,
     pub converged: bool,
+    /// The plan as a permutation (`plan = P_sigma / n`), when it is one.
+    pub sigma: Option<Vec<usize>>,
 }
 
 /// A conditional-gradient GW solver that owns its scratch space and warm LP state, for reuse
@@ -383,9 +424,25 @@ impl GwSolver {
         init: Option<&[f64]>,
         opts: &GwOptions,
     ) -> CoreResult {
+        self.solve_prepared_after(s, init, None, opts)
+    }
+
+    /// [`Self::solve_prepared`] where `shift` may say how `s` differs from this solver's last
+    /// problem: only in `C1`. A start at that solve's last LP vertex then updates its cross
+    /// term by `ΔC1 · G H2` in O(changed entries · n2) instead of a GEMM: a barycenter's next
+    /// round, whose `C` moved only in the rows and columns of the few points whose couplings
+    /// moved.
+    pub(crate) fn solve_prepared_after(
+        &mut self,
+        s: &Structures,
+        init: Option<&[f64]>,
+        shift: Option<C1Shift<'_>>,
+        opts: &GwOptions,
+    ) -> CoreResult {
         let (n1, n2) = (s.n1, s.n2);
         let nn = n1 * n2;
-        self.prev_vertex = None;
+        let last_vertex = self.prev_vertex.take();
+        let had_state = self.b.len() == nn;
         self.a_in_b = false;
         self.a_lost = false;
         // Every buffer is written before it is read: only the length matters.
@@ -401,6 +458,7 @@ impl GwSolver {
         // the cross terms negated (`a = -A`, `b = -B`): `a` is then the LP cost as it stands.
         let mut t: Vec<f64>;
         let mut rank_one: Option<(Vec<f64>, Vec<f64>)> = None;
+        let mut start_cells = None;
         match init {
             None => {
                 t = vec![0.0; nn];
@@ -422,22 +480,40 @@ impl GwSolver {
             }
             Some(t0) => {
                 t = t0.to_vec();
-                s.cross(&t, &mut self.y, &mut self.a);
-                self.a.iter_mut().for_each(|v| *v = -*v);
-                if !s.symmetric {
-                    s.cross_adjoint(&t, &mut self.y, &mut self.ap);
-                    self.ap.iter_mut().for_each(|v| *v = -*v);
+                if let Some(cells) = sparse_cells(&t, n1, n2) {
+                    // A vertex start (a pairing, the last barycenter round's plan): its cross
+                    // term is a row gather and one GEMM, and it becomes the LP's previous
+                    // vertex, so a first LP that returns it again costs no product at all.
+                    start_cells = Some(cells.clone());
+                    match shift {
+                        Some(shift)
+                            if s.symmetric
+                                && had_state
+                                && shift.changed * 8 <= nn
+                                && last_vertex.as_ref() == Some(&cells) =>
+                        {
+                            self.shift_at_vertex(s, shift, cells)
+                        }
+                        _ => self.start_at_vertex(s, cells),
+                    }
+                } else {
+                    s.cross(&t, &mut self.y, &mut self.a);
+                    self.a.iter_mut().for_each(|v| *v = -*v);
+                    if !s.symmetric {
+                        s.cross_adjoint(&t, &mut self.y, &mut self.ap);
+                        self.ap.iter_mut().for_each(|v| *v = -*v);
+                    }
                 }
             }
         }
-        let mut value = s.c0 + dot(&t, &self.a);
-        // While T is an LP vertex (every full step), it is kept as its cells and the dense `t`
-        // is stale: inner products with T are then O(cells) instead of O(n1 n2).
-        let mut t_vertex: Option<Vec<(usize, usize, f64)>> = None;
+        // While T is an LP vertex (every full step, a sparse start), it is kept as its cells
+        // and the dense `t` may be stale: inner products with T are then O(cells), not O(n1 n2).
+        let mut t_vertex: Option<Vec<(usize, usize, f64)>> = start_cells;
         let inner = |t: &[f64], vertex: &Option<Vec<(usize, usize, f64)>>, x: &[f64]| match vertex {
             Some(cells) => cells.iter().map(|&(i, j, f)| f * x[i * n2 + j]).sum(),
             None => dot(t, x),
         };
+        let mut value = s.c0 + inner(&t, &t_vertex, self.a_cur());
         let mut converged = false;
         let mut it = 0;
         let warm_first = init.is_some();
@@ -527,8 +603,9 @@ impl GwSolver {
         }
         // Tracked cross terms carry round-off from blends and rank updates: report the plan's
         // exact value (O(n²) for a permutation).
-        value = match sigma.or_else(|| crate::grad::plan_permutation(&t, n1, n2)) {
-            Some(sigma) => s.value_permutation(&sigma),
+        let sigma = sigma.or_else(|| crate::grad::plan_permutation(&t, n1, n2));
+        value = match &sigma {
+            Some(sigma) => s.value_permutation(sigma),
             None => s.value_dense(&t),
         };
         CoreResult {
@@ -536,7 +613,52 @@ impl GwSolver {
             plan: t,
             iterations: it,
             converged,
+            sigma,
         }
+    }
+
+    /// `-A` (and `-A'`) of a sparse start plan, held as the previous vertex with `A = B`.
+    fn start_at_vertex(&mut self, s: &Structures, cells: Vec<(usize, usize, f64)>) {
+        let (n1, n2) = (s.n1, s.n2);
+        let h2_cols = if s.symmetric { &s.h2 } else { &s.h2t };
+        gather_rows(&cells, h2_cols, n2, &mut self.y);
+        gemm(n1, n1, n2, -1.0, &s.c1, &self.y, 0.0, &mut self.b);
+        if s.symmetric {
+            self.a_in_b = true;
+        } else {
+            gather_rows(&cells, &s.h2, n2, &mut self.y);
+            gemm(n1, n1, n2, -1.0, &s.c1t, &self.y, 0.0, &mut self.bp);
+            self.a.copy_from_slice(&self.b);
+            self.ap.copy_from_slice(&self.bp);
+        }
+        self.prev_vertex = Some(cells);
+    }
+
+    /// `b -= (C1 - old C1) · G H2` for the vertex `G` whose `-C1_old G H2` `b` holds (symmetric
+    /// problems), which then stands as the start's `-A = -B`: one row update per changed entry.
+    fn shift_at_vertex(
+        &mut self,
+        s: &Structures,
+        shift: C1Shift<'_>,
+        cells: Vec<(usize, usize, f64)>,
+    ) {
+        let (n1, n2) = (s.n1, s.n2);
+        gather_rows(&cells, &s.h2, n2, &mut self.y);
+        for i in 0..n1 {
+            let new = &s.c1[i * n1..(i + 1) * n1];
+            let old = &shift.old_c1[i * n1..(i + 1) * n1];
+            let out = &mut self.b[i * n2..(i + 1) * n2];
+            for (k, (x, x0)) in new.iter().zip(old).enumerate() {
+                let d = x - x0;
+                if d != 0.0 {
+                    for (o, y) in out.iter_mut().zip(&self.y[k * n2..(k + 1) * n2]) {
+                        *o -= d * y;
+                    }
+                }
+            }
+        }
+        self.a_in_b = true;
+        self.prev_vertex = Some(cells);
     }
 
     /// The current `-A`.
@@ -695,6 +817,21 @@ fn scatter(cells: &[(usize, usize, f64)], n2: usize, t: &mut [f64]) {
     }
 }
 
+/// The non-zero cells of a plan, row-sorted, when it has at most `n1 + n2` of them (as many
+/// as an LP vertex can); `None` for a denser plan.
+fn sparse_cells(t: &[f64], n1: usize, n2: usize) -> Option<Vec<(usize, usize, f64)>> {
+    let mut cells = Vec::with_capacity(n1 + n2);
+    for (k, &v) in t.iter().enumerate() {
+        if v != 0.0 {
+            if cells.len() == n1 + n2 {
+                return None;
+            }
+            cells.push((k / n2, k % n2, v));
+        }
+    }
+    Some(cells)
+}
+
 /// `out = G · m` for sparse `G` (n1×n2) given by its cells and row-major `m` (n2×n2).
 fn gather_rows(cells: &[(usize, usize, f64)], m: &[f64], n2: usize, out: &mut [f64]) {
     out.iter_mut().for_each(|v| *v = 0.0);
@@ -824,6 +961,88 @@ mod tests {
                 for (got, w) in solver.a_cur().iter().zip(&want) {
                     assert!((got + w).abs() <= 1e-12 * scale, "n={n}: {got} vs {}", -w);
                 }
+            }
+        }
+    }
+
+    /// A start at the last LP vertex after `C1` moved in a few rows and columns (a barycenter's
+    /// next round) updates the cross term instead of recomputing it: the same plan and value
+    /// as the same solver recomputing it, and a tracked `-A` equal to the recomputed one.
+    #[test]
+    fn shifted_start_matches_the_recomputed_start() {
+        let mut state = 5u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let n = 48;
+        let u = vec![1.0 / n as f64; n];
+        for round in 0..6 {
+            let mut sym = || {
+                let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
+                (0..n * n)
+                    .map(|k| m[k] + m[(k % n) * n + k / n])
+                    .collect::<Vec<f64>>()
+            };
+            let (c1, c2) = (sym(), sym());
+            let mut s = Structures::new(
+                c1.clone(),
+                n,
+                c2,
+                n,
+                u.clone(),
+                u.clone(),
+                Loss::Square,
+                Symmetry::Symmetric,
+            )
+            .unwrap();
+            let mut solver = GwSolver::new();
+            solver.solve_prepared(&s, None, &GwOptions::default());
+            let mut start = vec![0.0; n * n];
+            scatter(solver.prev_vertex.as_ref().unwrap(), n, &mut start);
+            // Points 3, 17 and (in odd rounds) 40 move: their rows and columns of C1 change.
+            let mut moved = c1.clone();
+            for &p in [3usize, 17, 40].iter().take(2 + round % 2) {
+                for k in 0..n {
+                    let d = 0.5 * rnd();
+                    moved[p * n + k] += d;
+                    if k != p {
+                        moved[k * n + p] += d;
+                    }
+                }
+            }
+            let changed = c1.iter().zip(&moved).filter(|(a, b)| a != b).count();
+            assert!(changed * 8 <= n * n, "the test must take the shifted path");
+            s.replace_c1(&moved, Loss::Square).unwrap();
+            // The twin keeps the same warm LP state and recomputes the cross term.
+            let mut twin = solver.clone();
+            let shift = C1Shift {
+                old_c1: &c1,
+                changed,
+            };
+            let got =
+                solver.solve_prepared_after(&s, Some(&start), Some(shift), &GwOptions::default());
+            let want = twin.solve_prepared(&s, Some(&start), &GwOptions::default());
+            // Equal up to the rounding of two ways to compute the cross term.
+            for (a, b) in got.plan.iter().zip(&want.plan) {
+                assert!((a - b).abs() <= 1e-12, "round {round}: plans {a} vs {b}");
+            }
+            assert_eq!(got.iterations, want.iterations, "round {round}");
+            assert!(
+                (got.value - want.value).abs() <= 1e-12 * want.value.abs(),
+                "round {round}"
+            );
+            let (mut tmp, mut cross) = (vec![0.0; n * n], vec![0.0; n * n]);
+            s.cross(&got.plan, &mut tmp, &mut cross);
+            let scale = cross.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (a, w) in solver.a_cur().iter().zip(&cross) {
+                assert!(
+                    (a + w).abs() <= 1e-12 * scale,
+                    "round {round}: {a} vs {}",
+                    -w
+                );
             }
         }
     }

@@ -33,10 +33,32 @@ pub fn pow2_scale(max_abs: f64) -> f64 {
 
 /// Largest finite magnitude over matrices (0 when none).
 pub(crate) fn max_abs<'a>(ms: impl IntoIterator<Item = ArrayView2<'a, f64>>) -> f64 {
-    ms.into_iter()
-        .flat_map(|m| m.into_iter().copied())
-        .filter(|v| v.is_finite())
-        .fold(0.0, |a, v| a.max(v.abs()))
+    // Eight lanes over contiguous storage vectorise; `a < INFINITY` also skips NaN.
+    let fold = |acc: &mut [f64; 8], v: f64, k: usize| {
+        let a = v.abs();
+        if a < f64::INFINITY && a > acc[k] {
+            acc[k] = a;
+        }
+    };
+    let mut acc = [0.0f64; 8];
+    for m in ms {
+        match m.as_slice() {
+            Some(s) => {
+                let mut chunks = s.chunks_exact(8);
+                for c in &mut chunks {
+                    for (k, &v) in c.iter().enumerate() {
+                        fold(&mut acc, v, k);
+                    }
+                }
+                chunks
+                    .remainder()
+                    .iter()
+                    .for_each(|&v| fold(&mut acc, v, 0));
+            }
+            None => m.iter().for_each(|&v| fold(&mut acc, v, 0)),
+        }
+    }
+    acc.iter().fold(0.0, |a, &v| a.max(v))
 }
 
 /// A square structure matrix copied to contiguous row-major storage, checked finite.
