@@ -88,6 +88,48 @@ fn barycenter_terminates_in_every_mode() {
     assert!(more.objective <= warm.objective + 1e-12);
 }
 
+/// The inputs' solves on rayon's threads or one after the other give the same barycenter, bit
+/// for bit, in every mode and from the pairing start (each input's solver and state are its own).
+#[test]
+fn barycenter_is_the_same_in_parallel_and_serially() {
+    let cs = [
+        cloud(64, 2, 4),
+        cloud(64, 3, 5),
+        cloud(64, 2, 6),
+        cloud(64, 3, 7),
+    ];
+    let inputs: Vec<BarycenterInput> = cs
+        .iter()
+        .map(|c| BarycenterInput {
+            c: c.view(),
+            p: None,
+        })
+        .collect();
+    let w = [0.4, 0.3, 0.2, 0.1];
+    let pairing = Array2::<f64>::eye(64) / 64.0;
+    let starts = vec![Some(pairing.view()); cs.len()];
+    for start in [
+        CouplingStart::Warm,
+        CouplingStart::Cold,
+        CouplingStart::Best,
+    ] {
+        let run = |parallel: bool, from: &[Option<ndarray::ArrayView2<'_, f64>>]| {
+            let opts = BarycenterOptions {
+                start,
+                parallel,
+                ..Default::default()
+            };
+            gw_barycenter_from(&inputs, &w, 64, None, from, &opts).unwrap()
+        };
+        for from in [&[][..], &starts[..]] {
+            let (par, ser) = (run(true, from), run(false, from));
+            assert_eq!(par.c, ser.c, "{start:?}");
+            assert_eq!(par.couplings, ser.couplings, "{start:?}");
+            assert_eq!(par.objective, ser.objective, "{start:?}");
+        }
+    }
+}
+
 #[test]
 fn batch_equals_sequential_and_is_deterministic() {
     let cs: Vec<Array2<f64>> = (0..6)

@@ -299,7 +299,7 @@ pub fn consensus(
         gw: opts.gw_options(),
         start: CouplingStart::Warm,
         final_cold_restart: false,
-        parallel: true,
+        parallel: opts.parallel,
         ..BarycenterOptions::default()
     };
     let r = gw_barycenter_from(&inputs, lambda, size, None, &starts, &bopts).map_err(|source| {
@@ -330,6 +330,9 @@ pub struct StructureOptions {
     pub barycenter_couplings: Couplings,
     /// Start of the solved barycenter's first coupling solves.
     pub barycenter_start: CouplingInit,
+    /// Stage 1's modalities (input kernels, barycenter solves) on rayon's threads; else one
+    /// after the other on the calling thread. Same results either way.
+    pub parallel: bool,
 }
 
 impl StructureOptions {
@@ -344,6 +347,7 @@ impl StructureOptions {
             couplings: c.couplings,
             barycenter_couplings: c.barycenter_couplings,
             barycenter_start: c.barycenter_start,
+            parallel: true,
         }
     }
 
@@ -784,7 +788,15 @@ pub fn stage1(
     let t0 = std::time::Instant::now();
     let rows = split_rows(specs, batch);
     let feats: Vec<&InputFeatures> = features.iter().collect();
-    let kernels = par_kernels(&feats, &rows)?;
+    let kernels = if opts.parallel {
+        par_kernels(&feats, &rows)?
+    } else {
+        feats
+            .iter()
+            .zip(&rows)
+            .map(|(f, r)| f.kernel_of(r))
+            .collect::<Result<Vec<_>>>()?
+    };
     let t1 = std::time::Instant::now();
     // The barycenter wants batch positions, the kernels split rows.
     let positions: Vec<Vec<usize>> = specs.iter().map(|s| batch.rows[&s.name].clone()).collect();
@@ -828,6 +840,33 @@ mod tests {
             couplings: Couplings::Solved,
             barycenter_couplings: Couplings::Solved,
             barycenter_start: CouplingInit::Product,
+            parallel: true,
+        }
+    }
+
+    /// Stage 1's barycenter on rayon's threads or one modality after the other (the trainer's
+    /// choice on two threads): the same `C*`, bit for bit, from either start.
+    #[test]
+    fn consensus_is_the_same_in_parallel_and_serially() {
+        let n = 24;
+        let ks: Vec<Array2<f64>> = (0..4)
+            .map(|s| {
+                rbf_kernel(cloud(n, 2 + s % 2, 50 + s as u64).view(), None)
+                    .unwrap()
+                    .0
+            })
+            .collect();
+        let rows = vec![(0..n).collect::<Vec<usize>>(); 4];
+        let lambda = [0.4, 0.3, 0.2, 0.1];
+        for start in [CouplingInit::Pairing, CouplingInit::Product] {
+            let at = |parallel| StructureOptions {
+                barycenter_start: start,
+                parallel,
+                ..opts()
+            };
+            let par = consensus(&ks, &rows, &lambda, n, &at(true)).unwrap();
+            let ser = consensus(&ks, &rows, &lambda, n, &at(false)).unwrap();
+            assert_eq!(par, ser, "{start:?}");
         }
     }
 

@@ -111,6 +111,20 @@ fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
     c.init()
 }
 
+/// Runs stage 1 `f`: on `pool` when its modalities are solved in parallel, else on the calling
+/// thread (its own, beside the step), holding none of the pool's threads.
+fn stage1_on<R: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    opts: &crate::structure::StructureOptions,
+    f: impl FnOnce() -> R + Send,
+) -> R {
+    if opts.parallel {
+        install(pool, f)
+    } else {
+        f()
+    }
+}
+
 /// Held while a model is seeded and initialised.
 static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
@@ -284,8 +298,14 @@ impl Trainer {
             .iter()
             .map(|s| InputScaler::fit(s, &data.splits["train"].modalities[&s.name]))
             .collect();
+        let mut settings = LossSettings::of(&cfg);
+        // Stage 1 runs beside the step. On two threads one of them is the step's: stage 1 spread
+        // over the pool left three busy threads on two cores (six-view, M = 5 / 6: UniOMA /
+        // Pairwise 1.20 / 1.30x over six runs, against 1.12 / 1.15x serial on its own thread;
+        // BENCHMARKS.md, issue 15 fourth round). Results are the same either way.
+        settings.structure.parallel = install(pool.as_deref(), rayon::current_num_threads) > 2;
         let t = Trainer {
-            settings: LossSettings::of(&cfg),
+            settings,
             cfg,
             out: out.to_path_buf(),
             data,
@@ -477,7 +497,7 @@ impl Trainer {
             let pending = gw.then(|| match ready {
                 Some(h) => Pending::Ahead(h),
                 None => Pending::Here(scope.spawn(|| {
-                    install(loss_fn.pool, || {
+                    stage1_on(loss_fn.pool, &settings.structure, || {
                         stage1(features, specs, &settings.structure, batch, &here_lambda)
                     })
                 })),
@@ -491,7 +511,7 @@ impl Trainer {
             let (opts, pool) = (self.settings.structure, self.pool.clone());
             let (next, lambda) = (next.clone(), lambda.clone());
             std::thread::spawn(move || {
-                install(pool.as_deref(), || {
+                stage1_on(pool.as_deref(), &opts, || {
                     stage1(&features["train"], &specs, &opts, &next, &lambda)
                 })
             })
@@ -770,7 +790,7 @@ impl Trainer {
             };
             // The GW term is measured whatever the objective.
             let s1 = || {
-                install(pool, || {
+                stage1_on(pool, &self.settings.structure, || {
                     stage1(
                         &self.features[split],
                         &self.data.specs,
