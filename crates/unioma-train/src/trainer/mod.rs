@@ -301,8 +301,8 @@ impl Trainer {
         let mut settings = LossSettings::of(&cfg);
         // Stage 1 runs beside the step. On two threads one of them is the step's: stage 1 spread
         // over the pool left three busy threads on two cores (six-view, M = 5 / 6: UniOMA /
-        // Pairwise 1.20 / 1.30x over six runs, against 1.12 / 1.15x serial on its own thread;
-        // BENCHMARKS.md, issue 15 fourth round). Results are the same either way.
+        // Pairwise medians 1.16 / 1.28x over six runs, against 1.13 / 1.15x over three serial
+        // on its own thread; BENCHMARKS.md, issue 15 fourth round). Same results either way.
         settings.structure.parallel = install(pool.as_deref(), rayon::current_num_threads) > 2;
         let t = Trainer {
             settings,
