@@ -929,38 +929,48 @@ pub fn gromov_wasserstein_from(
 mod tests {
     use super::*;
 
+    /// A seeded uniform generator on [0, 1) (a 64-bit LCG's top 53 bits).
+    fn uniform(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        }
+    }
+
+    /// A random symmetric `n x n` matrix, row-major.
+    fn symmetric(n: usize, rnd: &mut impl FnMut() -> f64) -> Vec<f64> {
+        let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
+        (0..n * n).map(|k| m[k] + m[(k % n) * n + k / n]).collect()
+    }
+
+    /// The solver's tracked `-A` equals `-H1 T H2ᵀ` recomputed from `plan`.
+    fn assert_tracks_cross(solver: &GwSolver, s: &Structures, plan: &[f64], what: &str) {
+        let nn = s.n1 * s.n2;
+        let (mut tmp, mut want) = (vec![0.0; nn], vec![0.0; nn]);
+        s.cross(plan, &mut tmp, &mut want);
+        let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (got, w) in solver.a_cur().iter().zip(&want) {
+            assert!((got + w).abs() <= 1e-12 * scale, "{what}: {got} vs {}", -w);
+        }
+    }
+
     /// The tracked `-A` (rank updates in place, the shared `A = B` state and its undo) matches
     /// `-H1 T H2ᵀ` recomputed from the returned plan, on random symmetric matrices, whose FW
     /// steps are often partial.
     #[test]
     fn tracked_cross_term_matches_plan() {
-        let mut state = 3u64;
-        let mut rnd = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 11) as f64) / ((1u64 << 53) as f64)
-        };
+        let mut rnd = uniform(3);
         let mut solver = GwSolver::new();
         for n in [12usize, 40, 70] {
             for _ in 0..4 {
-                let mut sym = || {
-                    let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
-                    (0..n * n)
-                        .map(|k| m[k] + m[(k % n) * n + k / n])
-                        .collect::<Vec<f64>>()
-                };
-                let (c1, c2) = (sym(), sym());
+                let (c1, c2) = (symmetric(n, &mut rnd), symmetric(n, &mut rnd));
                 let u = vec![1.0 / n as f64; n];
                 let s = Structures::new(c1, n, c2, n, u.clone(), u, Loss::Square, Symmetry::Auto)
                     .unwrap();
                 let r = solver.solve_prepared(&s, None, &GwOptions::default());
-                let (mut tmp, mut want) = (vec![0.0; n * n], vec![0.0; n * n]);
-                s.cross(&r.plan, &mut tmp, &mut want);
-                let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                for (got, w) in solver.a_cur().iter().zip(&want) {
-                    assert!((got + w).abs() <= 1e-12 * scale, "n={n}: {got} vs {}", -w);
-                }
+                assert_tracks_cross(&solver, &s, &r.plan, &format!("n={n}"));
             }
         }
     }
@@ -970,23 +980,11 @@ mod tests {
     /// as the same solver recomputing it, and a tracked `-A` equal to the recomputed one.
     #[test]
     fn shifted_start_matches_the_recomputed_start() {
-        let mut state = 5u64;
-        let mut rnd = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 11) as f64) / ((1u64 << 53) as f64)
-        };
+        let mut rnd = uniform(5);
         let n = 48;
         let u = vec![1.0 / n as f64; n];
         for round in 0..6 {
-            let mut sym = || {
-                let m: Vec<f64> = (0..n * n).map(|_| rnd()).collect();
-                (0..n * n)
-                    .map(|k| m[k] + m[(k % n) * n + k / n])
-                    .collect::<Vec<f64>>()
-            };
-            let (c1, c2) = (sym(), sym());
+            let (c1, c2) = (symmetric(n, &mut rnd), symmetric(n, &mut rnd));
             let mut s = Structures::new(
                 c1.clone(),
                 n,
@@ -1034,16 +1032,7 @@ mod tests {
                 (got.value - want.value).abs() <= 1e-12 * want.value.abs(),
                 "round {round}"
             );
-            let (mut tmp, mut cross) = (vec![0.0; n * n], vec![0.0; n * n]);
-            s.cross(&got.plan, &mut tmp, &mut cross);
-            let scale = cross.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            for (a, w) in solver.a_cur().iter().zip(&cross) {
-                assert!(
-                    (a + w).abs() <= 1e-12 * scale,
-                    "round {round}: {a} vs {}",
-                    -w
-                );
-            }
+            assert_tracks_cross(&solver, &s, &got.plan, &format!("round {round}"));
         }
     }
 
@@ -1052,13 +1041,7 @@ mod tests {
     /// with a fresh solver.
     #[test]
     fn one_shot_reuse_is_history_free() {
-        let mut state = 11u64;
-        let mut rnd = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 11) as f64) / ((1u64 << 53) as f64)
-        };
+        let mut rnd = uniform(11);
         let mut dist = |n: usize| {
             let pts: Vec<f64> = (0..2 * n).map(|_| rnd()).collect();
             Array2::from_shape_fn((n, n), |(i, k)| {

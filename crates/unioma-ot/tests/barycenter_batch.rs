@@ -23,18 +23,22 @@ fn cloud(n: usize, d: usize, seed: u64) -> Array2<f64> {
     c
 }
 
+/// The structures as barycenter inputs with uniform marginals.
+fn uniform_inputs(cs: &[Array2<f64>]) -> Vec<BarycenterInput<'_>> {
+    cs.iter()
+        .map(|c| BarycenterInput {
+            c: c.view(),
+            p: None,
+        })
+        .collect()
+}
+
 /// Every start mode stops well before its cap at N = 96 (POT's default loop can run to its
 /// 1000-iteration cap there), and the objective is consistent with the couplings.
 #[test]
 fn barycenter_terminates_in_every_mode() {
     let cs = [cloud(96, 2, 1), cloud(96, 3, 2), cloud(80, 2, 3)];
-    let inputs: Vec<BarycenterInput> = cs
-        .iter()
-        .map(|c| BarycenterInput {
-            c: c.view(),
-            p: None,
-        })
-        .collect();
+    let inputs = uniform_inputs(&cs);
     let w = [0.5, 0.3, 0.2];
     for start in [
         CouplingStart::Warm,
@@ -98,13 +102,7 @@ fn barycenter_is_the_same_in_parallel_and_serially() {
         cloud(64, 2, 6),
         cloud(64, 3, 7),
     ];
-    let inputs: Vec<BarycenterInput> = cs
-        .iter()
-        .map(|c| BarycenterInput {
-            c: c.view(),
-            p: None,
-        })
-        .collect();
+    let inputs = uniform_inputs(&cs);
     let w = [0.4, 0.3, 0.2, 0.1];
     let pairing = Array2::<f64>::eye(64) / 64.0;
     let starts = vec![Some(pairing.view()); cs.len()];
