@@ -491,17 +491,25 @@ impl Couplings<'_> {
             old_c1,
             changed: old_c1.iter().zip(c).filter(|(a, b)| a != b).count(),
         });
+        // Rounds after the first swap `C` into each input's problem: its checks and constant
+        // once for all of them.
+        let first = if self.problems.iter().any(Option::is_some) {
+            let symmetric = symmetry == Symmetry::Symmetric;
+            Some(Structures::first_part(c, size, pb, opts.loss, symmetric)?)
+        } else {
+            None
+        };
         type Job<'j> = (
             (&'j mut GwSolver, &'j mut Option<Structures>),
             (&'j Input, &'j Option<Vec<f64>>),
         );
         let job = |((solver, problem), (d, t0)): Job<'_>| -> Result<CoreResult> {
-            let s = match problem {
-                Some(s) => {
-                    s.replace_c1(c, opts.loss)?;
+            let s = match (problem.as_mut(), first) {
+                (Some(s), Some(c0_1)) => {
+                    s.replace_c1(c, c0_1)?;
                     s
                 }
-                None => problem.insert(Structures::new(
+                _ => problem.insert(Structures::new(
                     c.to_vec(),
                     size,
                     d.c.clone(),

@@ -205,19 +205,33 @@ impl Structures {
         })
     }
 
-    /// The same problem with another first structure of the same size (checked as [`Self::new`]
-    /// checks it): a barycenter's rounds change `C` and keep every input's `h2(C2)`.
-    pub(crate) fn replace_c1(&mut self, c1: &[f64], loss: Loss) -> Result<()> {
-        let n1 = self.n1;
-        debug_assert_eq!(c1.len(), n1 * n1);
+    /// The checks [`Self::new`] makes of a first structure `c1` (`n1 x n1`, marginal `p`) and
+    /// its part `pᵀ f1(C1) p` of the constant: computed once when several problems take the
+    /// same `C1` (a barycenter round's inputs), for [`Self::replace_c1`].
+    pub(crate) fn first_part(
+        c1: &[f64],
+        n1: usize,
+        p: &[f64],
+        loss: Loss,
+        symmetric: bool,
+    ) -> Result<f64> {
         loss.check_domain(c1, n1, &[], 0)?;
-        if self.symmetric && !is_symmetric_rel(c1, n1) {
+        if symmetric && !is_symmetric_rel(c1, n1) {
             return Err(OtError::InvalidOption {
                 name: "symmetric",
                 reason: "C1 is not symmetric; use auto or no".into(),
             });
         }
-        let c0 = quad_form(c1, n1, &self.p, |a| loss.f1(a)) + self.c0_2;
+        Ok(quad_form(c1, n1, p, |a| loss.f1(a)))
+    }
+
+    /// The same problem with another first structure of the same size and marginal, whose
+    /// [`Self::first_part`] is `c0_1`: a barycenter's rounds change `C` and keep every input's
+    /// `h2(C2)`.
+    pub(crate) fn replace_c1(&mut self, c1: &[f64], c0_1: f64) -> Result<()> {
+        let n1 = self.n1;
+        debug_assert_eq!(c1.len(), n1 * n1);
+        let c0 = c0_1 + self.c0_2;
         if !c0.is_finite() {
             return Err(OtError::Numerical {
                 stage: "GW set-up",
@@ -1013,7 +1027,8 @@ mod tests {
             }
             let changed = c1.iter().zip(&moved).filter(|(a, b)| a != b).count();
             assert!(changed * 8 <= n * n, "the test must take the shifted path");
-            s.replace_c1(&moved, Loss::Square).unwrap();
+            let c0_1 = Structures::first_part(&moved, n, &u, Loss::Square, true).unwrap();
+            s.replace_c1(&moved, c0_1).unwrap();
             // The twin keeps the same warm LP state and recomputes the cross term.
             let mut twin = solver.clone();
             let shift = C1Shift {
