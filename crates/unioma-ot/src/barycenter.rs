@@ -547,7 +547,6 @@ impl Couplings<'_> {
 
 /// `acc += w · T C_s Tᵀ` for a `size×n` coupling (O(size²) when `T` is a scaled permutation,
 /// given as `sigma` or found in `t`).
-#[allow(clippy::too_many_arguments)]
 fn add_transported(
     acc: &mut [f64],
     w: f64,
