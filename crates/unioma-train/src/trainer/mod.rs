@@ -111,17 +111,21 @@ fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
     c.init()
 }
 
-/// Runs stage 1 `f`: on `pool` when its modalities are solved in parallel, else on the calling
-/// thread (its own, beside the step), holding none of the pool's threads.
-fn stage1_on<R: Send>(
+/// [`stage1`] of `batch`: on `pool` when its modalities are solved in parallel, else on the
+/// calling thread (its own, beside the step), holding none of the pool's threads.
+fn placed_stage1(
     pool: Option<&rayon::ThreadPool>,
+    features: &[InputFeatures],
+    specs: &[ModalitySpec],
     opts: &crate::structure::StructureOptions,
-    f: impl FnOnce() -> R + Send,
-) -> R {
+    batch: &unioma_data::Batch,
+    lambda: &[f64],
+) -> Result<Stage1> {
+    let run = || stage1(features, specs, opts, batch, lambda);
     if opts.parallel {
-        install(pool, f)
+        install(pool, run)
     } else {
-        f()
+        run()
     }
 }
 
@@ -497,9 +501,8 @@ impl Trainer {
             let pending = gw.then(|| match ready {
                 Some(h) => Pending::Ahead(h),
                 None => Pending::Here(scope.spawn(|| {
-                    stage1_on(loss_fn.pool, &settings.structure, || {
-                        stage1(features, specs, &settings.structure, batch, &here_lambda)
-                    })
+                    let opts = &settings.structure;
+                    placed_stage1(loss_fn.pool, features, specs, opts, batch, &here_lambda)
                 })),
             });
             loss_fn.forward(&bt, &mut rng, pending.map(|p| move || p.join()))
@@ -511,9 +514,14 @@ impl Trainer {
             let (opts, pool) = (self.settings.structure, self.pool.clone());
             let (next, lambda) = (next.clone(), lambda.clone());
             std::thread::spawn(move || {
-                stage1_on(pool.as_deref(), &opts, || {
-                    stage1(&features["train"], &specs, &opts, &next, &lambda)
-                })
+                placed_stage1(
+                    pool.as_deref(),
+                    &features["train"],
+                    &specs,
+                    &opts,
+                    &next,
+                    &lambda,
+                )
             })
         });
         if prefetching {
@@ -790,15 +798,15 @@ impl Trainer {
             };
             // The GW term is measured whatever the objective.
             let s1 = || {
-                stage1_on(pool, &self.settings.structure, || {
-                    stage1(
-                        &self.features[split],
-                        &self.data.specs,
-                        &self.settings.structure,
-                        batch,
-                        &lambda,
-                    )
-                })
+                let (features, specs) = (&self.features[split], &self.data.specs);
+                placed_stage1(
+                    pool,
+                    features,
+                    specs,
+                    &self.settings.structure,
+                    batch,
+                    &lambda,
+                )
             };
             let parts = loss_fn.forward(&bt, &mut rng, Some(s1))?.parts;
             out.contrastive += parts.contrastive;
