@@ -163,10 +163,7 @@ impl Structures {
             Symmetry::Symmetric => {
                 for (name, c, n) in [("C1", &c1, n1), ("C2", &c2, n2)] {
                     if !is_symmetric_rel(c, n) {
-                        return Err(OtError::InvalidOption {
-                            name: "symmetric",
-                            reason: format!("{name} is not symmetric; use auto or no"),
-                        });
+                        return Err(not_symmetric(name));
                     }
                 }
                 true
@@ -177,10 +174,7 @@ impl Structures {
         let c0_2 = quad_form(&c2, n2, &q, |b| loss.f2(b));
         let c0 = quad_form(&c1, n1, &p, |a| loss.f1(a)) + c0_2;
         if !c0.is_finite() {
-            return Err(OtError::Numerical {
-                stage: "GW set-up",
-                reason: "the loss of the entries overflows f64; rescale C1 and C2 (the square-loss GW scales with the square of the entries)".into(),
-            });
+            return Err(constant_overflow());
         }
         // C2 itself is not kept: h2(C2) takes its storage.
         c2.iter_mut().for_each(|b| *b = loss.h2(*b));
@@ -217,10 +211,7 @@ impl Structures {
     ) -> Result<f64> {
         loss.check_domain(c1, n1, &[], 0)?;
         if symmetric && !is_symmetric_rel(c1, n1) {
-            return Err(OtError::InvalidOption {
-                name: "symmetric",
-                reason: "C1 is not symmetric; use auto or no".into(),
-            });
+            return Err(not_symmetric("C1"));
         }
         Ok(quad_form(c1, n1, p, |a| loss.f1(a)))
     }
@@ -233,10 +224,7 @@ impl Structures {
         debug_assert_eq!(c1.len(), n1 * n1);
         let c0 = c0_1 + self.c0_2;
         if !c0.is_finite() {
-            return Err(OtError::Numerical {
-                stage: "GW set-up",
-                reason: "the loss of the entries overflows f64; rescale C1 and C2 (the square-loss GW scales with the square of the entries)".into(),
-            });
+            return Err(constant_overflow());
         }
         self.c1.copy_from_slice(c1);
         if !self.symmetric {
@@ -310,6 +298,22 @@ fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64 + Copy) -> f
         .map(|i| dot_map(&m[i * n..(i + 1) * n], p, f))
         .collect();
     dot(p, &rows)
+}
+
+/// A structure declared symmetric that is not.
+fn not_symmetric(name: &str) -> OtError {
+    OtError::InvalidOption {
+        name: "symmetric",
+        reason: format!("{name} is not symmetric; use auto or no"),
+    }
+}
+
+/// The constant `pᵀ f1(C1) p + qᵀ f2(C2) q` beyond f64's range.
+fn constant_overflow() -> OtError {
+    OtError::Numerical {
+        stage: "GW set-up",
+        reason: "the loss of the entries overflows f64; rescale C1 and C2 (the square-loss GW scales with the square of the entries)".into(),
+    }
 }
 
 /// The minimiser of `a x² + b x` on `[0, 1]` (POT's `solve_1d_linesearch_quad`).
