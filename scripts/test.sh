@@ -6,15 +6,25 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/test_deps.sh
+# The Python package's venv (torch from PyPI: minutes of download) installs while cargo builds;
+# its log is shown if it fails.
+py_venv_log="$(mktemp)"
+setsid -w ./scripts/python_venv.sh > "$py_venv_log" 2>&1 &
+py_venv_pid=$!
+# Its own process group, stopped with this script: no pip left writing into the venv.
+trap 'kill -- "-$py_venv_pid" 2>/dev/null || true' EXIT
 # The generators' own physics checks (Python, in their venv).
 (cd generators && MUJOCO_GL=egl .venv/bin/python -m unittest discover -s tests)
 features="unioma-cli/hdf5 unioma-cli/gpu"
 # Mesa's Vulkan loader asks for a runtime dir even without a display.
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 cargo fmt --all -- --check
-cargo clippy --all-targets --release --features "$features" -- -D warnings
-# The default build (no gpu feature: the README's first command) has its own cfg branches.
-cargo clippy --all-targets --release -p unioma-train -p unioma-cli -- -D warnings
+# Clippy on the default build (no gpu or hdf5 feature: the README's first command, with its own
+# cfg branches), before the wrapper below is set.
+cargo clippy --all-targets --release -- -D warnings
+# Every target built for the tests with clippy linting our crates as they compile (-D warnings).
+source scripts/lint_in_build.sh
+cargo test --release --features "$features" --all-targets --no-run
 cargo test --release --features "$features"
 # The trainer's unit and integration tests again, on wgpu (f32; tolerances in docs/gpu.md). The
 # binaries built above already carry wgpu; they run directly, because `cargo test -p unioma-train`
@@ -25,5 +35,11 @@ mapfile -t trainer_tests < <(cargo test --release --features "$features" --no-ru
 for exe in "${trainer_tests[@]}"; do
   (cd crates/unioma-train && UNIOMA_TEST_DEVICE=wgpu "$exe")
 done
+if ! wait "$py_venv_pid"; then
+  cat "$py_venv_log" >&2
+  echo "scripts/python_venv.sh failed" >&2
+  exit 1
+fi
+rm -f "$py_venv_log"
 # The Python package: its crate's fmt and clippy, the wheel, pytest (its own venv).
 ./scripts/test_python.sh
