@@ -492,9 +492,9 @@ impl Couplings<'_> {
             changed: old_c1.iter().zip(c).filter(|(a, b)| a != b).count(),
         });
         // Rounds after the first swap `C` into each input's problem: its checks and constant
-        // once for all of them.
+        // once for all of them (symmetry checked where a problem was set up as symmetric).
         let first = if self.problems.iter().any(Option::is_some) {
-            let symmetric = symmetry == Symmetry::Symmetric;
+            let symmetric = self.problems.iter().flatten().any(|s| s.symmetric);
             Some(Structures::first_part(c, size, pb, opts.loss, symmetric)?)
         } else {
             None

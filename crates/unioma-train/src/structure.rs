@@ -743,13 +743,23 @@ pub struct GwTerms {
     pub values: Vec<f64>,
 }
 
-/// The input kernels of every modality at its split rows, on rayon's threads.
-pub fn par_kernels(features: &[&InputFeatures], rows: &[Vec<usize>]) -> Result<Vec<Array2<f64>>> {
-    features
-        .par_iter()
-        .zip(rows.par_iter())
-        .map(|(f, r)| f.kernel_of(r))
-        .collect()
+/// The input kernels of every modality at its split rows, on rayon's threads when `parallel`,
+/// else one after the other on the calling thread.
+pub fn input_kernels(
+    features: &[&InputFeatures],
+    rows: &[Vec<usize>],
+    parallel: bool,
+) -> Result<Vec<Array2<f64>>> {
+    let kernel = |(f, r): (&&InputFeatures, &Vec<usize>)| f.kernel_of(r);
+    if parallel {
+        features
+            .par_iter()
+            .zip(rows.par_iter())
+            .map(kernel)
+            .collect()
+    } else {
+        features.iter().zip(rows).map(kernel).collect()
+    }
 }
 
 /// Each modality's split rows in a batch (the rows its features are indexed by).
@@ -788,15 +798,7 @@ pub fn stage1(
     let t0 = std::time::Instant::now();
     let rows = split_rows(specs, batch);
     let feats: Vec<&InputFeatures> = features.iter().collect();
-    let kernels = if opts.parallel {
-        par_kernels(&feats, &rows)?
-    } else {
-        feats
-            .iter()
-            .zip(&rows)
-            .map(|(f, r)| f.kernel_of(r))
-            .collect::<Result<Vec<_>>>()?
-    };
+    let kernels = input_kernels(&feats, &rows, opts.parallel)?;
     let t1 = std::time::Instant::now();
     // The barycenter wants batch positions, the kernels split rows.
     let positions: Vec<Vec<usize>> = specs.iter().map(|s| batch.rows[&s.name].clone()).collect();

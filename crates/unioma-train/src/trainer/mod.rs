@@ -846,7 +846,7 @@ impl Trainer {
         for batch in &self.batches(split, 0)? {
             let rows = crate::structure::split_rows(&self.data.specs, batch);
             let input = install(self.pool.as_deref(), || {
-                crate::structure::par_kernels(&feats, &rows)
+                crate::structure::input_kernels(&feats, &rows, true)
             })?;
             let embedding = model
                 .embed(&self.inputs(batch, &device), &self.data.specs)
