@@ -15,7 +15,7 @@ use unioma_data::ModalitySpec;
 use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
 use crate::model::{BatchTensors, Model};
-use crate::objectives::{clamped_scale, values, Objective, ObjectiveBatch, ObjectiveLoss};
+use crate::objectives::{values, Objective, ObjectiveBatch, ObjectiveLoss};
 use crate::structure::{
     detach_one, graph_terms, host_term, ot_error, HostTerm, Stage1, StructureOptions,
 };
@@ -146,8 +146,13 @@ impl BatchLoss<'_> {
         } else {
             model.log_scale.val().detach()
         };
-        let scale = clamped_scale(log_scale, settings.max_logit_scale);
-        let batch = ObjectiveBatch::new(model, inputs, self.specs, scale, settings.temperature);
+        let batch = ObjectiveBatch::new(
+            model,
+            inputs,
+            self.specs,
+            (log_scale, settings.max_logit_scale),
+            settings.temperature,
+        );
         let mut times = ForwardTimes::default();
         let Some(stage1) = stage1 else {
             let loss = self.objective.loss(&batch, rng);
@@ -294,10 +299,11 @@ fn parts(
 ) -> LossParts {
     let ObjectiveLoss { loss, ot } = loss;
     let contrastive = values(loss.clone().detach())[0];
-    let lambda_t = batch.model.lambda(settings.learn_lambda);
-    let lambda = values(lambda_t.clone().detach());
+    let lambda = values(batch.model.lambda_detached(settings.learn_lambda));
     let (structural, gw) = match gw_terms {
         Some((terms, gw)) => {
+            // In the graph only here, where the loss uses it (see `Model::lambda_detached`).
+            let lambda_t = batch.model.lambda(settings.learn_lambda);
             let term = (lambda_t * Tensor::cat(terms, 0)).sum();
             let term = if settings.learn_lambda && settings.lambda_temperature > 0.0 {
                 let w = batch.model.lambda_logits.val();

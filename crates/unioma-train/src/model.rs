@@ -64,17 +64,33 @@ impl Model {
 
     /// `lambda = softmax(w)` (in the graph), or uniform weights when not learned.
     pub fn lambda(&self, learn: bool) -> Tensor<1> {
-        let w = self.lambda_logits.val();
+        self.weights(self.lambda_logits.val(), learn)
+    }
+
+    /// [`Model::lambda`] of an untracked copy of `w`, for reading its values.
+    ///
+    /// A softmax of the tracked parameter would register nodes in its autodiff graph that no
+    /// backward pass consumes; burn's sweep after each backward pass walks all of them, so the
+    /// step grew with every step taken (BENCHMARKS.md, issue 15). `detach` would not do (it
+    /// keeps a parameter's `require_grad`, so the softmax would still be recorded), nor the
+    /// inner backend's tensor (its fused softmax rounds differently, and these values weigh
+    /// the barycenter): the same autodiff ops on a tensor without a node.
+    pub fn lambda_detached(&self, learn: bool) -> Tensor<1> {
+        self.weights(Tensor::from_inner(self.lambda_logits.val().inner()), learn)
+    }
+
+    fn weights(&self, w: Tensor<1>, learn: bool) -> Tensor<1> {
         if learn {
             softmax(w, 0)
         } else {
+            // Not tracked: `zeros_like` starts a new tensor.
             w.zeros_like() + 1.0 / self.encoders.len() as f64
         }
     }
 
     /// Current lambda as numbers, renormalised in f64 (f32 softmax sums are off by ~1e-7).
     pub fn lambda_values(&self, learn: bool) -> Vec<f64> {
-        let v = values(self.lambda(learn).detach());
+        let v = values(self.lambda_detached(learn));
         let s: f64 = v.iter().sum();
         v.into_iter().map(|x| x / s).collect()
     }
@@ -234,4 +250,42 @@ pub fn common_rows(rows: &[&Vec<usize>]) -> Vec<Vec<usize>> {
                 .collect()
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use unioma_data::{ModalityKind, ModalitySpec};
+
+    use super::*;
+    use crate::device::test_device;
+
+    fn vector(name: &str, dim: usize) -> ModalitySpec {
+        ModalitySpec {
+            name: name.into(),
+            kind: ModalityKind::Vector,
+            shape: vec![dim],
+            missing: false,
+        }
+    }
+
+    /// The values the trainer reads every step (the log's lambda, stage 1's weights) come from
+    /// an untracked copy of `w`: a tracked softmax there was never consumed by a backward pass, and burn's sweep of
+    /// such nodes after each one made every step slower than the last (BENCHMARKS.md).
+    #[test]
+    fn lambda_values_are_read_off_the_graph() {
+        let device = test_device().autodiff();
+        let specs = [vector("a", 5), vector("b", 3), vector("c", 4)];
+        let model = Model::new(&specs, &ModelConfig::default(), 0.07, false, &device).unwrap();
+        for learn in [true, false] {
+            assert!(!model.lambda_detached(learn).is_tracked());
+            assert_eq!(
+                values(model.lambda_detached(learn)),
+                values(model.lambda(learn))
+            );
+        }
+        // The loss's lambda stays in the graph.
+        assert!(model.lambda(true).is_tracked());
+        let v = model.lambda_values(true);
+        assert!((v.iter().sum::<f64>() - 1.0).abs() < 1e-12 && v.len() == 3);
+    }
 }

@@ -194,8 +194,47 @@ impl Fusion {
 
 #[cfg(test)]
 mod tests {
+    use rand::SeedableRng;
+    use unioma_data::{ModalityKind, ModalitySpec};
+
     use super::*;
-    use crate::objectives::fixtures::{abc, close, scalar};
+    use crate::config::ModelConfig;
+    use crate::model::{BatchTensors, Model};
+    use crate::objectives::fixtures::{abc, close, device, scalar};
+    use crate::objectives::values;
+
+    /// CoMM's NT-Xent uses the fixed temperature: its loss must not build the learned logit
+    /// scale, whose nodes no backward pass would then consume (see `ObjectiveBatch::scale`).
+    #[test]
+    fn loss_leaves_the_logit_scale_unbuilt() {
+        let device = device().autodiff();
+        let specs: Vec<ModalitySpec> = [("a", 4), ("b", 3)]
+            .map(|(name, dim)| ModalitySpec {
+                name: name.into(),
+                kind: ModalityKind::Vector,
+                shape: vec![dim],
+                missing: false,
+            })
+            .into();
+        let model = Model::new(&specs, &ModelConfig::default(), 0.1, true, &device).unwrap();
+        let x: Vec<Tensor<2>> = specs
+            .iter()
+            .map(|s| Tensor::random([6, s.shape[0]], Distribution::Normal(0.0, 1.0), &device))
+            .collect();
+        let inputs = BatchTensors {
+            x: x.clone(),
+            rows: vec![(0..6).collect(); 2],
+            views: Some([x.clone(), x]),
+        };
+        let scale = (model.log_scale.val(), 100.0);
+        let batch = ObjectiveBatch::new(&model, &inputs, &specs, scale, 0.1);
+        let loss = Comm.loss(&batch, &mut ChaCha8Rng::seed_from_u64(0));
+        assert!(scalar(loss.loss).is_finite());
+        assert!(batch.scale.get().is_none());
+        // Read on demand, in the graph: exp(min(ln 10, ln 100)).
+        assert!(batch.scale().is_tracked());
+        close(values(batch.scale())[0], 10.0, 1e-5);
+    }
 
     #[test]
     fn reference_values() {

@@ -52,7 +52,7 @@ impl Objective for Gram {
         ObjectiveLoss::new(gram(
             &anchor,
             &others,
-            batch.scale.clone(),
+            batch.scale(),
             self.config.label_smoothing,
             self.config.eps,
         ))

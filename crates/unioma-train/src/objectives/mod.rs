@@ -106,32 +106,44 @@ pub struct ObjectiveBatch<'a> {
     pub inputs: &'a BatchTensors,
     /// Modality specs in run order.
     pub specs: &'a [ModalitySpec],
-    /// Logit scale `exp(min(log_scale, ln max))` as `[1, 1]`.
-    pub scale: Tensor<2>,
     /// The configured temperature (CoMM's NT-Xent uses it fixed).
     pub temperature: f64,
+    /// `ln(1 / temperature)` (tracked where it is learned) and the largest logit scale.
+    log_scale: (Tensor<1>, f64),
+    scale: OnceCell<Tensor<2>>,
     embeddings: OnceCell<Vec<Tensor<2>>>,
     normalised: OnceCell<Vec<Tensor<2>>>,
 }
 
 impl<'a> ObjectiveBatch<'a> {
-    /// A batch view; nothing is computed until asked for.
+    /// A batch view with the logit scale `exp(min(log_scale, ln max_logit_scale))`; nothing is
+    /// computed until asked for.
     pub fn new(
         model: &'a Model,
         inputs: &'a BatchTensors,
         specs: &'a [ModalitySpec],
-        scale: Tensor<2>,
+        (log_scale, max_logit_scale): (Tensor<1>, f64),
         temperature: f64,
     ) -> Self {
         ObjectiveBatch {
             model,
             inputs,
             specs,
-            scale,
             temperature,
+            log_scale: (log_scale, max_logit_scale),
+            scale: OnceCell::new(),
             embeddings: OnceCell::new(),
             normalised: OnceCell::new(),
         }
+    }
+
+    /// The logit scale as `[1, 1]` ([`clamped_scale`]), computed once on first use: an
+    /// objective that does not read it (CoMM) leaves no nodes in the autodiff graph that its
+    /// backward pass would not consume.
+    pub fn scale(&self) -> Tensor<2> {
+        self.scale
+            .get_or_init(|| clamped_scale(self.log_scale.0.clone(), self.log_scale.1))
+            .clone()
     }
 
     /// Each modality's embeddings of its rows (`model.embed`), computed once.

@@ -34,11 +34,7 @@ pub struct Pairwise(pub PairwiseConfig);
 
 impl Objective for Pairwise {
     fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut ChaCha8Rng) -> ObjectiveLoss {
-        ObjectiveLoss::new(pairwise(
-            batch.pairs(),
-            batch.scale.clone(),
-            self.0.reduction,
-        ))
+        ObjectiveLoss::new(pairwise(batch.pairs(), batch.scale(), self.0.reduction))
     }
 }
 

@@ -45,7 +45,7 @@ pub struct PairwiseOt(pub PairwiseOtConfig);
 impl Objective for PairwiseOt {
     fn loss(&self, batch: &ObjectiveBatch<'_>, _rng: &mut ChaCha8Rng) -> ObjectiveLoss {
         let c = self.0;
-        let l = pairwise(batch.pairs(), batch.scale.clone(), c.reduction);
+        let l = pairwise(batch.pairs(), batch.scale(), c.reduction);
         let ot = pairwise_ot(batch.pairs(), c.epsilon);
         let ot_value = values(ot.clone().detach())[0];
         ObjectiveLoss {

@@ -63,7 +63,7 @@ impl Objective for Symile {
 
     fn loss(&self, batch: &ObjectiveBatch<'_>, rng: &mut ChaCha8Rng) -> ObjectiveLoss {
         let zs = batch.joint(self.0.normalise);
-        let scale = batch.scale.clone();
+        let scale = batch.scale();
         ObjectiveLoss::new(match self.0.negatives {
             Negatives::NSquared => symile_n_squared(&zs, scale).expect("size checked in bind"),
             Negatives::N => {

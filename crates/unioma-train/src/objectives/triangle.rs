@@ -61,7 +61,7 @@ impl Objective for Triangle {
             &anchor,
             &others[0],
             &others[1],
-            batch.scale.clone(),
+            batch.scale(),
             self.config.label_smoothing,
         ))
     }
