@@ -1,7 +1,9 @@
 //! `unioma`: structure-aware multimodal alignment from the command line.
 
-#![forbid(unsafe_code)]
+// `deny`, not `forbid`: `allocator` sets glibc's malloc parameters, the one unsafe call.
+#![deny(unsafe_code)]
 
+mod allocator;
 mod arrays;
 mod bench;
 mod data;
@@ -60,6 +62,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    allocator::keep_freed_memory();
     let cli = Cli::parse();
     if let Some(b) = &cli.memory_budget {
         match unioma_io::budget::parse_bytes(b) {

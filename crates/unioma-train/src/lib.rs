@@ -10,6 +10,11 @@
 //! host work ([`structure::host_terms`]: `K_z^m`, the couplings, values and gradients) runs on
 //! a thread of its own while the objective ([`objectives`]) builds its loss, and
 //! [`structure::graph_terms`] adds the GW term to the graph; the trainer then steps AdamW.
+//!
+//! A program that embeds the trainer on Linux should keep glibc's malloc from returning the
+//! step's large tensors to the kernel, as the `unioma` binary does (`M_MMAP_THRESHOLD` 32 MiB,
+//! `M_TRIM_THRESHOLD` 1 GiB, or the same as `MALLOC_*_` variables): with glibc's defaults, page
+//! faults were 25-30 % of the flex step (BENCHMARKS.md, issue 15).
 
 #![forbid(unsafe_code)]
 
