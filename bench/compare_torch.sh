@@ -8,6 +8,8 @@
 # UNIOMA_SET="k=v k=v" adds --set overrides on unioma's side (e.g. "structure.prefetch=false").
 # COMPARE_LIBTORCH=1 also times unioma on its libtorch backend (optim.device = "libtorch"),
 # built against the torch of the same venv. STEPS (default 30) timed steps per cell.
+# TORCH_MALLOC=unioma runs the PyTorch side with the glibc malloc settings that the unioma CLI
+# sets for itself (crates/unioma-cli/src/allocator.rs), to compare at equal allocator settings.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 venv="$root/bench/.venv-torch"
@@ -48,11 +50,17 @@ for b in "${bins[@]}"; do
     "$out/unioma_step_${name}_pairwise.json" "$out/unioma_step_${name}_pairwise+gw.json" > "$out/unioma_step_$name.json"
   rm "$out/unioma_step_${name}_pairwise.json" "$out/unioma_step_${name}_pairwise+gw.json"
 done
-"$venv/bin/python" "$root/bench/torch_step.py" "$out/push/train.safetensors" 128 "$steps" > "$out/torch_step.json"
+torch_env=()
+if [ "${TORCH_MALLOC:-default}" = unioma ]; then
+  torch_env=(MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1073741824)
+fi
+env ${torch_env[@]+"${torch_env[@]}"} "$venv/bin/python" "$root/bench/torch_step.py" \
+  "$out/push/train.safetensors" 128 "$steps" > "$out/torch_step.json"
 python3 - "$out/torch_step.json" "$out"/unioma_step_*.json <<'PY'
 import json, os, sys
 ref = json.load(open(sys.argv[1]))
-print(f"PyTorch {ref['torch']} ({ref['threads']} threads) + POT {ref['pot']}, batch {ref['batch']}")
+malloc = os.environ.get("TORCH_MALLOC", "default")
+print(f"PyTorch {ref['torch']} ({ref['threads']} threads, {malloc} malloc) + POT {ref['pot']}, batch {ref['batch']}")
 for path in sys.argv[2:]:
     name = os.path.basename(path)[len("unioma_step_"):-len(".json")]
     ours = {r["method"]: r["seconds"]["total"] for r in json.load(open(path))}
