@@ -11,8 +11,10 @@ cd "$(dirname "$0")/.."
 py_venv_log="$(mktemp)"
 setsid -w ./scripts/python_venv.sh > "$py_venv_log" 2>&1 &
 py_venv_pid=$!
-# Its own process group, stopped with this script: no pip left writing into the venv.
-trap 'kill -- "-$py_venv_pid" 2>/dev/null || true' EXIT
+clippy_pid=
+# Background jobs stop with this script (the venv's whole process group: no pip left writing
+# into it).
+trap 'kill -- "-$py_venv_pid" 2>/dev/null || true; [ -z "$clippy_pid" ] || kill -- "-$clippy_pid" 2>/dev/null || true' EXIT
 # The generators' own physics checks (Python, in their venv).
 (cd generators && MUJOCO_GL=egl .venv/bin/python -m unittest discover -s tests)
 features="unioma-cli/hdf5 unioma-cli/gpu"
@@ -20,11 +22,23 @@ features="unioma-cli/hdf5 unioma-cli/gpu"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 cargo fmt --all -- --check
 # Clippy on the default build (no gpu or hdf5 feature: the README's first command, with its own
-# cfg branches), before the wrapper below is set.
-cargo clippy --all-targets --release -- -D warnings
+# cfg branches), started before the wrapper below is set, in a target dir of its own so that it
+# runs beside the test build: it only checks (the compiler's front end), and fills the core
+# that the build's long one-crate stretches (burn's GPU stack) leave idle.
+clippy_log="$(mktemp)"
+CARGO_TARGET_DIR=target/clippy-default setsid -w cargo clippy --all-targets --release -- -D warnings \
+  > "$clippy_log" 2>&1 &
+clippy_pid=$!
 # Every target built for the tests with clippy linting our crates as they compile (-D warnings).
 source scripts/lint_in_build.sh
 cargo test --release --features "$features" --all-targets --no-run
+if ! wait "$clippy_pid"; then
+  cat "$clippy_log" >&2
+  echo "cargo clippy --all-targets --release -- -D warnings (default build) failed" >&2
+  exit 1
+fi
+clippy_pid=
+rm -f "$clippy_log"
 cargo test --release --features "$features"
 # The trainer's unit and integration tests again, on wgpu (f32; tolerances in docs/gpu.md). The
 # binaries built above already carry wgpu; they run directly, because `cargo test -p unioma-train`
