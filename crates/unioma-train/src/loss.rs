@@ -299,11 +299,11 @@ fn parts(
 ) -> LossParts {
     let ObjectiveLoss { loss, ot } = loss;
     let contrastive = values(loss.clone().detach())[0];
-    let lambda = values(batch.model.lambda_detached(settings.learn_lambda));
-    let (structural, gw) = match gw_terms {
+    let (lambda, structural, gw) = match gw_terms {
         Some((terms, gw)) => {
-            // In the graph only here, where the loss uses it (see `Model::lambda_detached`).
+            // In the graph only here, where the loss consumes it (see `Model::lambda_detached`).
             let lambda_t = batch.model.lambda(settings.learn_lambda);
+            let lambda = values(lambda_t.clone().detach());
             let term = (lambda_t * Tensor::cat(terms, 0)).sum();
             let term = if settings.learn_lambda && settings.lambda_temperature > 0.0 {
                 let w = batch.model.lambda_logits.val();
@@ -312,9 +312,13 @@ fn parts(
             } else {
                 term
             };
-            (Some(term), gw)
+            (lambda, Some(term), gw)
         }
-        None => (None, Vec::new()),
+        None => (
+            values(batch.model.lambda_detached(settings.learn_lambda)),
+            None,
+            Vec::new(),
+        ),
     };
     LossParts {
         objective: loss,

@@ -254,23 +254,14 @@ pub fn common_rows(rows: &[&Vec<usize>]) -> Vec<Vec<usize>> {
 
 #[cfg(test)]
 mod tests {
-    use unioma_data::{ModalityKind, ModalitySpec};
-
     use super::*;
     use crate::device::test_device;
-
-    fn vector(name: &str, dim: usize) -> ModalitySpec {
-        ModalitySpec {
-            name: name.into(),
-            kind: ModalityKind::Vector,
-            shape: vec![dim],
-            missing: false,
-        }
-    }
+    use crate::objectives::fixtures::vector;
 
     /// The values the trainer reads every step (the log's lambda, stage 1's weights) come from
-    /// an untracked copy of `w`: a tracked softmax there was never consumed by a backward pass, and burn's sweep of
-    /// such nodes after each one made every step slower than the last (BENCHMARKS.md).
+    /// an untracked copy of `w`: a tracked softmax there was never consumed by a backward
+    /// pass, and burn's sweep of such nodes after each one made every step slower than the
+    /// last (BENCHMARKS.md).
     #[test]
     fn lambda_values_are_read_off_the_graph() {
         let device = test_device().autodiff();

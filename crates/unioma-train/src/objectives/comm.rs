@@ -195,12 +195,11 @@ impl Fusion {
 #[cfg(test)]
 mod tests {
     use rand::SeedableRng;
-    use unioma_data::{ModalityKind, ModalitySpec};
 
     use super::*;
     use crate::config::ModelConfig;
     use crate::model::{BatchTensors, Model};
-    use crate::objectives::fixtures::{abc, close, device, scalar};
+    use crate::objectives::fixtures::{abc, close, device, scalar, vector};
     use crate::objectives::values;
 
     /// CoMM's NT-Xent uses the fixed temperature: its loss must not build the learned logit
@@ -208,14 +207,7 @@ mod tests {
     #[test]
     fn loss_leaves_the_logit_scale_unbuilt() {
         let device = device().autodiff();
-        let specs: Vec<ModalitySpec> = [("a", 4), ("b", 3)]
-            .map(|(name, dim)| ModalitySpec {
-                name: name.into(),
-                kind: ModalityKind::Vector,
-                shape: vec![dim],
-                missing: false,
-            })
-            .into();
+        let specs = [vector("a", 4), vector("b", 3)];
         let model = Model::new(&specs, &ModelConfig::default(), 0.1, true, &device).unwrap();
         let x: Vec<Tensor<2>> = specs
             .iter()

@@ -501,6 +501,16 @@ pub(crate) mod fixtures {
         crate::device::test_device()
     }
 
+    /// A vector modality of `dim` features.
+    pub fn vector(name: &str, dim: usize) -> unioma_data::ModalitySpec {
+        unioma_data::ModalitySpec {
+            name: name.into(),
+            kind: unioma_data::ModalityKind::Vector,
+            shape: vec![dim],
+            missing: false,
+        }
+    }
+
     fn on_cpu() -> bool {
         crate::device::test_choice() == ComputeDevice::Cpu
     }
