@@ -361,55 +361,8 @@ pub fn slurm_script(
     )
 }
 
-// ---- Sweeps and selection (issue 13, item 2) -------------------------------------------
-
+/// The dataset check of a sweep; the rest of the sweep is in [`crate::sweep`].
 impl ExperimentSpec {
-    /// The sweep points of `[sweep]` (one empty point without a sweep).
-    pub fn sweep_points(&self) -> Result<Vec<crate::sweep::SweepPoint>> {
-        if self.select.is_some() && self.sweep.is_empty() {
-            return Err(ExperimentError::spec(
-                format!("experiment `{}`", self.name),
-                "[select] needs a [sweep] to select from",
-            ));
-        }
-        crate::sweep::points(&self.sweep, &format!("experiment `{}`", self.name))
-    }
-
-    /// The selection metric: `[select] metric`, `val_loss` by default; `None` without a
-    /// sweep.
-    pub fn metric(&self) -> Result<Option<crate::sweep::Metric>> {
-        if self.sweep.is_empty() {
-            return Ok(None);
-        }
-        let name = self
-            .select
-            .as_ref()
-            .map_or("val_loss", |s| s.metric.as_str());
-        crate::sweep::Metric::parse(name, &format!("experiment `{}`", self.name)).map(Some)
-    }
-
-    /// What `unioma report` needs to select the same way ([`crate::sweep::PLAN_FILE`]).
-    pub fn plan(&self) -> Result<Option<crate::sweep::Plan>> {
-        let Some(metric) = self.metric()? else {
-            return Ok(None);
-        };
-        Ok(Some(crate::sweep::Plan {
-            sweep: self
-                .sweep
-                .iter()
-                .map(|(k, v)| {
-                    (
-                        k.clone(),
-                        v.as_array()
-                            .map(|a| a.iter().map(crate::sweep::label).collect())
-                            .unwrap_or_default(),
-                    )
-                })
-                .collect(),
-            metric: metric.name(),
-        }))
-    }
-
     /// With a sweep: every dataset has the selection metric (its manifest read, or the
     /// built-in generator's), checked before any cell runs.
     fn check_selection(&self, cells: &[Cell]) -> Result<()> {

@@ -1,10 +1,11 @@
 //! From trained runs to the paper's tables and figures: [`evaluate`] turns a run folder into
 //! probe scores, retrieval mAP, structure metrics and lambda; [`grid`] expands an experiment
 //! file into cells (datasets x methods x seeds) and runs them resumably, shard by shard;
-//! [`report`] aggregates the cells into Markdown/CSV tables with paired tests, and [`plots`]
-//! draws the figures (PNG and SVG); [`sweep`] expands a `[sweep]` into cells and selects per
-//! (dataset, method) on validation only; [`baseline`] measures retrieval on raw features with a
-//! linear CCA, before any training. The protocol: `docs/evaluation.md` in the repository.
+//! [`report`] aggregates the cells into Markdown/CSV tables with paired tests and figures,
+//! which [`plots`] draws (PNG and SVG); [`sweep`] expands a `[sweep]` into cells, selects per
+//! (dataset, method) on validation only and writes the report's section of it; [`baseline`]
+//! measures retrieval on raw features with a linear CCA, before any training. The protocol:
+//! `docs/evaluation.md` in the repository.
 
 #![forbid(unsafe_code)]
 

@@ -300,7 +300,7 @@ pub fn lines(
     publish(dir, stem)
 }
 
-// ---- The trade-off figure of a sweep (issue 13, item 2) --------------------------------
+// The trade-off figure of a sweep ([`crate::sweep`]).
 
 /// One curve of a trade-off panel.
 #[derive(Debug, Clone)]

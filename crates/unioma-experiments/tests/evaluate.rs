@@ -1,6 +1,6 @@
-//! What evaluation measures beside the concatenation's probes (issue 13, item 4): the GW
-//! term's own quantity `GW(C*, K_z)` per modality, each modality's probes alone and the
-//! few-label probes, on one small trained run.
+//! What evaluation measures beside the concatenation's probes: the GW term's own quantity
+//! `GW(C*, K_z)` per modality, each modality's probes alone and the few-label probes, on one
+//! small trained run.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
@@ -133,7 +133,7 @@ fn per_modality_probes_cover_every_modality_and_the_concatenation_is_unchanged()
         .iter()
         .map(|s| t.embed_split(s).unwrap())
         .collect();
-    // The concatenation: the probes as they were computed before the new blocks.
+    // The concatenation: the probes computed from the probe functions directly.
     let joint: Vec<Array2<f64>> = emb.iter().map(|e| concat(e)).collect();
     let (mse, acc, pairs) = direct_probes(&t, [&joint[0], &joint[1], &joint[2]]);
     assert_eq!(r.regression["object_next"].mse, mse);
@@ -170,7 +170,7 @@ fn per_modality_probes_cover_every_modality_and_the_concatenation_is_unchanged()
         assert!((0.0..=100.0).contains(&p.classification["contact_next"]));
         assert!((0.0..=100.0).contains(&p.pair_discrimination["trajectory"]));
     }
-    // Older reports (without the new fields) still parse.
+    // Reports without the optional blocks still parse.
     let mut v = serde_json::to_value(&r).unwrap();
     let o = v.as_object_mut().unwrap();
     o.remove("per_modality");
@@ -181,7 +181,7 @@ fn per_modality_probes_cover_every_modality_and_the_concatenation_is_unchanged()
     let old: unioma_experiments::evaluate::EvalReport = serde_json::from_value(v).unwrap();
     assert!(old.per_modality.is_empty() && old.few_label.is_empty());
     assert!(old.structure.iter().all(|s| s.gw_barycenter.is_none()));
-    // The summary names the new blocks.
+    // The summary names the optional blocks.
     let text = unioma_experiments::evaluate::summary_text(&r);
     assert!(
         text.contains("1% of train labels") && text.contains("image alone"),

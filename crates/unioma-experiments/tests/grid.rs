@@ -117,6 +117,8 @@ fn interrupted_grid_completes_without_redoing_cells_and_reports() {
     }
     let md = std::fs::read_to_string(&w.markdown).unwrap();
     assert!(md.contains("(lambda-epochs-push-pairwise_gw.png)"), "{md}");
+    // Nothing on this data is degenerate: no column is skipped.
+    assert!(!md.contains("Skipped `"), "{md}");
     assert!(
         md.contains("pairwise+gw − pairwise") && md.contains("**"),
         "{md}"

@@ -1,17 +1,21 @@
-//! Evaluation of one run with frozen encoders (the protocol: `docs/evaluation.md`).
+//! Evaluation of one run with frozen encoders (the protocol: `docs/evaluation.md`): the
+//! report's types and the protocol here, the probes in [`probes`], the few-label subsamples
+//! in [`few_label`].
+
+mod few_label;
+mod probes;
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use ndarray::{Array2, Axis, Ix2};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use ndarray::Array2;
 use serde::{Deserialize, Serialize};
-use unioma_data::{TargetData, TargetKind};
-use unioma_eval::logistic::{balanced_pairs, logistic_probe, pair_features};
-use unioma_eval::probe::{concat, ridge_probe};
+use unioma_eval::probe::concat;
 use unioma_eval::retrieval::mean_average_precision;
 use unioma_train::trainer::Trainer;
+
+pub use few_label::{few_label_rows, few_label_seed, FEW_LABEL_FRACTIONS, FEW_LABEL_MIN_ROWS};
+use probes::{prepare, probe_scores};
 
 use crate::{ExperimentError, Result};
 
@@ -28,8 +32,7 @@ pub struct StructureMetrics {
     pub knn_overlap: f64,
     /// `GW(C*, K_z)`: the quantity the GW term minimises, against the lambda-weighted
     /// barycenter `C*` of the batch's input kernels (the run's lambda and structure settings;
-    /// on `val` it is the trainer's logged `val_gw`). `None` in reports from before it was
-    /// measured.
+    /// on `val` it is the trainer's logged `val_gw`). `None` in reports written without it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gw_barycenter: Option<f64>,
 }
@@ -137,6 +140,11 @@ pub struct EvalReport {
     /// split, scored on the evaluated split.
     #[serde(default)]
     pub few_label: BTreeMap<String, ProbeScores>,
+    /// Group targets whose pair discrimination is undefined on this data (target -> why; e.g.
+    /// no group has two samples): they have no pair score in any block, rather than a
+    /// constant one.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub undefined_pairs: BTreeMap<String, String>,
 }
 
 /// The probe scores of one representation (see [`EvalReport`] for each field's meaning).
@@ -173,6 +181,9 @@ pub struct ValidationScores {
     pub retrieval: Vec<RetrievalScore>,
     /// Structure metrics per modality on val batches.
     pub structure: Vec<StructureMetrics>,
+    /// As [`EvalReport::undefined_pairs`], on val.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub undefined_pairs: BTreeMap<String, String>,
 }
 
 /// The run's [`ValidationScores`]: the evaluation protocol with `val` as the scored split
@@ -200,234 +211,8 @@ pub fn validation_scores(t: &Trainer) -> Result<ValidationScores> {
         pair_discrimination: r.pair_discrimination,
         retrieval: r.retrieval,
         structure: r.structure,
+        undefined_pairs: r.undefined_pairs,
     })
-}
-
-fn labels(t: &TargetData) -> Option<Vec<i64>> {
-    match t {
-        TargetData::Labels(l) => Some(l.to_vec()),
-        TargetData::Values(_) => None,
-    }
-}
-
-fn values(t: &TargetData, name: &str) -> Result<Array2<f64>> {
-    match t {
-        TargetData::Values(v) => {
-            let n = v.shape()[0];
-            let d = v.len() / n.max(1);
-            Ok(v.to_shape((n, d))
-                .map_err(|e| ExperimentError::spec(name, e.to_string()))?
-                .into_dimensionality::<Ix2>()
-                .map_err(|e| ExperimentError::spec(name, e.to_string()))?
-                .mapv(f64::from))
-        }
-        TargetData::Labels(_) => Err(ExperimentError::spec(name, "not a regression target")),
-    }
-}
-
-/// The label fractions of the few-label probes: key in [`EvalReport::few_label`], fraction.
-pub const FEW_LABEL_FRACTIONS: [(&str, f64); 2] = [("1%", 0.01), ("10%", 0.10)];
-
-/// The fewest train rows (or pairs) a few-label probe is fitted on, whatever the fraction: a
-/// handful, so that 1 % of a small split still gives the probe something to fit.
-pub const FEW_LABEL_MIN_ROWS: usize = 8;
-
-/// The seed of the few-label subsample at `fraction` for a run seeded `seed` (one subsample per
-/// run and fraction, the same for every method of that seed, so "+gw − base" pairs compare
-/// probes fitted on the same rows).
-pub fn few_label_seed(seed: u64, fraction: f64) -> u64 {
-    seed ^ 0xFE11_ABE1_0000_0000 ^ (fraction * 1e6).round() as u64
-}
-
-/// A seeded subsample of the rows `0..n` for a few-label probe: `ceil(fraction n)` rows, at
-/// least [`FEW_LABEL_MIN_ROWS`] and one per class, at most `n`; sorted. With `classes` (one
-/// label per row) it is stratified: each class keeps its share of the rows (rounded by largest
-/// remainder) and at least one, so that no class present in train is lost to the subsample.
-pub fn few_label_rows(n: usize, classes: Option<&[usize]>, fraction: f64, seed: u64) -> Vec<usize> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let Some(classes) = classes else {
-        let size = ((fraction * n as f64).ceil() as usize)
-            .max(FEW_LABEL_MIN_ROWS)
-            .min(n);
-        let mut rows = rand::seq::index::sample(&mut rng, n, size).into_vec();
-        rows.sort_unstable();
-        return rows;
-    };
-    assert_eq!(classes.len(), n, "one class per row");
-    let mut by_class: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    for (i, &c) in classes.iter().enumerate() {
-        by_class.entry(c).or_default().push(i);
-    }
-    let size = ((fraction * n as f64).ceil() as usize)
-        .max(FEW_LABEL_MIN_ROWS)
-        .max(by_class.len())
-        .min(n);
-    // Proportional quotas, at least one per class, then moved by one row at a time to reach
-    // `size` exactly: up where the quota is furthest below its share, down where furthest
-    // above (ties to the lower class, for reproducibility).
-    let ideal: Vec<f64> = by_class
-        .values()
-        .map(|r| size as f64 * r.len() as f64 / n as f64)
-        .collect();
-    let cap: Vec<usize> = by_class.values().map(Vec::len).collect();
-    let mut quota: Vec<usize> = ideal
-        .iter()
-        .zip(&cap)
-        .map(|(&x, &c)| (x.floor() as usize).clamp(1, c))
-        .collect();
-    let gap = |q: &[usize], k: usize| ideal[k] - q[k] as f64;
-    while quota.iter().sum::<usize>() < size {
-        let k = (0..quota.len())
-            .filter(|&k| quota[k] < cap[k])
-            .max_by(|&a, &b| gap(&quota, a).total_cmp(&gap(&quota, b)).then(b.cmp(&a)))
-            .expect("size <= n leaves room");
-        quota[k] += 1;
-    }
-    while quota.iter().sum::<usize>() > size {
-        let k = (0..quota.len())
-            .filter(|&k| quota[k] > 1)
-            .min_by(|&a, &b| gap(&quota, a).total_cmp(&gap(&quota, b)).then(a.cmp(&b)))
-            .expect("size >= classes leaves room");
-        quota[k] -= 1;
-    }
-    let mut rows: Vec<usize> = by_class
-        .values()
-        .zip(&quota)
-        .flat_map(|(r, &q)| {
-            rand::seq::index::sample(&mut rng, r.len(), q)
-                .into_iter()
-                .map(|i| r[i])
-                .collect::<Vec<_>>()
-        })
-        .collect();
-    rows.sort_unstable();
-    rows
-}
-
-/// A target's labels on train, val and the scored split, ready for the probes.
-enum Prepared {
-    /// Values `(N, d)`.
-    Regression([Array2<f64>; 3]),
-    /// Class indices over the classes of the three splits, and their number.
-    Class([Vec<usize>; 3], usize),
-    /// The balanced pairs of each split (seeds 1, 2, 3) and the scored split's groups.
-    Group([Vec<(usize, usize, bool)>; 3], ndarray::Array1<i64>),
-}
-
-fn prepare(t: &Trainer, split: &str) -> Result<Vec<(String, Prepared)>> {
-    let splits = ["train", "val", split];
-    let target = |s: &str, name: &str| &t.data.splits[s].targets[name];
-    let mut out = Vec::new();
-    for spec in &t.data.targets {
-        let name = spec.name.as_str();
-        let p = match spec.kind {
-            TargetKind::Regression => Prepared::Regression([
-                values(target("train", name), name)?,
-                values(target("val", name), name)?,
-                values(target(split, name), name)?,
-            ]),
-            TargetKind::Class => {
-                let all: Vec<Vec<i64>> = splits
-                    .iter()
-                    .map(|s| labels(target(s, name)).expect("class targets are labels"))
-                    .collect();
-                let mut classes: Vec<i64> = all.iter().flatten().copied().collect();
-                classes.sort_unstable();
-                classes.dedup();
-                let idx = |v: &Vec<i64>| -> Vec<usize> {
-                    v.iter()
-                        .map(|l| classes.binary_search(l).expect("known"))
-                        .collect()
-                };
-                Prepared::Class([idx(&all[0]), idx(&all[1]), idx(&all[2])], classes.len())
-            }
-            TargetKind::Group => {
-                let g = |s: &str| {
-                    ndarray::Array1::from(
-                        labels(target(s, name)).expect("group targets are labels"),
-                    )
-                };
-                let (ga, gb, gc) = (g("train"), g("val"), g(split));
-                Prepared::Group(
-                    [
-                        balanced_pairs(ga.view(), PAIRS, 1),
-                        balanced_pairs(gb.view(), PAIRS, 2),
-                        balanced_pairs(gc.view(), PAIRS, 3),
-                    ],
-                    gc,
-                )
-            }
-        };
-        out.push((name.to_string(), p));
-    }
-    Ok(out)
-}
-
-/// Fits every probe on the train rows of `x` (train, val, scored split) and scores it; with
-/// `few = Some((fraction, seed))` on a [`few_label_rows`] subsample of the train rows (of the
-/// train pairs for pair discrimination, stratified by same / different).
-fn probe_scores(
-    targets: &[(String, Prepared)],
-    x: [&Array2<f64>; 3],
-    few: Option<(f64, u64)>,
-) -> Result<ProbeScores> {
-    let few_rows = |n: usize, classes: Option<&[usize]>| {
-        few.map(|(f, seed)| few_label_rows(n, classes, f, seed))
-    };
-    let pick = |a: &Array2<f64>, rows: &Option<Vec<usize>>| match rows {
-        Some(r) => a.select(Axis(0), r),
-        None => a.clone(),
-    };
-    let pick_labels = |y: &[usize], rows: &Option<Vec<usize>>| -> Vec<usize> {
-        match rows {
-            Some(r) => r.iter().map(|&i| y[i]).collect(),
-            None => y.to_vec(),
-        }
-    };
-    let mut out = ProbeScores::default();
-    for (name, p) in targets {
-        match p {
-            Prepared::Regression([ya, yb, yc]) => {
-                let rows = few_rows(ya.nrows(), None);
-                let (xa, ya) = (pick(x[0], &rows), pick(ya, &rows));
-                let r = ridge_probe(
-                    (xa.view(), ya.view()),
-                    (x[1].view(), yb.view()),
-                    (x[2].view(), yc.view()),
-                )?;
-                out.regression.insert(
-                    name.clone(),
-                    RegressionScore {
-                        mse: r.test_mse,
-                        penalty: r.penalty,
-                    },
-                );
-            }
-            Prepared::Class([ya, yb, yc], classes) => {
-                let rows = few_rows(ya.len(), Some(ya.as_slice()));
-                let (xa, ya) = (pick(x[0], &rows), pick_labels(ya, &rows));
-                let r = logistic_probe(
-                    (xa.view(), &ya),
-                    (x[1].view(), yb),
-                    (x[2].view(), yc),
-                    *classes,
-                )?;
-                out.classification
-                    .insert(name.clone(), 100.0 * r.test_accuracy);
-            }
-            Prepared::Group([qa, qb, qc], _) => {
-                let (pa, ya) = pair_features(x[0].view(), qa);
-                let rows = few_rows(ya.len(), Some(ya.as_slice()));
-                let (pa, ya) = (pick(&pa, &rows), pick_labels(&ya, &rows));
-                let (pb, yb) = pair_features(x[1].view(), qb);
-                let (pc, yc) = pair_features(x[2].view(), qc);
-                let r = logistic_probe((pa.view(), &ya), (pb.view(), &yb), (pc.view(), &yc), 2)?;
-                out.pair_discrimination
-                    .insert(name.clone(), 100.0 * r.test_accuracy);
-            }
-        }
-    }
-    Ok(out)
 }
 
 /// Evaluates the run in `dir` on `split` (probes fitted on train, penalties chosen on val).
@@ -484,10 +269,7 @@ fn evaluate_with(t: &Trainer, split: &str, extras: bool) -> Result<EvalReport> {
     }
     // Retrieval: relevance by the first group target.
     let mut retrieval = Vec::new();
-    if let Some(gc) = targets.iter().find_map(|(_, p)| match p {
-        Prepared::Group(_, gc) => Some(gc),
-        _ => None,
-    }) {
+    if let Some(gc) = targets.retrieval_groups() {
         let e = &emb[split];
         for (a, ma) in t.data.specs.iter().enumerate() {
             for (b, mb) in t.data.specs.iter().enumerate() {
@@ -522,6 +304,7 @@ fn evaluate_with(t: &Trainer, split: &str, extras: bool) -> Result<EvalReport> {
         validation: None,
         per_modality,
         few_label,
+        undefined_pairs: targets.undefined_pairs,
     })
 }
 
@@ -563,6 +346,9 @@ pub fn summary_text(r: &EvalReport) -> String {
         parts.push(format!("mean retrieval mAP {m:.3}"));
     }
     out += &parts.join(", ");
+    for (k, why) in &r.undefined_pairs {
+        out += &format!("\n{k} pairs: undefined ({why})");
+    }
     for (k, p) in &r.few_label {
         out += &format!("\n{k} of train labels: {}", p.phrases().join(", "));
     }
@@ -588,72 +374,4 @@ pub fn summary_text(r: &EvalReport) -> String {
         }
     }
     out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn counts(rows: &[usize], labels: &[usize]) -> BTreeMap<usize, usize> {
-        let mut c = BTreeMap::new();
-        for &i in rows {
-            *c.entry(labels[i]).or_insert(0) += 1;
-        }
-        c
-    }
-
-    #[test]
-    fn few_label_rows_are_stratified_seeded_and_of_the_requested_size() {
-        // 1000 rows in classes of 600, 300 and 100, interleaved.
-        let labels: Vec<usize> = (0..1000)
-            .map(|i| match i % 10 {
-                0..=5 => 0,
-                6..=8 => 1,
-                _ => 2,
-            })
-            .collect();
-        for (fraction, want) in [(0.10, [60, 30, 10]), (0.01, [6, 3, 1])] {
-            let rows = few_label_rows(1000, Some(&labels), fraction, 7);
-            assert_eq!(rows.len(), (fraction * 1000.0) as usize);
-            assert!(rows.windows(2).all(|w| w[0] < w[1]), "sorted, no repeats");
-            assert!(rows.iter().all(|&i| i < 1000));
-            let c = counts(&rows, &labels);
-            assert_eq!(c.values().copied().collect::<Vec<_>>(), want, "{fraction}");
-            // Seeded: the same seed draws the same rows, another seed other rows of the same
-            // class counts.
-            assert_eq!(rows, few_label_rows(1000, Some(&labels), fraction, 7));
-            let other = few_label_rows(1000, Some(&labels), fraction, 8);
-            assert_ne!(rows, other);
-            assert_eq!(counts(&other, &labels), c);
-        }
-        // A class of one row among 1000 keeps it at 1 %: 10 rows, every class present.
-        let rare: Vec<usize> = (0..1000)
-            .map(|i| match i {
-                0 => 2,
-                1..=4 => 1,
-                _ => 0,
-            })
-            .collect();
-        let rows = few_label_rows(1000, Some(&rare), 0.01, 3);
-        assert_eq!(rows.len(), 10);
-        assert_eq!(
-            counts(&rows, &rare).into_iter().collect::<Vec<_>>(),
-            [(0, 8), (1, 1), (2, 1)]
-        );
-        assert!(rows.contains(&0));
-        // A small split keeps a handful of rows; a split smaller than that keeps all.
-        assert_eq!(
-            few_label_rows(50, Some(&labels[..50]), 0.01, 1).len(),
-            FEW_LABEL_MIN_ROWS
-        );
-        assert_eq!(few_label_rows(5, None, 0.01, 1), (0..5).collect::<Vec<_>>());
-        // Without classes: a plain seeded draw of ceil(fraction n) rows.
-        let plain = few_label_rows(1000, None, 0.10, 7);
-        assert_eq!(plain.len(), 100);
-        assert_eq!(plain, few_label_rows(1000, None, 0.10, 7));
-        assert_ne!(plain, few_label_rows(1000, None, 0.10, 8));
-        // The run's seed gives each fraction its own draw, and each seed its own.
-        assert_ne!(few_label_seed(0, 0.01), few_label_seed(0, 0.10));
-        assert_ne!(few_label_seed(0, 0.01), few_label_seed(1, 0.01));
-    }
 }

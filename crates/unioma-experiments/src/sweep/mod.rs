@@ -1,8 +1,9 @@
-//! Sweeps and selection on validation: an experiment file's `[sweep]` (config key -> list of
-//! values; several keys = their product) makes every (dataset, method, sweep point, seed) one
-//! cell, and its `[select]` rule picks, per (dataset, method), the point with the best
-//! **validation** mean over seeds. The selector only ever receives [`ValidationScores`], so
-//! the test split cannot take part in the choice.
+//! Sweeps and selection on validation, in one module: an experiment file's `[sweep]` (config
+//! key -> list of values; several keys = their product) makes every (dataset, method, sweep
+//! point, seed) one cell, and its `[select]` rule picks, per (dataset, method), the point with
+//! the best **validation** mean over seeds ([`selection`]); [`section`] writes the report's
+//! part of it (the selection table, edge flags, the trade-off figure). The selector only ever
+//! receives [`ValidationScores`], so the test split cannot take part in the choice.
 //!
 //! ```toml
 //! [sweep]
@@ -11,6 +12,11 @@
 //! metric = "retrieval_map"     # or "val_loss" (default), "probe:<target>"
 //! ```
 
+pub(crate) mod section;
+pub mod selection;
+
+pub use selection::{select, Edge, Selection, ValCell};
+
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -18,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use unioma_data::{Manifest, TargetKind};
 
 use crate::evaluate::{EvalReport, RegressionScore, RetrievalScore, ValidationScores};
+use crate::grid::ExperimentSpec;
 use crate::{ExperimentError, Result};
 
 /// Keys the grid sets itself; sweeping them would fight its own axes.
@@ -294,134 +301,60 @@ impl Plan {
     }
 }
 
-/// What selection sees of one finished cell: its identity and its validation scores, nothing
-/// of the test split.
-#[derive(Debug, Clone, Copy)]
-pub struct ValCell<'a> {
-    /// Dataset.
-    pub dataset: &'a str,
-    /// Method.
-    pub method: &'a str,
-    /// Sweep point (key -> label).
-    pub point: &'a BTreeMap<String, String>,
-    /// Seed.
-    pub seed: u64,
-    /// Validation scores.
-    pub val: &'a ValidationScores,
-}
-
-/// The choice for one (dataset, method).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Selection {
-    /// Dataset.
-    pub dataset: String,
-    /// Method.
-    pub method: String,
-    /// The selected point (key -> label).
-    pub point: BTreeMap<String, String>,
-    /// Whether lower values of the metric are better.
-    pub lower_better: bool,
-    /// Every point in sweep order with its validation mean over seeds and the seed count.
-    pub candidates: Vec<(BTreeMap<String, String>, f64, usize)>,
-}
-
-/// A sweep point and the validation values of its seeds.
-type Candidate = (BTreeMap<String, String>, Vec<f64>);
-
-/// Picks, per (dataset, method), the sweep point with the best validation mean over seeds
-/// (the first in sweep order on ties). `order` gives the sweep order of points (points not in
-/// it come after, sorted). Only validation scores reach this function.
-pub fn select(
-    cells: &[ValCell<'_>],
-    metric: &Metric,
-    order: &[BTreeMap<String, String>],
-) -> Result<Vec<Selection>> {
-    let mut groups: BTreeMap<(&str, &str), BTreeMap<usize, Candidate>> = BTreeMap::new();
-    let mut lower = None;
-    for c in cells {
-        let (v, lb) = metric.read_val(c.val).ok_or_else(|| {
-            ExperimentError::spec(
-                format!("{}/{}/seed {}", c.dataset, c.method, c.seed),
-                format!("the validation scores have no `{}`", metric.name()),
-            )
-        })?;
-        lower = Some(lb);
-        let rank = order
-            .iter()
-            .position(|p| p == c.point)
-            .unwrap_or(order.len());
-        let g = groups.entry((c.dataset, c.method)).or_default();
-        // Points outside `order` are keyed after it, distinct per point.
-        let key = if rank < order.len() {
-            rank
-        } else {
-            order.len() + g.keys().filter(|&&k| k >= order.len()).count()
-        };
-        let slot = g
-            .iter_mut()
-            .find(|(_, (p, _))| p == c.point)
-            .map(|(_, s)| s);
-        match slot {
-            Some((_, vals)) => vals.push(v),
-            None => {
-                g.insert(key, (c.point.clone(), vec![v]));
-            }
+/// What an experiment file's `[sweep]` and `[select]` make of the grid. The check that every
+/// dataset has the selection metric reads each dataset, so it stays with the grid
+/// (`ExperimentSpec::cells`).
+impl ExperimentSpec {
+    /// The sweep points of `[sweep]` (one empty point without a sweep).
+    pub fn sweep_points(&self) -> Result<Vec<SweepPoint>> {
+        if self.select.is_some() && self.sweep.is_empty() {
+            return Err(ExperimentError::spec(
+                format!("experiment `{}`", self.name),
+                "[select] needs a [sweep] to select from",
+            ));
         }
+        points(&self.sweep, &format!("experiment `{}`", self.name))
     }
-    let lower_better = lower.unwrap_or(true);
-    let mut out = Vec::new();
-    for ((dataset, method), pts) in groups {
-        let candidates: Vec<(BTreeMap<String, String>, f64, usize)> = pts
-            .into_values()
-            .map(|(p, v)| (p, v.iter().sum::<f64>() / v.len() as f64, v.len()))
-            .collect();
-        let best = candidates
-            .iter()
-            .filter(|c| c.1.is_finite())
-            .fold(
-                None::<&(BTreeMap<String, String>, f64, usize)>,
-                |b, c| match b {
-                    Some(b) if (lower_better && c.1 >= b.1) || (!lower_better && c.1 <= b.1) => {
-                        Some(b)
-                    }
-                    _ => Some(c),
-                },
-            )
-            .ok_or_else(|| {
-                ExperimentError::spec(
-                    format!("{dataset}/{method}"),
-                    format!(
-                        "no finite validation `{}` at any sweep point",
-                        metric.name()
-                    ),
-                )
-            })?;
-        out.push(Selection {
-            dataset: dataset.to_string(),
-            method: method.to_string(),
-            point: best.0.clone(),
-            lower_better,
-            candidates: candidates.clone(),
-        });
+
+    /// The selection metric: `[select] metric`, `val_loss` by default; `None` without a
+    /// sweep.
+    pub fn metric(&self) -> Result<Option<Metric>> {
+        if self.sweep.is_empty() {
+            return Ok(None);
+        }
+        let name = self
+            .select
+            .as_ref()
+            .map_or("val_loss", |s| s.metric.as_str());
+        Metric::parse(name, &format!("experiment `{}`", self.name)).map(Some)
     }
-    Ok(out)
+
+    /// What `unioma report` needs to select the same way ([`PLAN_FILE`]).
+    pub fn plan(&self) -> Result<Option<Plan>> {
+        let Some(metric) = self.metric()? else {
+            return Ok(None);
+        };
+        Ok(Some(Plan {
+            sweep: self
+                .sweep
+                .iter()
+                .map(|(k, v)| {
+                    (
+                        k.clone(),
+                        v.as_array()
+                            .map(|a| a.iter().map(label).collect())
+                            .unwrap_or_default(),
+                    )
+                })
+                .collect(),
+            metric: metric.name(),
+        }))
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn val(loss: f64, acc: f64) -> ValidationScores {
-        ValidationScores {
-            loss,
-            gw_barycenter: vec![],
-            regression: BTreeMap::new(),
-            classification: [("cluster".to_string(), acc)].into_iter().collect(),
-            pair_discrimination: BTreeMap::new(),
-            retrieval: vec![],
-            structure: vec![],
-        }
-    }
 
     #[test]
     fn points_are_the_product_and_bad_lists_name_their_key() {
@@ -451,49 +384,5 @@ mod tests {
             let e = points(&t, "x.toml").unwrap_err().to_string();
             assert!(e.contains("x.toml") && e.contains(needle), "{text}: {e}");
         }
-    }
-
-    #[test]
-    fn selection_takes_the_best_validation_mean_first_on_ties() {
-        let pts: Vec<BTreeMap<String, String>> = ["1", "10", "100"]
-            .iter()
-            .map(|v| [("objective.alpha".to_string(), v.to_string())].into())
-            .collect();
-        // Seeds 0 and 1 at each point: means 0.5, 0.7, 0.7 (accuracy, higher better).
-        let vals = [
-            val(3.0, 0.4),
-            val(3.0, 0.6),
-            val(2.0, 0.6),
-            val(2.0, 0.8),
-            val(1.0, 0.7),
-            val(1.0, 0.7),
-        ];
-        let cells: Vec<ValCell> = vals
-            .iter()
-            .enumerate()
-            .map(|(k, v)| ValCell {
-                dataset: "d",
-                method: "m",
-                point: &pts[k / 2],
-                seed: (k % 2) as u64,
-                val: v,
-            })
-            .collect();
-        let acc = select(&cells, &Metric::Probe("cluster".into()), &pts).unwrap();
-        assert_eq!(acc.len(), 1);
-        assert_eq!(acc[0].point, pts[1], "ties go to the first in sweep order");
-        assert!(!acc[0].lower_better);
-        assert_eq!(acc[0].candidates[0].2, 2);
-        let loss = select(&cells, &Metric::ValLoss, &pts).unwrap();
-        assert_eq!(loss[0].point, pts[2]);
-        let e = select(&cells, &Metric::Probe("shape".into()), &pts)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("probe:shape"), "{e}");
-        assert!(Metric::parse("probe:", "f").is_err());
-        assert!(Metric::parse("test_map", "f")
-            .unwrap_err()
-            .to_string()
-            .contains("test_map"));
     }
 }

@@ -1,0 +1,147 @@
+//! Paired tests: each method with the GW term against its base, paired by seed (the same seed
+//! means the same data split, initial weights and few-label rows), mean difference and a
+//! two-sided paired t-test.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use statrs::distribution::{ContinuousCDF, StudentsT};
+use unioma_train::objectives::Registry;
+
+use super::tables::{fmt, mean_std, Column};
+use crate::evaluate::EvalReport;
+
+/// Two-sided paired t-test p-value of the differences `d` (NaN with fewer than 2 pairs;
+/// 1 or 0 when every difference is equal).
+pub fn paired_p(d: &[f64]) -> f64 {
+    if d.len() < 2 {
+        return f64::NAN;
+    }
+    let (m, s) = mean_std(d);
+    if s == 0.0 {
+        return if m == 0.0 { 1.0 } else { 0.0 };
+    }
+    let t = m / (s / (d.len() as f64).sqrt());
+    let dist = StudentsT::new(0.0, 1.0, (d.len() - 1) as f64).expect("valid degrees of freedom");
+    2.0 * (1.0 - dist.cdf(t.abs()))
+}
+
+/// The objective `method` names and whether it carries the GW term, by the built-in registry
+/// (`unioma`, aliases, any case); an objective from outside it goes by its `+gw` suffix.
+fn objective_of(method: &str) -> (String, bool) {
+    match Registry::builtin().method(method) {
+        Ok(m) => (m.entry.name.to_string(), m.gw),
+        Err(_) => match method.strip_suffix("+gw") {
+            Some(b) => (b.to_string(), true),
+            None => (method.to_string(), false),
+        },
+    }
+}
+
+/// Whether `method` carries the GW term.
+pub(crate) fn with_gw(method: &str) -> bool {
+    objective_of(method).1
+}
+
+/// Each "+gw" method of `methods` with its base among them (`unioma` pairs with `pairwise`,
+/// aliases with their objective), in `methods` order.
+pub(crate) fn gw_pairs(methods: &[String]) -> Vec<(String, String)> {
+    methods
+        .iter()
+        .filter_map(|m| {
+            let (name, gw) = objective_of(m);
+            if !gw {
+                return None;
+            }
+            let base = methods
+                .iter()
+                .find(|b| objective_of(b) == (name.clone(), false))?;
+            Some((m.clone(), base.clone()))
+        })
+        .collect()
+}
+
+/// Below a table: each "+gw" method of `methods` minus its base on every column, paired by
+/// seed (nothing when no method has its base among them).
+pub(crate) fn write_paired(
+    md: &mut String,
+    cols: &[&Column],
+    methods: &[String],
+    reports: &[&EvalReport],
+) {
+    let by_method = |m: &str| -> Vec<&EvalReport> {
+        reports.iter().copied().filter(|r| r.method == m).collect()
+    };
+    let mut paired = String::new();
+    for (m, base) in gw_pairs(methods) {
+        let (m, base) = (m.as_str(), base.as_str());
+        let mut row = format!("| {m} − {base} |");
+        for c in cols {
+            let b: BTreeMap<u64, f64> = by_method(base)
+                .iter()
+                .filter_map(|r| (c.read)(r).map(|v| (r.seed, v)))
+                .collect();
+            let d: Vec<f64> = by_method(m)
+                .iter()
+                .filter_map(|r| Some((c.read)(r)? - b.get(&r.seed)?))
+                .collect();
+            let (mu, _) = mean_std(&d);
+            let p = paired_p(&d);
+            let _ = write!(
+                row,
+                " {}{} (p {}) |",
+                if mu.is_finite() && mu >= 0.0 { "+" } else { "" },
+                fmt(mu),
+                if p.is_finite() {
+                    format!("{p:.3}")
+                } else {
+                    "–".into()
+                }
+            );
+        }
+        paired.push_str(&row);
+        paired.push('\n');
+    }
+    if !paired.is_empty() {
+        let _ = write!(
+            md,
+            "\nPaired by seed, each \"+gw\" minus its base (two-sided paired t-test):\n\n| difference | {} |\n| --- |{}\n{paired}",
+            cols.iter()
+                .map(|c| c.label.clone())
+                .collect::<Vec<_>>()
+                .join(" | "),
+            " --- |".repeat(cols.len())
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paired_t_test_matches_a_hand_value() {
+        // d = [1, 2, 3]: mean 2, sd 1, t = 2 sqrt(3) = 3.4641 with 2 dof; p = 0.0742.
+        assert!((paired_p(&[1.0, 2.0, 3.0]) - 0.07418).abs() < 1e-4);
+        assert!(paired_p(&[1.0]).is_nan());
+        assert_eq!(paired_p(&[0.0, 0.0]), 1.0);
+    }
+
+    #[test]
+    fn gw_methods_pair_with_their_base_by_the_registry_not_the_spelling() {
+        let methods: Vec<String> = ["cmc", "unioma", "symile", "Symile+GW", "gram+gw", "otlc+gw"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let pairs = gw_pairs(&methods);
+        let want = [("unioma", "cmc"), ("Symile+GW", "symile")];
+        assert_eq!(
+            pairs,
+            want.map(|(a, b)| (a.to_string(), b.to_string())).to_vec()
+        );
+        assert!(with_gw("unioma") && with_gw("otlc+gw") && !with_gw("cmc"));
+        // An objective from outside the registry goes by its spelling.
+        let outside: Vec<String> = vec!["mine".into(), "mine+gw".into()];
+        assert_eq!(gw_pairs(&outside), vec![("mine+gw".into(), "mine".into())]);
+    }
+}
