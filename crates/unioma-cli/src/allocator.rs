@@ -6,7 +6,7 @@
 /// Why: a training step frees and reallocates the same multi-megabyte tensors (conv patches,
 /// their gradients) every step. With glibc's defaults many of them were mapped fresh, zeroed by
 /// the kernel on first touch and unmapped again: page faults were 25-30 % of the flex Pairwise
-/// step (BENCHMARKS.md, issue 15). What a step uses at its peak stays with the process.
+/// step (BENCHMARKS.md, "Training step"). What a step uses at its peak stays with the process.
 /// Called first thing in `main`, before any thread starts; environment settings of glibc's
 /// malloc (`GLIBC_TUNABLES`, `MALLOC_*_`) are left alone.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]

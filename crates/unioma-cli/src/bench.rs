@@ -160,7 +160,7 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
         "step time (ms) per phase, batch {}, mean of {} steps per method, the methods interleaved in blocks of {} steps; median: of the step totals, which the per-modality time and the ratio to Pairwise use; stage 1 (kernels, barycenter) runs beside the encoders (or the step before, with structure.prefetch) and the couplings beside the objective's loss, so only their waits add to the step",
         a.batch,
         a.steps,
-        unioma_train::bench::BLOCK
+        crate::bench_train::BLOCK
     );
     println!(
         "{:<14} {:>2} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>9}",
@@ -189,23 +189,23 @@ fn bench_train(a: TrainBench) -> Result<(), CliError> {
                 "log.progress=false".to_string(),
             ];
             if let Some(dir) = &a.data {
-                sets.push(format!("data.source={}", dir.display()));
+                sets.push(format!("data.dir={}", dir.display()));
             }
             sets.extend(a.sets.iter().cloned());
             let cfg = unioma_train::TrainConfig::from_toml_with_overrides("", "bench", &sets)?;
             let data = match &a.data {
-                Some(_) => unioma_train::bench::first_modalities(&cfg, m)?,
-                None => unioma_train::bench::widened_push(m, a.samples, cfg.seed)?,
+                Some(_) => crate::bench_train::first_modalities(&cfg, m)?,
+                None => crate::bench_train::widened_push(m, a.samples, cfg.seed)?,
             };
             let out = scratch.join(format!("{method}-{m}"));
-            timers.push(unioma_train::bench::StepTimer::new(
+            timers.push(crate::bench_train::StepTimer::new(
                 cfg,
                 data,
                 &out,
                 2 + a.steps,
             )?);
         }
-        let timed = unioma_train::bench::interleaved(&mut timers, 2, a.steps)?;
+        let timed = crate::bench_train::interleaved(&mut timers, 2, a.steps)?;
         let median = |steps: &[PhaseTimes]| {
             let mut t: Vec<f64> = steps.iter().map(|s| s.total).collect();
             t.sort_by(f64::total_cmp);

@@ -6,6 +6,7 @@
 mod allocator;
 mod arrays;
 mod bench;
+mod bench_train;
 mod data;
 mod error;
 mod examples;
@@ -36,7 +37,7 @@ enum Command {
     Gw(solve::GwArgs),
     /// Weighted GW barycenter of several structure matrices.
     Barycenter(solve::BarycenterArgs),
-    /// Datasets: generate, inspect.
+    /// Datasets: generate (built-in, structural-gap, MuJoCo), import, inspect, preview, baseline.
     Data {
         #[command(subcommand)]
         which: data::DataCommand,
@@ -61,8 +62,19 @@ enum Command {
     },
 }
 
+/// burn's default device is where it puts the AdamW moments of a loaded checkpoint (moved to
+/// the run's device at the next step); in a build with a GPU backend that default is the GPU,
+/// which a CPU run on a machine without a GPU driver must not touch. The CPU unless the user
+/// says otherwise; set before any thread starts.
+fn default_burn_device() {
+    if std::env::var_os("BURN_DEVICE").is_none() {
+        std::env::set_var("BURN_DEVICE", "flex");
+    }
+}
+
 fn main() -> ExitCode {
     allocator::keep_freed_memory();
+    default_burn_device();
     let cli = Cli::parse();
     if let Some(b) = &cli.memory_budget {
         match unioma_io::budget::parse_bytes(b) {

@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use clap::Args;
+use unioma_train::config::TckCache;
 use unioma_train::{trainer, TrainConfig};
 
 use crate::error::CliError;
@@ -31,6 +32,10 @@ pub struct TrainArgs {
     /// Print the effective config (defaults, file and overrides) as TOML and exit.
     #[arg(long)]
     print_config: bool,
+    /// Print the config reference (every key, its type, default and meaning; `docs/config.md`)
+    /// and exit; with a KEY (`structure.couplings`, or a section: `structure`), that key only.
+    #[arg(long, value_name = "KEY", num_args = 0..=1, default_missing_value = "")]
+    explain: Option<String>,
     /// Skip the test summary (the frozen encoders before and after training).
     #[arg(long)]
     no_eval: bool,
@@ -64,12 +69,17 @@ fn refuse_overwrite(out: &Path, cfg: &TrainConfig) -> Result<(), CliError> {
 
 /// Runs `unioma train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
+    if let Some(key) = &a.explain {
+        let key = (!key.is_empty()).then_some(key.as_str());
+        print!("{}", unioma_train::config::explain(key)?);
+        return Ok(());
+    }
     let mut cfg = TrainConfig::load(a.config.as_deref(), &a.sets)?;
-    if cfg.structure.tck_cache.is_empty() {
+    if cfg.structure.tck_cache == TckCache::Default {
         // A later run of the same data and seed (the README's main command again, another
         // objective) reads the fitted TCK instead of fitting it.
         let root = a.out.parent().unwrap_or(std::path::Path::new("."));
-        cfg.structure.tck_cache = root.join(".tck-cache").display().to_string();
+        cfg.structure.tck_cache = TckCache::Folder(root.join(".tck-cache"));
     }
     if a.print_config {
         print!("{}", cfg.to_toml());
@@ -94,7 +104,7 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         cfg.objective.name,
         method.entry.name,
         if method.gw { " + GW" } else { "" },
-        cfg.data.source,
+        cfg.data.source(),
         cfg.optim.epochs,
         cfg.optim.batch_size,
         cfg.optim.device.name(),

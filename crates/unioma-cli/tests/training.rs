@@ -15,7 +15,7 @@ fn train_keeps_the_fitted_tck_beside_its_runs_for_the_next_one() {
         "--set",
         "optim.epochs=1",
         "--set",
-        "data.samples=400",
+        "data.builtin.samples=400",
         "--set",
         "structure.tck_randomisations=2",
         "--set",
@@ -45,7 +45,7 @@ fn train_keeps_the_fitted_tck_beside_its_runs_for_the_next_one() {
         "c",
         &[
             "--set",
-            "structure.tck_cache=none",
+            "structure.tck_cache=false",
             "--set",
             "log.progress=true",
         ],
@@ -148,7 +148,7 @@ fn the_shipped_gap_sweep_selects_on_validation_and_draws_the_tradeoff() {
     ]));
     let out = dir.path().join("exp");
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments/gap_alpha.toml");
-    let source = format!("data.source={}", data.display());
+    let source = format!("data.dir={}", data.display());
     let base = [
         "experiment",
         file.to_str().unwrap(),

@@ -10,7 +10,7 @@
 //! optim = { epochs = 5, batch_size = 128 }
 //! [[datasets]]
 //! name = "push"
-//! set = ["data.source=push-builtin", "data.samples=2000"]
+//! set = ["data.builtin.samples=2000"]
 //! ```
 //!
 //! Optional `[sweep]` (config key -> list of values; several keys = their product) and
@@ -27,6 +27,7 @@ use unioma_train::trainer::Trainer;
 use unioma_train::TrainConfig;
 
 use crate::evaluate::{evaluate_trainer, EvalReport};
+use crate::sweep::{label, points, Metric, Plan, SweepPoint};
 use crate::{ExperimentError, Result};
 
 /// One dataset (or dataset variant) of a grid.
@@ -258,9 +259,9 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<EvalReport> {
         std::fs::remove_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, "clearing", e))?;
     }
     let mut config = cell.config.clone();
-    if config.structure.tck_cache.is_empty() {
+    if config.structure.tck_cache == unioma_train::config::TckCache::Default {
         // Cells of one dataset and seed fit the same TCK: fit it once for the grid.
-        config.structure.tck_cache = out.join("tck-cache").display().to_string();
+        config.structure.tck_cache = unioma_train::config::TckCache::Folder(out.join("tck-cache"));
     }
     let mut t = Trainer::new(config, &dir, false)?;
     t.run(None)?;
@@ -374,7 +375,7 @@ impl ExperimentSpec {
                 continue;
             };
             let cfg = &cell.config;
-            let manifest = match &cfg.data.source {
+            let manifest = match &cfg.data.source() {
                 unioma_train::config::DataSource::Builtin => {
                     // The smallest built-in set (three trajectories of four samples): only
                     // its manifest is read.
@@ -392,10 +393,60 @@ impl ExperimentSpec {
             let modalities = if !cfg.data.modalities.is_empty() {
                 cfg.data.modalities.len()
             } else {
-                manifest.modalities.len().max(cfg.data.widen)
+                manifest.modalities.len().max(cfg.data.builtin.widen)
             };
             metric.check(&manifest, modalities, &d.name)?;
         }
         Ok(())
+    }
+}
+
+/// What an experiment file's `[sweep]` and `[select]` make of the grid (their parsing and
+/// rules are [`crate::sweep`]'s).
+impl ExperimentSpec {
+    /// The sweep points of `[sweep]` (one empty point without a sweep).
+    pub fn sweep_points(&self) -> Result<Vec<SweepPoint>> {
+        if self.select.is_some() && self.sweep.is_empty() {
+            return Err(ExperimentError::spec(
+                format!("experiment `{}`", self.name),
+                "[select] needs a [sweep] to select from",
+            ));
+        }
+        points(&self.sweep, &format!("experiment `{}`", self.name))
+    }
+
+    /// The selection metric: `[select] metric`, `val_loss` by default; `None` without a
+    /// sweep.
+    pub fn metric(&self) -> Result<Option<Metric>> {
+        if self.sweep.is_empty() {
+            return Ok(None);
+        }
+        let name = self
+            .select
+            .as_ref()
+            .map_or("val_loss", |s| s.metric.as_str());
+        Metric::parse(name, &format!("experiment `{}`", self.name)).map(Some)
+    }
+
+    /// What `unioma report` needs to select the same way ([`PLAN_FILE`]).
+    pub fn plan(&self) -> Result<Option<Plan>> {
+        let Some(metric) = self.metric()? else {
+            return Ok(None);
+        };
+        Ok(Some(Plan {
+            sweep: self
+                .sweep
+                .iter()
+                .map(|(k, v)| {
+                    (
+                        k.clone(),
+                        v.as_array()
+                            .map(|a| a.iter().map(label).collect())
+                            .unwrap_or_default(),
+                    )
+                })
+                .collect(),
+            metric: metric.name(),
+        }))
     }
 }

@@ -17,7 +17,7 @@ methods = ["pairwise", "pairwise+gw"]
 optim = { epochs = 1, batch_size = 32 }
 [[datasets]]
 name = "push"
-set = ["data.samples=400"]
+set = ["data.builtin.samples=400"]
 "#;
 
 /// Every corruption of `good`, with the offset it is at.

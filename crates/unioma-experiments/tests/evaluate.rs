@@ -26,7 +26,7 @@ fn run() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let sets: Vec<String> = [
-            "data.samples=400",
+            "data.builtin.samples=400",
             "optim.batch_size=32",
             "optim.epochs=2",
             "structure.series_kernel=rbf",

@@ -14,7 +14,7 @@ optim = { epochs = 1, batch_size = 32 }
 structure = { series_kernel = "rbf" }
 [[datasets]]
 name = "push"
-set = ["data.samples=400"]
+set = ["data.builtin.samples=400"]
 "#;
 
 fn spec(dir: &Path) -> ExperimentSpec {
@@ -242,10 +242,10 @@ optim = { epochs = 1, batch_size = 32 }
 structure = { series_kernel = "rbf" }
 [[datasets]]
 name = "one"
-set = ["data.samples=200", "optim.threads=1"]
+set = ["data.builtin.samples=200", "optim.threads=1"]
 [[datasets]]
 name = "two"
-set = ["data.samples=200", "optim.threads=2"]
+set = ["data.builtin.samples=200", "optim.threads=2"]
 "#,
     )
     .unwrap();

@@ -260,7 +260,7 @@ optim = {{ epochs = 1, batch_size = 32 }}
 structure = {{ series_kernel = "rbf" }}
 [[datasets]]
 name = "single"
-set = ["data.source={}"]
+set = ["data.dir={}"]
 "#,
             data.display()
         ),

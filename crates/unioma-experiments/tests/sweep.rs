@@ -32,7 +32,7 @@ optim = {{ epochs = 1, batch_size = 32 }}
 structure = {{ series_kernel = "rbf" }}
 [[datasets]]
 name = "gap"
-set = ["data.source={}"]
+set = ["data.dir={}"]
 {tail}
 "#,
         data.display()

@@ -2,7 +2,7 @@
 //!
 //! Why: burn's flex backend computes a convolution's weight gradient as a 3-D convolution and
 //! its input gradient as a transposed one, through im2col loops and layout copies; on the
-//! default encoders that was about 80 % of the Pairwise step (BENCHMARKS.md, issue 15). A
+//! default encoders that was about 80 % of the Pairwise step (BENCHMARKS.md, "Training step"). A
 //! gather of patch rows (its backward: a scatter-add) and a GEMM map onto the backend's fast
 //! paths on every device. The parameters stay in burn's `Conv1d` / `Conv2d` modules: same
 //! layout, same initialisation, same checkpoints.
@@ -236,7 +236,7 @@ pub fn conv1d(layer: &Conv1d, x: Tensor<2>, n: usize, t: usize, steps: Range<usi
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::objectives::values;
+    use crate::host::values;
     use burn::module::Module;
     use burn::nn::conv::{Conv1dConfig, Conv2dConfig};
 

@@ -6,6 +6,12 @@
 //! feature `cuda`). Opening a device this binary lacks, or one the machine lacks, is a
 //! [`TrainError::Device`] naming what is missing, before any run file is written.
 //!
+//! burn puts a few tensors on `Device::default()` without asking (the AdamW moments of a loaded
+//! checkpoint, moved to the parameters' device at the next step), and in a build with a GPU
+//! backend that default is the GPU. A program that resumes CPU runs in such a build on a machine
+//! without a GPU driver sets `BURN_DEVICE=flex` before it starts any thread, as the `unioma`
+//! binary does; this library never changes the environment.
+//!
 //! ```
 //! use unioma_train::config::ComputeDevice;
 //! let device = unioma_train::device::open(ComputeDevice::Cpu).unwrap();
@@ -27,27 +33,7 @@ pub fn open(choice: ComputeDevice) -> Result<Device> {
         ComputeDevice::Wgpu => wgpu(),
         ComputeDevice::Cuda => cuda(),
     }?;
-    pin_default(choice);
     Ok(device)
-}
-
-/// Makes burn's `Device::default()` the device of the first run of this process, unless
-/// `BURN_DEVICE` says otherwise: burn puts some tensors there without asking (the AdamW
-/// moments of a loaded checkpoint), and in a build with `gpu` its default is wgpu, which a
-/// CPU run on a machine without a Vulkan driver must not touch.
-fn pin_default(choice: ComputeDevice) {
-    static PINNED: std::sync::Once = std::sync::Once::new();
-    PINNED.call_once(|| {
-        if std::env::var_os("BURN_DEVICE").is_none() {
-            let name = match choice {
-                ComputeDevice::Cpu => "flex",
-                ComputeDevice::Libtorch => "tch",
-                ComputeDevice::Wgpu => "wgpu",
-                ComputeDevice::Cuda => "cuda",
-            };
-            std::env::set_var("BURN_DEVICE", name);
-        }
-    });
 }
 
 /// The device the tests of this workspace run on: `UNIOMA_TEST_DEVICE` (a device's config

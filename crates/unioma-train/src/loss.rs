@@ -12,27 +12,19 @@ use ndarray::Array2;
 use rand_chacha::ChaCha8Rng;
 use unioma_data::ModalitySpec;
 
-use crate::config::TrainConfig;
+use crate::config::{ObjectiveConfig, TrainConfig};
 use crate::error::{Result, TrainError};
+use crate::host::values;
 use crate::model::{BatchTensors, Model};
-use crate::objectives::{values, Objective, ObjectiveBatch, ObjectiveLoss};
-use crate::structure::{
-    detach_one, graph_terms, host_term, ot_error, HostTerm, Stage1, StructureOptions,
-};
+use crate::objectives::{Objective, ObjectiveBatch, ObjectiveLoss};
+use crate::structure::{detach_one, graph_terms, ot_error, HostTerm, Stage1, StructureOptions};
 
-/// The settings of the loss that are not the objective's own.
-#[derive(Debug, Clone, Copy)]
+/// The settings of the loss: `[objective]` (temperature, lambda's learning and entropy
+/// weight) and `[structure]` with where stage 1 runs.
+#[derive(Debug, Clone)]
 pub struct LossSettings {
-    /// Initial temperature (CoMM reads it as its fixed NT-Xent temperature).
-    pub temperature: f64,
-    /// Learn the logit scale (else it is detached).
-    pub learn_temperature: bool,
-    /// Largest logit scale.
-    pub max_logit_scale: f64,
-    /// lambda = softmax(w) learned (else uniform).
-    pub learn_lambda: bool,
-    /// Entropy weight on lambda in units of the GW distance (0: none).
-    pub lambda_temperature: f64,
+    /// The `[objective]` section.
+    pub objective: ObjectiveConfig,
     /// Kernels and solver options of the GW term.
     pub structure: StructureOptions,
 }
@@ -40,13 +32,8 @@ pub struct LossSettings {
 impl LossSettings {
     /// The settings of a config.
     pub fn of(cfg: &TrainConfig) -> Self {
-        let o = &cfg.objective;
         LossSettings {
-            temperature: o.temperature,
-            learn_temperature: o.learn_temperature,
-            max_logit_scale: o.max_logit_scale,
-            learn_lambda: o.learn_lambda,
-            lambda_temperature: o.lambda_temperature,
+            objective: cfg.objective.clone(),
             structure: StructureOptions::of(&cfg.structure),
         }
     }
@@ -141,7 +128,7 @@ impl BatchLoss<'_> {
         stage1: Option<impl FnOnce() -> Result<Stage1> + Send>,
     ) -> Result<Forward> {
         let (model, settings) = (self.model, self.settings);
-        let log_scale = if settings.learn_temperature {
+        let log_scale = if settings.objective.learn_temperature {
             model.log_scale.val()
         } else {
             model.log_scale.val().detach()
@@ -150,8 +137,8 @@ impl BatchLoss<'_> {
             model,
             inputs,
             self.specs,
-            (log_scale, settings.max_logit_scale),
-            settings.temperature,
+            (log_scale, settings.objective.max_logit_scale),
+            settings.objective.temperature,
         );
         let mut times = ForwardTimes::default();
         let Some(stage1) = stage1 else {
@@ -230,7 +217,7 @@ fn spawn_terms<'s>(
     for (m, z) in rx.iter() {
         let (slot, r) = (&slots[m], &rows[m]);
         scope.spawn(move |_| {
-            let term = host_term(cstar, &z, r, opts).map_err(|e| ot_error(m, e));
+            let term = opts.host_term(cstar, &z, r).map_err(|e| ot_error(m, e));
             *slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(term);
         });
     }
@@ -302,20 +289,21 @@ fn parts(
     let (lambda, structural, gw) = match gw_terms {
         Some((terms, gw)) => {
             // In the graph only here, where the loss consumes it (see `Model::lambda_detached`).
-            let lambda_t = batch.model.lambda(settings.learn_lambda);
+            let lambda_t = batch.model.lambda(settings.objective.learn_lambda);
             let lambda = values(lambda_t.clone().detach());
             let term = (lambda_t * Tensor::cat(terms, 0)).sum();
-            let term = if settings.learn_lambda && settings.lambda_temperature > 0.0 {
-                let w = batch.model.lambda_logits.val();
-                let neg_entropy = (softmax(w.clone(), 0) * log_softmax(w, 0)).sum();
-                term + neg_entropy.mul_scalar(settings.lambda_temperature)
-            } else {
-                term
-            };
+            let term =
+                if settings.objective.learn_lambda && settings.objective.lambda_temperature > 0.0 {
+                    let w = batch.model.lambda_logits.val();
+                    let neg_entropy = (softmax(w.clone(), 0) * log_softmax(w, 0)).sum();
+                    term + neg_entropy.mul_scalar(settings.objective.lambda_temperature)
+                } else {
+                    term
+                };
             (lambda, Some(term), gw)
         }
         None => (
-            values(batch.model.lambda_detached(settings.learn_lambda)),
+            values(batch.model.lambda_detached(settings.objective.learn_lambda)),
             None,
             Vec::new(),
         ),

@@ -10,8 +10,8 @@ use unioma_data::ModalitySpec;
 use crate::config::ModelConfig;
 use crate::encoders::{EncoderSizes, ModalityEncoder};
 use crate::error::Result;
-use crate::objectives::comm::Fusion;
-use crate::objectives::values;
+use crate::fusion::Fusion;
+use crate::host::values;
 
 /// All learnable parameters of a run.
 #[derive(Module, Debug)]
@@ -71,7 +71,7 @@ impl Model {
     ///
     /// A softmax of the tracked parameter would register nodes in its autodiff graph that no
     /// backward pass consumes; burn's sweep after each backward pass walks all of them, so the
-    /// step grew with every step taken (BENCHMARKS.md, issue 15). `detach` would not do (it
+    /// step grew with every step taken (BENCHMARKS.md, "Training step"). `detach` would not do (it
     /// keeps a parameter's `require_grad`, so the softmax would still be recorded), nor the
     /// inner backend's tensor (its fused softmax rounds differently, and these values weigh
     /// the barycenter): the same autodiff ops on a tensor without a node.

@@ -12,7 +12,7 @@ use unioma_train::trainer::Trainer;
 use unioma_train::{TrainConfig, TrainError};
 
 const TINY: &[&str] = &[
-    "data.samples=200",
+    "data.builtin.samples=200",
     "optim.batch_size=32",
     "optim.epochs=2",
     "model.embed_dim=4",

@@ -8,7 +8,7 @@ use unioma_train::trainer::Trainer;
 use unioma_train::TrainConfig;
 
 const SMALL: &[&str] = &[
-    "data.samples=400",
+    "data.builtin.samples=400",
     "optim.batch_size=32",
     "optim.epochs=2",
     "structure.series_kernel=rbf",
@@ -193,11 +193,11 @@ fn an_evaluation_before_the_first_step_does_not_change_the_run() {
     );
 }
 
-/// The defaults the README's "GW-strength keys" table states and measures: a change here is a
-/// change of the measured configuration, so it has to be re-measured and the table updated.
+/// The defaults that RESULTS.md measures (and docs/config.md states): a change here is a change
+/// of the measured configuration, so it has to be re-measured and the tables updated.
 #[test]
 fn the_defaults_are_the_measured_ones() {
-    use unioma_train::config::{AlphaScale, CouplingInit, Couplings, LambdaOptimizer};
+    use unioma_train::config::{AlphaScale, BarycenterCouplings, Couplings, LambdaOptimizer};
     let d = TrainConfig::from_toml_with_overrides("", "test", &[]).unwrap();
     assert_eq!(d.objective.name, "pairwise+gw");
     assert_eq!(d.objective.alpha, 0.1);
@@ -207,8 +207,10 @@ fn the_defaults_are_the_measured_ones() {
     assert_eq!(d.objective.lambda_lr, 10.0);
     assert_eq!(d.objective.lambda_temperature, 0.05);
     assert_eq!(d.structure.couplings, Couplings::Pairing);
-    assert_eq!(d.structure.barycenter_couplings, Couplings::Solved);
-    assert_eq!(d.structure.barycenter_start, CouplingInit::Pairing);
+    assert_eq!(
+        d.structure.barycenter_couplings,
+        BarycenterCouplings::Solved
+    );
     assert!(d.structure.prefetch);
-    assert_eq!((d.optim.epochs, d.data.samples), (5, 4000));
+    assert_eq!((d.optim.epochs, d.data.builtin.samples), (5, 4000));
 }

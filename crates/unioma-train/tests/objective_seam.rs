@@ -58,7 +58,7 @@ const ALIGNMENT: ObjectiveEntry = ObjectiveEntry {
 };
 
 const BASE: &[&str] = &[
-    "data.samples=300",
+    "data.builtin.samples=300",
     "optim.batch_size=32",
     "optim.epochs=1",
     "structure.series_kernel=rbf",

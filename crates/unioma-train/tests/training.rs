@@ -8,7 +8,7 @@ use unioma_train::trainer::Trainer;
 use unioma_train::TrainConfig;
 
 const SMALL: &[&str] = &[
-    "data.samples=600",
+    "data.builtin.samples=600",
     "optim.batch_size=32",
     "optim.epochs=2",
     "structure.tck_randomisations=2",
@@ -268,7 +268,7 @@ fn gw_term_lowers_test_structure_distance_and_training_beats_random_encoders() {
     let _one = support::one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let sets = [
-        "data.samples=1200",
+        "data.builtin.samples=1200",
         "optim.batch_size=64",
         "optim.epochs=6",
         // The default lr. At 3e-3 (this test's earlier value, when the GW term was negligible

@@ -39,7 +39,7 @@ pub const TINY_TRAIN: [&str; 8] = [
     "--set",
     "optim.epochs=1",
     "--set",
-    "data.samples=400",
+    "data.builtin.samples=400",
     "--set",
     "optim.batch_size=32",
     "--set",

@@ -5,9 +5,11 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::Path;
 
+use super::cells::{methods_of, Found};
+use super::numbers::mean_std;
+use super::page::Page;
 use super::paired::{gw_pairs, with_gw};
-use super::tables::{columns, degenerate, mean_std};
-use super::{methods_of, Found, Page};
+use super::tables::{columns, degenerate};
 use crate::evaluate::EvalReport;
 use crate::plots::{grouped_bars, lines, BarSeries, LineSeries};
 use crate::Result;

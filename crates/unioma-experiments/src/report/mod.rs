@@ -4,7 +4,10 @@
 //! lambda, time per epoch against M, structure before/after and the method comparison
 //! ([`figures`]). A sweep's selection and trade-off figure come from [`crate::sweep`].
 
-mod figures;
+pub(crate) mod cells;
+pub(crate) mod figures;
+pub(crate) mod numbers;
+mod page;
 mod paired;
 mod tables;
 
@@ -12,117 +15,16 @@ use std::collections::BTreeSet;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use cells::methods_of;
+pub use cells::{collect, incomplete, Found};
 pub use figures::lambda_per_epoch;
-pub(crate) use figures::point;
+pub use numbers::mean_std;
+use page::Page;
+pub use page::Written;
 pub use paired::paired_p;
-pub use tables::mean_std;
-pub(crate) use tables::{fmt, mean_of};
 
 use crate::evaluate::EvalReport;
 use crate::{ExperimentError, Result};
-
-/// One finished cell found under the folder.
-#[derive(Debug, Clone)]
-pub struct Found {
-    /// Dataset (the first folder level).
-    pub dataset: String,
-    /// The report.
-    pub report: EvalReport,
-    /// The cell's run folder (where `eval.json`, `log.jsonl` and `summary.json` are).
-    pub dir: PathBuf,
-}
-
-/// Every `eval.json` under `dir` (dataset / method / seed-k).
-pub fn collect(dir: &Path) -> Result<Vec<Found>> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        let entries = std::fs::read_dir(&d).map_err(|e| ExperimentError::io(&d, "reading", e))?;
-        let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
-        paths.sort();
-        for p in paths {
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.file_name().is_some_and(|n| n == "eval.json") {
-                let text = std::fs::read_to_string(&p)
-                    .map_err(|e| ExperimentError::io(&p, "reading", e))?;
-                let report: EvalReport = serde_json::from_str(&text)
-                    .map_err(|e| ExperimentError::io(&p, "parsing", e))?;
-                let rel = p.strip_prefix(dir).unwrap_or(&p);
-                let dataset = rel
-                    .components()
-                    .next()
-                    .map(|c| c.as_os_str().to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                let dir = p.parent().unwrap_or(dir).to_path_buf();
-                out.push(Found {
-                    dataset,
-                    report,
-                    dir,
-                });
-            }
-        }
-    }
-    out.sort_by(|a, b| {
-        (&a.dataset, &a.report.method, a.report.seed).cmp(&(
-            &b.dataset,
-            &b.report.method,
-            b.report.seed,
-        ))
-    });
-    Ok(out)
-}
-
-/// What [`report`] wrote.
-#[derive(Debug, Clone, Default)]
-pub struct Written {
-    /// The Markdown page.
-    pub markdown: PathBuf,
-    /// The CSV table.
-    pub csv: PathBuf,
-    /// PNG figures (each with an SVG twin).
-    pub figures: Vec<PathBuf>,
-    /// Cell folders without an `eval.json` (unfinished or failed): left out of the tables and
-    /// listed on the page.
-    pub incomplete: Vec<PathBuf>,
-}
-
-/// Cell folders (`seed-*`) under `dir` that have no `eval.json`, sorted.
-pub fn incomplete(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        let entries = std::fs::read_dir(&d).map_err(|e| ExperimentError::io(&d, "reading", e))?;
-        for p in entries.filter_map(|e| e.ok().map(|e| e.path())) {
-            if !p.is_dir() {
-                continue;
-            }
-            let is_cell = p
-                .file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with("seed-"));
-            if is_cell {
-                if !p.join("eval.json").is_file() {
-                    out.push(p);
-                }
-            } else {
-                stack.push(p);
-            }
-        }
-    }
-    out.sort();
-    Ok(out)
-}
-
-/// The methods of `found`, in the order first met.
-pub(crate) fn methods_of(found: &[&Found]) -> Vec<String> {
-    let mut seen = Vec::new();
-    for f in found {
-        if !seen.contains(&f.report.method) {
-            seen.push(f.report.method.clone());
-        }
-    }
-    seen
-}
 
 /// Writes `results.md`, `results.csv` and the figures of the cells under `dir` into `out`.
 pub fn report(dir: &Path, out: &Path, title: &str) -> Result<Written> {
@@ -170,45 +72,6 @@ fn no_cells(dir: &Path, missing: &[PathBuf]) -> ExperimentError {
             }
         ),
     )
-}
-
-/// The page as it is written: Markdown, the CSV of every table, the figures drawn.
-pub(crate) struct Page {
-    pub(crate) md: String,
-    pub(crate) csv: csv::Writer<Vec<u8>>,
-    pub(crate) figures: Vec<PathBuf>,
-}
-
-impl Page {
-    fn new(title: &str) -> Page {
-        let md = format!("# {title}\n\nMean ± std over seeds on the test split; **bold** = best per column. MSE is on targets standardised with train statistics; accuracies in %; GW(Kx,Kz) is the mean over modalities of the exact GW between input and embedding kernels of test batches, GW(C*,Kz) the same against the lambda-weighted barycenter C* of the input kernels (what the GW term minimises).\n");
-        let mut csv = csv::Writer::from_writer(Vec::new());
-        csv.write_record(["dataset", "method", "metric", "mean", "std", "seeds"])
-            .expect("in memory");
-        Page {
-            md,
-            csv,
-            figures: Vec::new(),
-        }
-    }
-
-    /// Writes `results.md` and `results.csv` into `out` (atomically).
-    fn write(self, out: &Path, incomplete: Vec<PathBuf>) -> Result<Written> {
-        let md_path = out.join("results.md");
-        let csv_path = out.join("results.csv");
-        unioma_io::write_atomic(&md_path, self.md.as_bytes())?;
-        let bytes = self
-            .csv
-            .into_inner()
-            .map_err(|e| ExperimentError::io(&csv_path, "writing", e))?;
-        unioma_io::write_atomic(&csv_path, &bytes)?;
-        Ok(Written {
-            markdown: md_path,
-            csv: csv_path,
-            figures: self.figures,
-            incomplete,
-        })
-    }
 }
 
 /// One dataset's section: its tables (main, few labels, each modality alone) and the figures

@@ -2,14 +2,10 @@
 //! means the same data split, initial weights and few-label rows), mean difference and a
 //! two-sided paired t-test.
 
-use std::collections::BTreeMap;
-use std::fmt::Write as _;
-
 use statrs::distribution::{ContinuousCDF, StudentsT};
 use unioma_train::objectives::Registry;
 
-use super::tables::{fmt, mean_std, Column};
-use crate::evaluate::EvalReport;
+use super::numbers::mean_std;
 
 /// Two-sided paired t-test p-value of the differences `d` (NaN with fewer than 2 pairs;
 /// 1 or 0 when every difference is equal).
@@ -59,60 +55,6 @@ pub(crate) fn gw_pairs(methods: &[String]) -> Vec<(String, String)> {
             Some((m.clone(), base.clone()))
         })
         .collect()
-}
-
-/// Below a table: each "+gw" method of `methods` minus its base on every column, paired by
-/// seed (nothing when no method has its base among them).
-pub(crate) fn write_paired(
-    md: &mut String,
-    cols: &[&Column],
-    methods: &[String],
-    reports: &[&EvalReport],
-) {
-    let by_method = |m: &str| -> Vec<&EvalReport> {
-        reports.iter().copied().filter(|r| r.method == m).collect()
-    };
-    let mut paired = String::new();
-    for (m, base) in gw_pairs(methods) {
-        let (m, base) = (m.as_str(), base.as_str());
-        let mut row = format!("| {m} − {base} |");
-        for c in cols {
-            let b: BTreeMap<u64, f64> = by_method(base)
-                .iter()
-                .filter_map(|r| (c.read)(r).map(|v| (r.seed, v)))
-                .collect();
-            let d: Vec<f64> = by_method(m)
-                .iter()
-                .filter_map(|r| Some((c.read)(r)? - b.get(&r.seed)?))
-                .collect();
-            let (mu, _) = mean_std(&d);
-            let p = paired_p(&d);
-            let _ = write!(
-                row,
-                " {}{} (p {}) |",
-                if mu.is_finite() && mu >= 0.0 { "+" } else { "" },
-                fmt(mu),
-                if p.is_finite() {
-                    format!("{p:.3}")
-                } else {
-                    "–".into()
-                }
-            );
-        }
-        paired.push_str(&row);
-        paired.push('\n');
-    }
-    if !paired.is_empty() {
-        let _ = write!(
-            md,
-            "\nPaired by seed, each \"+gw\" minus its base (two-sided paired t-test):\n\n| difference | {} |\n| --- |{}\n{paired}",
-            cols.iter()
-                .map(|c| c.label.clone())
-                .collect::<Vec<_>>()
-                .join(" | "),
-            " --- |".repeat(cols.len())
-        );
-    }
 }
 
 #[cfg(test)]

@@ -4,8 +4,9 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 
-use super::paired::write_paired;
-use super::Page;
+use super::numbers::{fmt, mean_of, mean_std};
+use super::page::Page;
+use super::paired::{gw_pairs, paired_p};
 use crate::evaluate::{EvalReport, ProbeScores, RegressionScore, FEW_LABEL_FRACTIONS};
 
 /// Reads one score from a report (`None`: the report lacks it).
@@ -202,42 +203,6 @@ pub(crate) fn few_label_columns(reports: &[&EvalReport]) -> Vec<Column> {
         .collect()
 }
 
-/// Mean and sample standard deviation (NaN for no values, 0 for one).
-pub fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let m = v.iter().sum::<f64>() / n;
-    let s = if v.len() > 1 {
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
-    } else {
-        0.0
-    };
-    (m, s)
-}
-
-/// The mean of `v` (`None` for no values).
-pub(crate) fn mean_of(v: impl Iterator<Item = f64>) -> Option<f64> {
-    let v: Vec<f64> = v.collect();
-    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-}
-
-/// A number as the tables print it: 4 decimals below 1, 3 below 100, 1 above.
-pub(crate) fn fmt(x: f64) -> String {
-    // No "-0.0000" for differences that round to zero.
-    let x = if x.abs() < 5e-5 { 0.0 } else { x };
-    if !x.is_finite() {
-        "–".into()
-    } else if x.abs() >= 100.0 {
-        format!("{x:.1}")
-    } else if x.abs() >= 1.0 {
-        format!("{x:.3}")
-    } else {
-        format!("{x:.4}")
-    }
-}
-
 /// Why column `c` says nothing about the methods, or `None` when it is shown. The rule: every
 /// value of every method and seed is the same bound of the metric (100 % pair accuracy when
 /// no pair is hard, an mAP of 1 with one group): a ceiling or a floor that ranks no method
@@ -389,5 +354,59 @@ fn write_rows(
         }
         page.md.push_str(&row);
         page.md.push('\n');
+    }
+}
+
+/// Below a table: each "+gw" method of `methods` minus its base on every column, paired by
+/// seed (nothing when no method has its base among them).
+pub(crate) fn write_paired(
+    md: &mut String,
+    cols: &[&Column],
+    methods: &[String],
+    reports: &[&EvalReport],
+) {
+    let by_method = |m: &str| -> Vec<&EvalReport> {
+        reports.iter().copied().filter(|r| r.method == m).collect()
+    };
+    let mut paired = String::new();
+    for (m, base) in gw_pairs(methods) {
+        let (m, base) = (m.as_str(), base.as_str());
+        let mut row = format!("| {m} − {base} |");
+        for c in cols {
+            let b: BTreeMap<u64, f64> = by_method(base)
+                .iter()
+                .filter_map(|r| (c.read)(r).map(|v| (r.seed, v)))
+                .collect();
+            let d: Vec<f64> = by_method(m)
+                .iter()
+                .filter_map(|r| Some((c.read)(r)? - b.get(&r.seed)?))
+                .collect();
+            let (mu, _) = mean_std(&d);
+            let p = paired_p(&d);
+            let _ = write!(
+                row,
+                " {}{} (p {}) |",
+                if mu.is_finite() && mu >= 0.0 { "+" } else { "" },
+                fmt(mu),
+                if p.is_finite() {
+                    format!("{p:.3}")
+                } else {
+                    "–".into()
+                }
+            );
+        }
+        paired.push_str(&row);
+        paired.push('\n');
+    }
+    if !paired.is_empty() {
+        let _ = write!(
+            md,
+            "\nPaired by seed, each \"+gw\" minus its base (two-sided paired t-test):\n\n| difference | {} |\n| --- |{}\n{paired}",
+            cols.iter()
+                .map(|c| c.label.clone())
+                .collect::<Vec<_>>()
+                .join(" | "),
+            " --- |".repeat(cols.len())
+        );
     }
 }

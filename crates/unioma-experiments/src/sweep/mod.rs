@@ -24,7 +24,6 @@ use serde::{Deserialize, Serialize};
 use unioma_data::{Manifest, TargetKind};
 
 use crate::evaluate::{EvalReport, RegressionScore, RetrievalScore, ValidationScores};
-use crate::grid::ExperimentSpec;
 use crate::{ExperimentError, Result};
 
 /// Keys the grid sets itself; sweeping them would fight its own axes.
@@ -301,57 +300,6 @@ impl Plan {
     }
 }
 
-/// What an experiment file's `[sweep]` and `[select]` make of the grid. The check that every
-/// dataset has the selection metric reads each dataset, so it stays with the grid
-/// (`ExperimentSpec::cells`).
-impl ExperimentSpec {
-    /// The sweep points of `[sweep]` (one empty point without a sweep).
-    pub fn sweep_points(&self) -> Result<Vec<SweepPoint>> {
-        if self.select.is_some() && self.sweep.is_empty() {
-            return Err(ExperimentError::spec(
-                format!("experiment `{}`", self.name),
-                "[select] needs a [sweep] to select from",
-            ));
-        }
-        points(&self.sweep, &format!("experiment `{}`", self.name))
-    }
-
-    /// The selection metric: `[select] metric`, `val_loss` by default; `None` without a
-    /// sweep.
-    pub fn metric(&self) -> Result<Option<Metric>> {
-        if self.sweep.is_empty() {
-            return Ok(None);
-        }
-        let name = self
-            .select
-            .as_ref()
-            .map_or("val_loss", |s| s.metric.as_str());
-        Metric::parse(name, &format!("experiment `{}`", self.name)).map(Some)
-    }
-
-    /// What `unioma report` needs to select the same way ([`PLAN_FILE`]).
-    pub fn plan(&self) -> Result<Option<Plan>> {
-        let Some(metric) = self.metric()? else {
-            return Ok(None);
-        };
-        Ok(Some(Plan {
-            sweep: self
-                .sweep
-                .iter()
-                .map(|(k, v)| {
-                    (
-                        k.clone(),
-                        v.as_array()
-                            .map(|a| a.iter().map(label).collect())
-                            .unwrap_or_default(),
-                    )
-                })
-                .collect(),
-            metric: metric.name(),
-        }))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -376,7 +324,7 @@ mod tests {
             ("\"objective.alpha\" = []", "empty"),
             ("\"objective.alpha\" = 3", "list"),
             ("seed = [1, 2]", "grid sets"),
-            ("\"data.source\" = [\"a/b\"]", "folder"),
+            ("\"data.dir\" = [\"a/b\"]", "folder"),
             ("\"objective.alpha\" = [1, 1]", "twice"),
             ("\"data.modalities\" = [[\"a\"]]", "numbers, strings"),
         ] {

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use super::{folder, select, Metric, Plan, Selection, ValCell, PLAN_FILE};
 use crate::evaluate::{EvalReport, StructureMetrics};
 use crate::plots::{tradeoff, Curve, Panel};
-use crate::report::{fmt, mean_of, methods_of, Found};
+use crate::report::cells::{methods_of, Found};
+use crate::report::figures::point;
+use crate::report::numbers::{fmt, mean_of};
 use crate::{ExperimentError, Result};
 
 /// What a sweep adds to the report.
@@ -261,7 +263,7 @@ fn tradeoff_panels(cells: &[&Found], metric: &Metric) -> Vec<Panel> {
                     .filter(|f| f.report.method == m && numeric(f) == Some(x))
                     .filter_map(|f| read(&f.report))
                     .collect();
-                crate::report::point(x, &v)
+                point(x, &v)
             })
             .collect(),
         dashed,

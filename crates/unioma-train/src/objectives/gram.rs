@@ -133,7 +133,7 @@ pub fn gram(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::objectives::constant;
+    use crate::host::constant;
     use crate::objectives::fixtures::{abc, close, scalar};
 
     #[test]
@@ -155,12 +155,12 @@ mod tests {
         let e =
             crate::objectives::fixtures::mat([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
         let v = volumes(&e, &[e.clone(), e.clone()], 0.0);
-        let v = crate::objectives::values(v);
+        let v = crate::host::values(v);
         // Diagonal: three copies of one vector span nothing; (0, 1): e0, e1, e1 likewise.
         assert!(v[0] < 1e-5 && v[1] < 1e-5);
         // Entry (0, 1) with different others: check on a 2-vector case.
         let v2 = volumes(&e, std::slice::from_ref(&e), 0.0);
-        let v2 = crate::objectives::values(v2);
+        let v2 = crate::host::values(v2);
         close(v2[1], 1.0, 1e-9); // e0 ⟂ e1: unit square
     }
 }

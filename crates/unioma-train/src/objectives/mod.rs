@@ -37,6 +37,7 @@
 
 pub mod comm;
 pub mod gram;
+mod loading;
 pub mod pairwise;
 pub mod pairwise_ot;
 pub mod symile;
@@ -50,6 +51,7 @@ use serde::de::DeserializeOwned;
 use unioma_data::ModalitySpec;
 
 use crate::error::{Result, TrainError};
+use crate::host::{constant, values};
 use crate::model::{common_rows, BatchTensors, Model};
 
 /// A contrastive objective: the loss of one batch of encoder outputs.
@@ -453,14 +455,6 @@ pub fn cross_entropy_diag(logits: Tensor<2>, smoothing: f64) -> Tensor<1> {
     summed_cross_entropy(logits, 1, trace, smoothing, k) / n as f64
 }
 
-/// The values of a tensor as f64, row-major.
-pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
-    t.into_data()
-        .convert::<f64>()
-        .try_into_vec::<f64>()
-        .expect("float data converts to f64")
-}
-
 /// `[CE(L) + CE(Lᵀ)] / 2`: the symmetric loss of CLIP, GRAM and TRIANGLE (rows as anchors,
 /// then columns).
 ///
@@ -471,18 +465,6 @@ pub fn symmetric_cross_entropy(logits: Tensor<2>, smoothing: f64) -> Tensor<1> {
     let rows = summed_cross_entropy(logits.clone(), 1, trace, smoothing, k);
     let cols = summed_cross_entropy(logits, 0, trace, smoothing, n);
     (rows + cols) / (2 * n) as f64
-}
-
-/// A constant tensor with the device and float type of `like`.
-pub fn constant<const D: usize, const E: usize>(
-    values: Vec<f64>,
-    shape: [usize; D],
-    like: &Tensor<E>,
-) -> Tensor<D> {
-    Tensor::from_data(
-        TensorData::new(values, shape),
-        (&like.device(), like.dtype()),
-    )
 }
 
 /// A learnable log-scale clamped at `max` when read: `exp(min(log_scale, ln max))`, as `[1, 1]`

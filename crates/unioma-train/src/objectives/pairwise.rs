@@ -77,7 +77,7 @@ pub fn pairwise(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::objectives::constant;
+    use crate::host::constant;
     use crate::objectives::fixtures::{abc, close, scalar};
 
     #[test]

@@ -118,7 +118,7 @@ mod tests {
     #[test]
     fn plan_is_feasible_and_prefers_matching_rows() {
         let [a, b, _] = abc();
-        let cost = crate::objectives::values(cosine_cost(&a, &b));
+        let cost = crate::host::values(cosine_cost(&a, &b));
         let t = entropic_plan(&cost, 3, 3, 0.05);
         for i in 0..3 {
             let row: f64 = (0..3).map(|j| t[i * 3 + j]).sum();

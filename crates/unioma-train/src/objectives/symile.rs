@@ -201,14 +201,14 @@ pub(crate) fn eye_values(n: usize) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::objectives::constant;
+    use crate::host::constant;
     use crate::objectives::fixtures::{abc, close, scalar};
 
     #[test]
     fn reference_values() {
         let zs = abc();
         let s = constant(vec![1.0 / 0.07], [1, 1], &zs[0]);
-        let m = crate::objectives::values(mip(&zs));
+        let m = crate::host::values(mip(&zs));
         close(m[0], 0.907379, 1e-5);
         let id: Vec<Vec<Vec<usize>>> = vec![vec![(0..3).collect(); 3]; 3];
         close(scalar(symile_n(&zs, s.clone(), &id)), 0.00881511, 1e-5);

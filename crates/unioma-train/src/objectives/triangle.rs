@@ -107,7 +107,7 @@ pub fn triangle(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::objectives::constant;
+    use crate::host::constant;
     use crate::objectives::fixtures::{abc, close, scalar};
 
     #[test]

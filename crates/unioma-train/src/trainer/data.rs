@@ -30,29 +30,22 @@ impl RunData {
 
 /// Loads (or generates) the data of `cfg.data` and selects its modalities.
 pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
-    let (mut manifest, mut splits): (Manifest, _) = match &cfg.data.source {
+    let (mut manifest, mut splits): (Manifest, _) = match &cfg.data.source() {
         DataSource::Builtin => {
             let pc = unioma_data::push::PushConfig {
-                samples: cfg.data.samples,
+                samples: cfg.data.builtin.samples,
                 seed: cfg.seed,
                 ..Default::default()
             };
             unioma_data::push::generate(&pc)?
         }
         DataSource::Folder(dir) => {
-            if cfg.data.widen > 0 {
-                return Err(TrainError::invalid(
-                    "data.widen",
-                    "only the built-in data (`push-builtin`) can be widened",
-                ));
-            }
             if !dir.is_dir() {
                 return Err(TrainError::invalid(
-                    "data.source",
+                    "data.dir",
                     format!(
-                        "`{}` is neither `{}` nor a dataset folder; make one with `unioma data generate` or `unioma data import`",
+                        "`{}` is not a dataset folder; make one with `unioma data generate` or `unioma data import`",
                         dir.display(),
-                        DataSource::BUILTIN
                     ),
                 ));
             }
@@ -64,9 +57,9 @@ pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
             (ds.manifest, splits)
         }
     };
-    if cfg.data.widen > 0 {
-        unioma_data::push::widen(&mut manifest, &mut splits, cfg.data.widen, cfg.seed)
-            .map_err(|e| TrainError::invalid("data.widen", e.to_string()))?;
+    if cfg.data.builtin.widen > 0 {
+        unioma_data::push::widen(&mut manifest, &mut splits, cfg.data.builtin.widen, cfg.seed)
+            .map_err(|e| TrainError::invalid("data.builtin.widen", e.to_string()))?;
     }
     select(manifest, splits, &cfg.data.modalities)
 }
@@ -125,7 +118,7 @@ pub fn select(
     for s in ["train", "val"] {
         if !splits.contains_key(s) {
             return Err(TrainError::invalid(
-                "data.source",
+                "data.dir",
                 format!("the dataset has no `{s}` split"),
             ));
         }
@@ -157,7 +150,7 @@ pub fn check_against_data(cfg: &TrainConfig, data: &RunData) -> Result<RunShape>
     let train_n = data.splits["train"].n;
     if train_n < 4 {
         return Err(TrainError::invalid(
-            "data.source",
+            "data.dir",
             format!(
                 "the train split has only {train_n} samples; contrastive batches need at least 4"
             ),

@@ -1,7 +1,7 @@
 //! Stage-1 input features of every modality and split, fitted on train: standardised
 //! (pooled) features for the RBF, or the TCK posterior features of series. A fitted TCK is
 //! saved in the run folder and reused when the run resumes (a fresh run may have another seed
-//! or data); with `structure.tck_cache` it is also kept by fingerprint for later runs.
+//! or data); with a `structure.tck_cache` folder it is also kept by fingerprint for later runs.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -97,19 +97,23 @@ pub fn input_features(
         let train = &data.splits["train"].modalities[&spec.name];
         let cache = tck_path(out, &spec.name);
         let tck_series = opts.series == SeriesKernel::Tck && spec.kind == ModalityKind::Series;
-        let shared = (tck_series && !s.tck_cache.is_empty() && s.tck_cache != "none")
-            .then(|| tck_cache_path(Path::new(&s.tck_cache), &spec.name, train, &opts.tck));
+        let shared = s
+            .tck_cache
+            .folder()
+            .filter(|_| tck_series)
+            .map(|dir| (dir, tck_cache_path(dir, &spec.name, train, &opts.tck)));
         let (map, train_features) = if tck_series && resume && cache.exists() {
             let text = unioma_io::read_bounded_to_string(&cache)?;
             let map = FeatureMap::from_tck(Tck::from_json(&text)?);
             let f = map.apply(spec, train)?;
             (map, f)
-        } else if let Some((tck, json)) = shared.as_deref().and_then(cached_tck) {
+        } else if let Some((tck, json)) = shared.as_ref().and_then(|(_, p)| cached_tck(p)) {
             let map = FeatureMap::from_tck(tck);
             let f = map.apply(spec, train)?;
             unioma_io::write_atomic(&cache, json.as_bytes())?;
             if cfg.log.progress {
-                eprintln!("TCK of {}: reused from {}", spec.name, s.tck_cache);
+                let dir = shared.as_ref().map(|(d, _)| d.display());
+                eprintln!("TCK of {}: reused from {}", spec.name, dir.expect("cached"));
             }
             (map, f)
         } else {
@@ -118,9 +122,8 @@ pub fn input_features(
             if let Some(tck) = map.tck() {
                 let json = tck.to_json();
                 unioma_io::write_atomic(&cache, json.as_bytes())?;
-                if let Some(path) = &shared {
-                    std::fs::create_dir_all(&s.tck_cache)
-                        .map_err(|e| TrainError::io(Path::new(&s.tck_cache), "creating", e))?;
+                if let Some((dir, path)) = &shared {
+                    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, "creating", e))?;
                     unioma_io::write_atomic(path, json.as_bytes())?;
                 }
                 if cfg.log.progress {

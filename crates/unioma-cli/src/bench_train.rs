@@ -4,16 +4,16 @@
 
 use std::path::Path;
 
-use crate::config::TrainConfig;
-use crate::error::{Result, TrainError};
-use crate::trainer::data::select;
-use crate::trainer::{PhaseTimes, RunData, Trainer};
+use unioma_train::config::TrainConfig;
+use unioma_train::error::{Result, TrainError};
+use unioma_train::trainer::data::select;
+use unioma_train::trainer::{PhaseTimes, RunData, Trainer};
 
 /// The built-in data with `m` modalities (the native three widened, or the first `m` of
-/// them); the same data as `data.widen = m` with that seed.
+/// them); the same data as `data.builtin.widen = m` with that seed.
 pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
     if m < 2 {
-        return Err(TrainError::invalid("--modalities", "at least 2"));
+        return Err(invalid("--modalities", "at least 2"));
     }
     let (mut manifest, mut splits) = unioma_data::push::generate(&unioma_data::push::PushConfig {
         samples,
@@ -28,16 +28,16 @@ pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
     select(manifest, splits, &names)
 }
 
-/// The first `m` modalities (in manifest order) of the data `cfg` names (`data.source`: a
+/// The first `m` modalities (in manifest order) of the data `cfg` names (`data.dir`: a
 /// dataset folder or the built-in set), for timing a step at that M on any dataset.
 pub fn first_modalities(cfg: &TrainConfig, m: usize) -> Result<RunData> {
-    let mut all = crate::trainer::load_data(cfg)?;
+    let mut all = unioma_train::trainer::load_data(cfg)?;
     if m < 2 || m > all.specs.len() {
-        return Err(TrainError::invalid(
+        return Err(invalid(
             "--modalities",
             format!(
                 "{m} modalities asked of `{}`, which has {} ({}); ask for 2 to {}",
-                cfg.data.source,
+                cfg.data.source(),
                 all.specs.len(),
                 all.specs
                     .iter()
@@ -70,7 +70,7 @@ impl StepTimer {
         while batches.len() < steps {
             let drawn = trainer.batches("train", epoch)?;
             if drawn.is_empty() {
-                return Err(TrainError::invalid("optim.batch_size", "no training batch"));
+                return Err(invalid("optim.batch_size", "no training batch"));
             }
             batches.extend(drawn);
             epoch += 1;
@@ -127,4 +127,12 @@ pub fn interleaved(
         }
     }
     Ok(out)
+}
+
+/// A bad option of `unioma bench train`, as the trainer's error type.
+fn invalid(key: &str, reason: impl Into<String>) -> TrainError {
+    TrainError::Invalid {
+        key: key.to_string(),
+        reason: reason.into(),
+    }
 }
