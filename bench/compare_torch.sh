@@ -43,7 +43,7 @@ for b in "${bins[@]}"; do
   for method in pairwise pairwise+gw; do
     "$bin" bench train --methods "$method" --modalities 3 --batch 128 --steps "$steps" \
       --samples 1500 --set structure.series_kernel=rbf --set structure.couplings=solved \
-      --set structure.barycenter_start=product --set optim.device="$device" ${sets[@]+"${sets[@]}"} \
+      --set optim.device="$device" ${sets[@]+"${sets[@]}"} \
       --json-out "$out/unioma_step_${name}_$method.json" >/dev/null
   done
   python3 -c 'import json, sys; print(json.dumps(json.load(open(sys.argv[1])) + json.load(open(sys.argv[2]))))' \

@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
 # Runs the shipped experiments that RESULTS.md reports and writes RESULTS.md with their tables
-# and figures, all at the trainer's defaults (README, "GW-strength keys") and each file's own
-# schedule: the built-in comparison, the structural-gap set at the defaults, with alpha swept and
-# with the stage-1 barycenter solved or at the held pairing and the solved one started from p qᵀ
-# or the pairing (on gap, and on vip), all selected on validation, the
+# and figures, all at the trainer's defaults (docs/config.md) and each file's own schedule: the
+# built-in comparison, the structural-gap set at the defaults, with alpha swept and with the
+# stage-1 barycenter solved or at the held pairing, all selected on validation, the
 # asynchronous ablation and the scalability study (M = 4..7 on the
 # widened built-in data), and the CPU-sized Tables I and III on the MuJoCo stand-ins (push, vfd,
 # vfp, vat; vip), generated here when missing. Finished cells are kept, so a re-run only redoes
@@ -37,7 +36,7 @@ done
   echo
   echo "Produced by \`bash experiments/make_results.sh $seeds $aseeds $tseeds $mseeds\` ($(date -u +%Y-%m-%d), $(nproc) cores, burn flex"
   echo "CPU backend): each experiment below with \`unioma experiment FILE --seeds S\` and \`unioma report\`,"
-  echo "every training key at its default (README, \"GW-strength keys\": relative alpha 0.1, lambda by"
+  echo "every training key at its default (docs/config.md: relative alpha 0.1, lambda by"
   echo "plain gradient steps with tau 0.05, couplings held at the pairing of samples) unless the"
   echo "experiment file sets it. Data: the built-in pushing set (Rust; 2000 samples, 1500 in the scalability study, as the files set) and"
   echo "the structural-gap set (\`unioma data generate gap --noise-modality\`, 2000 samples), the"
@@ -64,8 +63,6 @@ run builtin "$seeds"
 run gap_defaults "$seeds"
 run gap_alpha "$seeds"
 run gap_barycenter "$seeds"
-run gap_barycenter_start "$seeds"
-run vip_barycenter_start 5
 run ablation_async "$aseeds"
 run table2_scalability "$tseeds"
 run table1_cpu "$mseeds"

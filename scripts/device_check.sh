@@ -72,7 +72,7 @@ fi
 
 ms=3,4,5,6,7 steps=5 samples=1500 main_sets=()
 if [ "${DEVICE_CHECK_QUICK:-0}" = 1 ]; then
-  ms=3 steps=2 samples=400 main_sets=(--set data.samples=400 --set optim.epochs=1)
+  ms=3 steps=2 samples=400 main_sets=(--set data.builtin.samples=400 --set optim.epochs=1)
 fi
 
 # 4. Step timings per phase, CPU first (the baseline of the same machine), then each GPU.
