@@ -142,9 +142,14 @@ pub struct Edge {
 impl Selection {
     /// The keys of the selected point that sit at the edge of the candidates' values. Only
     /// numeric keys with at least two distinct values have a range; a string or boolean key
-    /// has no "outside".
+    /// has no "outside". A sweep whose points all score the same (a key the method ignores,
+    /// like alpha without the GW term) selected by the tie rule, not by the metric: no edge.
     pub fn edges(&self) -> Vec<Edge> {
         let mut out = Vec::new();
+        let means: Vec<f64> = self.candidates.iter().map(|c| c.1).collect();
+        if means.windows(2).all(|w| w[0] == w[1]) {
+            return out;
+        }
         for (key, value) in &self.point {
             let Ok(x) = value.parse::<f64>() else {
                 continue;
@@ -244,7 +249,8 @@ mod tests {
         // Listed out of order: the range is by value, not by position.
         let candidates: Vec<_> = ["10", "0.1", "1"]
             .iter()
-            .flat_map(|a| ["rbf", "linear"].map(|k| (point(a, k), 0.0, 2)))
+            .enumerate()
+            .flat_map(|(i, a)| ["rbf", "linear"].map(|k| (point(a, k), i as f64, 2)))
             .collect();
         let at = |a: &str| Selection {
             dataset: "d".into(),
@@ -266,5 +272,9 @@ mod tests {
         let mut one = at("1");
         one.candidates.retain(|c| c.0["objective.alpha"] == "1");
         assert!(one.edges().is_empty());
+        // Every point scoring the same (a key the method ignores): the tie rule chose, no flag.
+        let mut flat = at("10");
+        flat.candidates.iter_mut().for_each(|c| c.1 = 0.5);
+        assert!(flat.edges().is_empty());
     }
 }

@@ -34,7 +34,7 @@ pub fn reference() -> String {
     );
     s.push_str(&format!(
         "{count} keys in {} sections, plus the objectives' own sections `[objective.<name>]` \
-         (`docs/objectives.md`).\n\n## Top level\n\n",
+         (`docs/objectives.md`).\n\n## Keys\n\n",
         all.len() - count
     ));
     for (dotted, key) in &all {
