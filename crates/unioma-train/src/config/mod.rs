@@ -189,7 +189,7 @@ section! {
         pub embedding_gamma_max: f64 = 16.0,
         /// The couplings `T_m` of `GW(C*, K_z^m)`. The default holds them at the pairing of
         /// samples: exact GW is blind to which sample is which, so solved couplings cannot tell
-        /// a pure-noise modality from an informative one (`docs/guide-lambda.md`).
+        /// a pure-noise modality clearly from an informative one (`docs/guide-lambda.md`).
         pub couplings: Couplings = Couplings::Pairing,
         /// The couplings of the barycenter `C*` in stage 1.
         pub barycenter_couplings: BarycenterCouplings = BarycenterCouplings::Solved,
