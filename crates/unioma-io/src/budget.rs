@@ -24,7 +24,9 @@ use crate::error::{IoError, Result};
 pub const DEFAULT_BUDGET_BYTES: u64 = 8 << 30;
 
 /// The environment variable that overrides the default.
-pub const ENV_VAR: &str = "UNIOMA_MEMORY_BUDGET";
+pub const ENV_VAR: &str = crate::error::BUDGET_ENV_VAR;
+
+pub use crate::error::human;
 
 /// A process-wide override (0: none), set by [`set_budget`].
 static OVERRIDE: AtomicU64 = AtomicU64::new(0);
@@ -123,25 +125,6 @@ pub fn check_elements_with(
 /// [`check_elements_with`] against the budget in force.
 pub fn check_elements(what: impl Into<String>, dims: &[usize], elem_bytes: usize) -> Result<u128> {
     check_elements_with(budget()?, what, dims, elem_bytes)
-}
-
-/// `8.0 GiB`-style size for messages.
-pub fn human(bytes: u128) -> String {
-    if bytes == u128::MAX {
-        return "more bytes than fit in 128 bits".into();
-    }
-    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
-    let mut v = bytes as f64;
-    let mut u = 0;
-    while v >= 1024.0 && u + 1 < units.len() {
-        v /= 1024.0;
-        u += 1;
-    }
-    if u == 0 {
-        format!("{bytes} B")
-    } else {
-        format!("{v:.1} {} ({bytes} bytes)", units[u])
-    }
 }
 
 #[cfg(test)]

@@ -29,7 +29,7 @@ pub enum IoError {
         reason: String,
     },
     /// An allocation that a header, option or file asks for exceeds the memory budget.
-    #[error("{what} needs {} but the memory budget is {} (set {} or --memory-budget to raise it)", crate::budget::human(*bytes), crate::budget::human(*budget), crate::budget::ENV_VAR)]
+    #[error("{what} needs {} but the memory budget is {} (set {} or --memory-budget to raise it)", human(*bytes), human(*budget), BUDGET_ENV_VAR)]
     Budget {
         /// What would be allocated, with the file or option it comes from.
         what: String,
@@ -76,3 +76,26 @@ impl IoError {
 
 /// Result alias for this crate.
 pub type Result<T> = std::result::Result<T, IoError>;
+
+/// The environment variable that overrides the memory budget (`crate::budget::ENV_VAR`): the
+/// over-budget message names it.
+pub const BUDGET_ENV_VAR: &str = "UNIOMA_MEMORY_BUDGET";
+
+/// `8.0 GiB`-style size for messages.
+pub fn human(bytes: u128) -> String {
+    if bytes == u128::MAX {
+        return "more bytes than fit in 128 bits".into();
+    }
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut v = bytes as f64;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < units.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{bytes} B")
+    } else {
+        format!("{v:.1} {} ({bytes} bytes)", units[u])
+    }
+}
