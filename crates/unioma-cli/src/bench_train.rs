@@ -13,7 +13,7 @@ use unioma_train::trainer::{PhaseTimes, RunData, Trainer};
 /// them); the same data as `data.builtin.widen = m` with that seed.
 pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
     if m < 2 {
-        return Err(invalid("--modalities", "at least 2"));
+        return Err(TrainError::invalid("--modalities", "at least 2"));
     }
     let (mut manifest, mut splits) = unioma_data::push::generate(&unioma_data::push::PushConfig {
         samples,
@@ -33,7 +33,7 @@ pub fn widened_push(m: usize, samples: usize, seed: u64) -> Result<RunData> {
 pub fn first_modalities(cfg: &TrainConfig, m: usize) -> Result<RunData> {
     let mut all = unioma_train::trainer::load_data(cfg)?;
     if m < 2 || m > all.specs.len() {
-        return Err(invalid(
+        return Err(TrainError::invalid(
             "--modalities",
             format!(
                 "{m} modalities asked of `{}`, which has {} ({}); ask for 2 to {}",
@@ -70,7 +70,7 @@ impl StepTimer {
         while batches.len() < steps {
             let drawn = trainer.batches("train", epoch)?;
             if drawn.is_empty() {
-                return Err(invalid("optim.batch_size", "no training batch"));
+                return Err(TrainError::invalid("optim.batch_size", "no training batch"));
             }
             batches.extend(drawn);
             epoch += 1;
@@ -127,12 +127,4 @@ pub fn interleaved(
         }
     }
     Ok(out)
-}
-
-/// A bad option of `unioma bench train`, as the trainer's error type.
-fn invalid(key: &str, reason: impl Into<String>) -> TrainError {
-    TrainError::Invalid {
-        key: key.to_string(),
-        reason: reason.into(),
-    }
 }

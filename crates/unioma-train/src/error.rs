@@ -87,7 +87,8 @@ pub enum TrainError {
 pub type Result<T> = std::result::Result<T, TrainError>;
 
 impl TrainError {
-    pub(crate) fn invalid(key: &str, reason: impl Into<String>) -> Self {
+    /// A config value (or option) `key` that is out of range or inconsistent, and why.
+    pub fn invalid(key: &str, reason: impl Into<String>) -> Self {
         TrainError::Invalid {
             key: key.to_string(),
             reason: reason.into(),
