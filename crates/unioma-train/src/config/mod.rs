@@ -348,11 +348,7 @@ impl TrainConfig {
         for set in sets {
             apply_override(&mut root, set)?;
         }
-        let origin = if sets.is_empty() {
-            origin.to_string()
-        } else {
-            format!("{origin} with --set {}", sets.join(" "))
-        };
+        let origin = with_sets(origin, sets);
         check_removed(&root, "").map_err(|message| TrainError::Config {
             origin: origin.clone(),
             message,
@@ -452,6 +448,15 @@ impl TrainConfig {
             }
         }
         Ok(())
+    }
+}
+
+/// `origin` as messages name it: the file, and the `--set` overrides applied to it.
+pub(crate) fn with_sets(origin: &str, sets: &[String]) -> String {
+    if sets.is_empty() {
+        origin.to_string()
+    } else {
+        format!("{origin} with --set {}", sets.join(" "))
     }
 }
 

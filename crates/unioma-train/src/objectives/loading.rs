@@ -3,7 +3,7 @@
 //! `[objective.<name>]` section read by the objective it names.
 
 use super::Registry;
-use crate::config::{ObjectiveConfig, TrainConfig};
+use crate::config::{with_sets, ObjectiveConfig, TrainConfig};
 use crate::error::{Result, TrainError};
 
 impl TrainConfig {
@@ -20,15 +20,13 @@ impl TrainConfig {
         sets: &[String],
         registry: &Registry,
     ) -> Result<Self> {
+        // `parse` has range-checked the values; what is left is the registry's part.
         let cfg = TrainConfig::parse(text, origin, sets)?;
-        let origin = if sets.is_empty() {
-            origin.to_string()
-        } else {
-            format!("{origin} with --set {}", sets.join(" "))
-        };
-        check_sections(&cfg.objective, registry)
-            .map_err(|message| TrainError::Config { origin, message })?;
-        cfg.check_with(registry)?;
+        check_sections(&cfg.objective, registry).map_err(|message| TrainError::Config {
+            origin: with_sets(origin, sets),
+            message,
+        })?;
+        cfg.check_objectives(registry)?;
         Ok(cfg)
     }
 
@@ -52,6 +50,13 @@ impl TrainConfig {
     /// Range checks that need no data; the objective and every objective section are parsed
     /// by `registry`.
     pub fn check_with(&self, registry: &Registry) -> Result<()> {
+        self.check_objectives(registry)?;
+        self.check_ranges()
+    }
+
+    /// The objective's name and every `[objective.<name>]` section, parsed by the objective
+    /// of `registry` it names.
+    fn check_objectives(&self, registry: &Registry) -> Result<()> {
         let method = registry.method(&self.objective.name)?;
         for (name, section) in &self.objective.sections {
             let entry = registry.get(name).ok_or_else(|| {
@@ -63,7 +68,7 @@ impl TrainConfig {
             (entry.build)(Some(section))?;
         }
         (method.entry.build)(self.objective.section(method.entry.name))?;
-        self.check_ranges()
+        Ok(())
     }
 }
 
