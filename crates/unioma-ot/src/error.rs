@@ -33,6 +33,22 @@ pub enum OtError {
         /// The argument it must match.
         against: &'static str,
     },
+    /// A matrix whose shape does not fit the other inputs.
+    #[error("{name} has shape ({rows}, {cols}), expected ({expected_rows}, {expected_cols}): {expected_from}")]
+    MatrixShape {
+        /// The argument.
+        name: &'static str,
+        /// Its rows.
+        rows: usize,
+        /// Its columns.
+        cols: usize,
+        /// The rows needed.
+        expected_rows: usize,
+        /// The columns needed.
+        expected_cols: usize,
+        /// Where the expected shape comes from.
+        expected_from: &'static str,
+    },
     /// A NaN or infinite value.
     #[error("{name} has a non-finite value ({value}) at {index:?}")]
     NonFinite {

@@ -293,7 +293,7 @@ impl Structures {
 }
 
 /// `pᵀ f(M) p` for a row-major `n×n` matrix, without storing `f(M)`.
-fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64 + Copy) -> f64 {
+pub(crate) fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64 + Copy) -> f64 {
     let rows: Vec<f64> = (0..n)
         .map(|i| dot_map(&m[i * n..(i + 1) * n], p, f))
         .collect();
@@ -344,6 +344,91 @@ pub(crate) struct CoreResult {
     pub converged: bool,
     /// The plan as a permutation (`plan = P_sigma / n`), when it is one.
     pub sigma: Option<Vec<usize>>,
+    /// The (semi-relaxed) GW term `GW(T)` alone (`value` without `M`).
+    pub gw: f64,
+}
+
+/// What the conditional gradient minimises: `(1 - alpha) <M, T> + alpha GW(T)` over the
+/// couplings of `p` and `q`, or over the plans whose rows sum to `p` alone (semi-relaxed: the
+/// GW term then counts the plan's own column sums). Plain GW is neither.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Objective<'a> {
+    /// `M` (`n1 x n2`, row-major) and `alpha`, for `0 <= alpha < 1`.
+    pub fused: Option<(&'a [f64], f64)>,
+    /// The semi-relaxed problem's parts.
+    pub relaxed: Option<&'a Relaxed>,
+}
+
+/// The parts of the semi-relaxed GW term `pᵀ f1(C1) p + q_Tᵀ f2(C2) q_T - <T, H1 T H2ᵀ>` that
+/// [`Structures`] does not hold (its `q` is only the start's second marginal there).
+#[derive(Debug, Clone)]
+pub(crate) struct Relaxed {
+    /// `f2(C2)`, row-major `n2 x n2`.
+    pub f2: Vec<f64>,
+    /// `pᵀ f1(C1) p`.
+    pub c0_1: f64,
+}
+
+impl Relaxed {
+    /// `(F2 + F2ᵀ) q` (twice `F2 q` when symmetric).
+    pub(crate) fn grad(&self, q: &[f64], symmetric: bool) -> Vec<f64> {
+        let n2 = q.len();
+        let mut g = matvec(&self.f2, n2, n2, q);
+        if symmetric {
+            g.iter_mut().for_each(|v| *v *= 2.0);
+        } else {
+            let gt = matvec_t(&self.f2, n2, n2, q);
+            g.iter_mut().zip(&gt).for_each(|(v, w)| *v += w);
+        }
+        g
+    }
+
+    /// `qᵀ F2 q`.
+    pub(crate) fn quad(&self, q: &[f64]) -> f64 {
+        let n2 = q.len();
+        dot(q, &matvec(&self.f2, n2, n2, q))
+    }
+}
+
+/// The semi-relaxed linear step: each row's mass on its cheapest column (the first of ties).
+fn row_argmin(p: &[f64], cost: &[f64], n2: usize) -> SparsePlan {
+    let cells = p
+        .iter()
+        .enumerate()
+        .map(|(i, &pi)| {
+            let row = &cost[i * n2..(i + 1) * n2];
+            let mut best = 0;
+            for (j, &c) in row.iter().enumerate().skip(1) {
+                if c < row[best] {
+                    best = j;
+                }
+            }
+            (i, best, pi)
+        })
+        .collect();
+    SparsePlan {
+        n1: p.len(),
+        n2,
+        cells,
+    }
+}
+
+/// Column sums of a dense row-major `n1 x n2` plan.
+pub(crate) fn col_sums(t: &[f64], n1: usize, n2: usize) -> Vec<f64> {
+    let mut q = vec![0.0; n2];
+    for row in t.chunks_exact(n2).take(n1) {
+        q.iter_mut().zip(row).for_each(|(a, v)| *a += v);
+    }
+    q
+}
+
+/// Column sums of a plan given by its cells.
+fn cell_col_sums(cells: &[(usize, usize, f64)], n2: usize) -> Vec<f64> {
+    let mut q = vec![0.0; n2];
+    for &(_, j, f) in cells {
+        q[j] += f;
+    }
+    q
 }
 
 /// A conditional-gradient GW solver that owns its scratch space and warm LP state, for reuse
@@ -457,7 +542,24 @@ impl GwSolver {
         shift: Option<C1Shift<'_>>,
         opts: &GwOptions,
     ) -> CoreResult {
+        self.run(s, Objective::default(), init, shift, opts)
+    }
+
+    /// Frank–Wolfe on `obj` (see [`Objective`]): one loop for plain, fused and semi-relaxed GW.
+    /// The fused term and the semi-relaxed marginal term add to the LP cost and to the step's
+    /// quadratic; the tracked cross terms are the same.
+    pub(crate) fn run(
+        &mut self,
+        s: &Structures,
+        obj: Objective<'_>,
+        init: Option<&[f64]>,
+        shift: Option<C1Shift<'_>>,
+        opts: &GwOptions,
+    ) -> CoreResult {
         let (n1, n2) = (s.n1, s.n2);
+        // Plain GW keeps its halved symmetric cost and its rank-one first LP.
+        let plain = obj.fused.is_none() && obj.relaxed.is_none();
+        let alpha = obj.fused.map_or(1.0, |(_, a)| a);
         let nn = n1 * n2;
         let last_vertex = self.prev_vertex.take();
         let had_state = self.b.len() == nn;
@@ -468,9 +570,12 @@ impl GwSolver {
             ensure_len(buf, nn);
         }
         if !s.symmetric {
-            for buf in [&mut self.ap, &mut self.bp, &mut self.cost] {
+            for buf in [&mut self.ap, &mut self.bp] {
                 ensure_len(buf, nn);
             }
+        }
+        if !s.symmetric || !plain {
+            ensure_len(&mut self.cost, nn);
         }
         // Start plan and its cross terms. At p qᵀ they are rank one: no GEMM. The buffers hold
         // the cross terms negated (`a = -A`, `b = -B`): `a` is then the LP cost as it stands.
@@ -489,7 +594,9 @@ impl GwSolver {
                 let yv = matvec(&s.h2, n2, n2, &s.q);
                 outer_into(-1.0, &x, &yv, &mut self.a);
                 if s.symmetric {
-                    rank_one = Some((x, yv));
+                    if plain {
+                        rank_one = Some((x, yv));
+                    }
                 } else {
                     let xt = matvec_t(&s.c1, n1, n1, &s.p);
                     let yt = matvec_t(&s.h2, n2, n2, &s.q);
@@ -531,16 +638,44 @@ impl GwSolver {
             Some(cells) => cells.iter().map(|&(i, j, f)| f * x[i * n2 + j]).sum(),
             None => dot(t, x),
         };
-        let mut value = s.c0 + inner(&t, &t_vertex, self.a_cur());
+        // Semi-relaxed: the plan's column sums `q_t`, and the marginal term's gradient
+        // `(F2 + F2ᵀ) q_t` (a row vector added to every row of the cost).
+        let mut q_t: Vec<f64> = match (obj.relaxed, init) {
+            (None, _) => Vec::new(),
+            (Some(_), None) => s.q.clone(),
+            (Some(_), Some(t0)) => col_sums(t0, n1, n2),
+        };
+        let base = |q_t: &[f64]| match obj.relaxed {
+            Some(r) => r.c0_1 + r.quad(q_t),
+            None => s.c0,
+        };
+        // `<M, T>`, tracked like the value; recomputed at the end.
+        let mut mt = match obj.fused {
+            Some((m, _)) => inner(&t, &t_vertex, m),
+            None => 0.0,
+        };
+        let mut value = if plain {
+            s.c0 + inner(&t, &t_vertex, self.a_cur())
+        } else {
+            let gw = base(&q_t) + inner(&t, &t_vertex, self.a_cur());
+            alpha * gw + (1.0 - alpha) * mt
+        };
         let mut converged = false;
         let mut it = 0;
         let warm_first = init.is_some();
         while it < opts.max_iter {
             it += 1;
-            let g = match rank_one.take() {
-                Some((x, yv)) => self.lp.solve_rank_one(&s.p, &s.q, &x, &yv),
-                None => {
-                    let cost = if s.symmetric {
+            let fq = obj.relaxed.map(|r| r.grad(&q_t, s.symmetric));
+            if !plain {
+                self.full_cost(s, obj, fq.as_deref());
+            }
+            let g = match (rank_one.take(), obj.relaxed) {
+                (Some((x, yv)), _) => self.lp.solve_rank_one(&s.p, &s.q, &x, &yv),
+                (None, Some(_)) => row_argmin(&s.p, &self.cost, n2),
+                (None, None) => {
+                    let cost = if !plain {
+                        &self.cost
+                    } else if s.symmetric {
                         if self.a_in_b {
                             &self.b
                         } else {
@@ -573,7 +708,23 @@ impl GwSolver {
             // cross(tau) = <T + tau D, A + tau (B - A)>, D = G - T.
             let quad = (gb - ga) - (tb - ta);
             let lin = (ga - ta) + (tb - ta);
-            let tau = line_search_quad(-quad, -lin);
+            // The objective moves by `step_a tau² + step_b tau`.
+            let (mut step_a, mut step_b) = (-quad, -lin);
+            let mut q_g = Vec::new();
+            if let (Some(r), Some(fq)) = (obj.relaxed, &fq) {
+                // q(tau) = q_t + tau q_d adds `q_dᵀ F2 q_d tau² + q_dᵀ (F2 + F2ᵀ) q_t tau`.
+                q_g = cell_col_sums(&g.cells, n2);
+                let q_d: Vec<f64> = q_g.iter().zip(&q_t).map(|(a, b)| a - b).collect();
+                step_a += r.quad(&q_d);
+                step_b += dot(&q_d, fq);
+            }
+            let mut mg = 0.0;
+            if let Some((m, _)) = obj.fused {
+                mg = g.inner(m);
+                step_a *= alpha;
+                step_b = alpha * step_b + (1.0 - alpha) * (mg - mt);
+            }
+            let tau = line_search_quad(step_a, step_b);
             if tau == 1.0 {
                 t_vertex = Some(g.cells);
                 if s.symmetric {
@@ -600,7 +751,13 @@ impl GwSolver {
                     }
                 }
             }
-            let new_value = value - quad * tau * tau - lin * tau;
+            if tau > 0.0 {
+                if obj.relaxed.is_some() {
+                    blend(&mut q_t, &q_g, tau);
+                }
+                mt += tau * (mg - mt);
+            }
+            let new_value = value + step_a * tau * tau + step_b * tau;
             let delta = (new_value - value).abs();
             value = new_value;
             let rel = if value != 0.0 {
@@ -619,12 +776,28 @@ impl GwSolver {
             scatter(&cells, n2, &mut t);
             sigma = vertex_permutation(&cells, n1, n2);
         }
-        // Tracked cross terms carry round-off from blends and rank updates: report the plan's
-        // exact value (O(n²) for a permutation).
-        let sigma = sigma.or_else(|| crate::grad::plan_permutation(&t, n1, n2));
-        value = match &sigma {
-            Some(sigma) => s.value_permutation(sigma),
-            None => s.value_dense(&t),
+        // Tracked terms carry round-off from blends and rank updates: report the plan's exact
+        // value (O(n²) for a permutation).
+        let gw = match obj.relaxed {
+            Some(r) => {
+                // Its column sums are not `s.q`: no permutation shortcut.
+                sigma = None;
+                let q = col_sums(&t, n1, n2);
+                let (mut tmp, mut a) = (vec![0.0; n1 * n2], vec![0.0; n1 * n2]);
+                s.cross(&t, &mut tmp, &mut a);
+                r.c0_1 + r.quad(&q) - dot(&t, &a)
+            }
+            None => {
+                sigma = sigma.or_else(|| crate::grad::plan_permutation(&t, n1, n2));
+                match &sigma {
+                    Some(sigma) => s.value_permutation(sigma),
+                    None => s.value_dense(&t),
+                }
+            }
+        };
+        value = match obj.fused {
+            Some((m, _)) => alpha * gw + (1.0 - alpha) * dot(&t, m),
+            None => gw,
         };
         CoreResult {
             value,
@@ -632,6 +805,37 @@ impl GwSolver {
             iterations: it,
             converged,
             sigma,
+            gw,
+        }
+    }
+
+    /// The LP cost of a fused or semi-relaxed objective into `cost`: the GW term's gradient
+    /// `-(A + A')` (the plain solver's cost is half of it when symmetric), plus the
+    /// semi-relaxed row term `fq = (F2 + F2ᵀ) q_t` on every row, weighted by `alpha` and plus
+    /// `(1 - alpha) M` when fused.
+    fn full_cost(&mut self, s: &Structures, obj: Objective<'_>, fq: Option<&[f64]>) {
+        let n2 = s.n2;
+        // The buffers hold `-A` (and `-A'`); symmetric problems have `A' = A`.
+        let a = if self.a_in_b { &self.b } else { &self.a };
+        if s.symmetric {
+            self.cost.iter_mut().zip(a).for_each(|(c, x)| *c = 2.0 * x);
+        } else {
+            self.cost
+                .iter_mut()
+                .zip(a.iter().zip(&self.ap))
+                .for_each(|(c, (x, y))| *c = x + y);
+        }
+        if let Some(fq) = fq {
+            for row in self.cost.chunks_exact_mut(n2) {
+                row.iter_mut().zip(fq).for_each(|(c, f)| *c += f);
+            }
+        }
+        if let Some((m, alpha)) = obj.fused {
+            let keep = 1.0 - alpha;
+            self.cost
+                .iter_mut()
+                .zip(m)
+                .for_each(|(c, x)| *c = keep * x + alpha * *c);
         }
     }
 
@@ -929,17 +1133,24 @@ pub fn gromov_wasserstein_from(
     init: Option<ArrayView2<'_, f64>>,
     opts: &GwOptions,
 ) -> Result<GwResult> {
+    with_thread_solver(c1.nrows() * c2.nrows(), |solver| {
+        solver.solve(c1, c2, p, q, init, opts)
+    })
+}
+
+/// Runs `f` on this thread's kept solver for problems up to [`ONE_SHOT_KEEP_CELLS`] plan
+/// cells, on a fresh one beyond (the one-shot functions of every problem kind share it).
+pub(crate) fn with_thread_solver<R>(cells: usize, f: impl FnOnce(&mut GwSolver) -> R) -> R {
     thread_local! {
         static SOLVER: std::cell::RefCell<GwSolver> = std::cell::RefCell::new(GwSolver::new());
     }
-    let cells = c1.nrows() * c2.nrows();
     if cells > ONE_SHOT_KEEP_CELLS {
-        return GwSolver::new().solve(c1, c2, p, q, init, opts);
+        return f(&mut GwSolver::new());
     }
     SOLVER.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut solver) => solver.solve(c1, c2, p, q, init, opts),
+        Ok(mut solver) => f(&mut solver),
         // Re-entered from inside a solve (not done today): use a fresh solver.
-        Err(_) => GwSolver::new().solve(c1, c2, p, q, init, opts),
+        Err(_) => f(&mut GwSolver::new()),
     })
 }
 

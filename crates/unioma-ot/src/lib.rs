@@ -6,6 +6,9 @@
 //!   against `n` uniform points);
 //! - [`gw`]: exact Gromov–Wasserstein by conditional gradient with exact line search
 //!   (square and KL losses, symmetric and asymmetric structures);
+//! - [`fused`]: fused GW, structures and a feature cost `M` together;
+//! - [`semirelaxed`]: semi-relaxed GW (only the first marginal fixed), by conditional gradient
+//!   and by entropic mirror descent, fused or not;
 //! - [`entropic`]: entropic and proximal-point GW with a log-domain Sinkhorn;
 //! - [`barycenter`]: weighted GW barycenters of structures of different sizes;
 //! - [`grad`]: GW value and gradients with the coupling held fixed;
@@ -33,11 +36,13 @@ pub mod barycenter;
 pub mod batch;
 pub mod entropic;
 pub mod error;
+pub mod fused;
 pub mod grad;
 pub mod gw;
 mod linalg;
 pub mod loss;
 pub mod lp;
+pub mod semirelaxed;
 mod validate;
 
 pub use barycenter::{
@@ -47,9 +52,15 @@ pub use barycenter::{
 pub use batch::{solve_batch, GwProblem};
 pub use entropic::{entropic_gromov_wasserstein, EntropicOptions, EntropicScheme, LogSinkhorn};
 pub use error::{OtError, Result};
+pub use fused::{fused_gromov_wasserstein, fused_gromov_wasserstein_from, FusedGwResult};
 pub use grad::{fixed_plan_gradients, gw_value, plan_permutation, FixedPlanGradients};
 pub use gw::{
     gromov_wasserstein, gromov_wasserstein_from, GwOptions, GwResult, GwSolver, Symmetry,
 };
 pub use loss::Loss;
+pub use semirelaxed::{
+    entropic_semirelaxed_fused_gromov_wasserstein, entropic_semirelaxed_gromov_wasserstein,
+    semirelaxed_fused_gromov_wasserstein, semirelaxed_gromov_wasserstein,
+    semirelaxed_gromov_wasserstein_from, SemirelaxedEntropicOptions, SemirelaxedGwResult,
+};
 pub use validate::{pow2_scale, MARGINAL_SUM_TOL};

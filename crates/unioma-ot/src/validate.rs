@@ -150,9 +150,9 @@ pub(crate) fn marginal_slice(
     Ok(p.iter().map(|v| v / sum).collect())
 }
 
-/// Checks that `plan` (n1×n2, row-major) has row sums `p` and column sums `q`.
-pub(crate) fn plan_marginals(plan: &[f64], p: &[f64], q: &[f64], tol: f64) -> Result<()> {
-    let (n1, n2) = (p.len(), q.len());
+/// Checks that `plan` (row-major with `n2` columns) has finite, non-negative entries and row
+/// sums `p` (the semi-relaxed problems' start plans, whose columns are free).
+pub(crate) fn plan_rows(plan: &[f64], p: &[f64], n2: usize, tol: f64) -> Result<()> {
     if let Some(k) = plan.iter().position(|v| !v.is_finite() || *v < 0.0) {
         return Err(OtError::InvalidOption {
             name: "init",
@@ -164,21 +164,64 @@ pub(crate) fn plan_marginals(plan: &[f64], p: &[f64], q: &[f64], tol: f64) -> Re
             ),
         });
     }
-    let mut col = vec![0.0; n2];
-    let mut row_err: f64 = 0.0;
-    for i in 0..n1 {
-        let r = &plan[i * n2..(i + 1) * n2];
-        row_err = row_err.max((r.iter().sum::<f64>() - p[i]).abs());
-        for (c, v) in col.iter_mut().zip(r) {
-            *c += v;
-        }
-    }
+    let row_err = plan
+        .chunks_exact(n2)
+        .zip(p)
+        .map(|(r, pi)| (r.iter().sum::<f64>() - pi).abs())
+        .fold(0.0, f64::max);
     if row_err > tol {
         return Err(OtError::InfeasibleInit {
             axis: "row",
             error: row_err,
             tol,
         });
+    }
+    Ok(())
+}
+
+/// A matrix of shape `(n1, n2)` copied to contiguous row-major storage, checked finite
+/// (the feature cost `M` of the fused problems).
+pub(crate) fn cost_matrix(
+    name: &'static str,
+    m: ArrayView2<'_, f64>,
+    n1: usize,
+    n2: usize,
+) -> Result<Vec<f64>> {
+    let (rows, cols) = m.dim();
+    if (rows, cols) != (n1, n2) {
+        return Err(OtError::MatrixShape {
+            name,
+            rows,
+            cols,
+            expected_rows: n1,
+            expected_cols: n2,
+            expected_from: "rows of C1 by rows of C2",
+        });
+    }
+    finite_matrix(name, m)
+}
+
+/// The trade-off `alpha` of a fused problem, in `[0, 1]`.
+pub(crate) fn alpha(alpha: f64) -> Result<()> {
+    if (0.0..=1.0).contains(&alpha) {
+        Ok(())
+    } else {
+        Err(OtError::InvalidOption {
+            name: "alpha",
+            reason: format!("must be in [0, 1] (the weight of the GW term), got {alpha}"),
+        })
+    }
+}
+
+/// Checks that `plan` (n1×n2, row-major) has row sums `p` and column sums `q`.
+pub(crate) fn plan_marginals(plan: &[f64], p: &[f64], q: &[f64], tol: f64) -> Result<()> {
+    let (n1, n2) = (p.len(), q.len());
+    plan_rows(plan, p, n2, tol)?;
+    let mut col = vec![0.0; n2];
+    for r in plan.chunks_exact(n2).take(n1) {
+        for (c, v) in col.iter_mut().zip(r) {
+            *c += v;
+        }
     }
     let col_err = col
         .iter()
