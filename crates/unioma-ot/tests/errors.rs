@@ -448,3 +448,353 @@ fn extreme_scales_are_solved_in_a_scaled_domain() {
         "{e}"
     );
 }
+
+fn m23() -> Array2<f64> {
+    ndarray::array![[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 0.5]]
+}
+
+fn fgw(m: &Array2<f64>, c1: &Array2<f64>, c2: &Array2<f64>, alpha: f64) -> Result<FusedGwResult> {
+    fused_gromov_wasserstein(
+        m.view(),
+        c1.view(),
+        c2.view(),
+        None,
+        None,
+        alpha,
+        &GwOptions::default(),
+    )
+}
+
+fn srgw(
+    m: &Array2<f64>,
+    c1: &Array2<f64>,
+    c2: &Array2<f64>,
+    alpha: f64,
+) -> Result<SemirelaxedGwResult> {
+    semirelaxed_fused_gromov_wasserstein(
+        m.view(),
+        c1.view(),
+        c2.view(),
+        None,
+        alpha,
+        &GwOptions::default(),
+    )
+}
+
+/// The fused and semi-relaxed solvers name the bad argument: M's values and shape, the
+/// structures, alpha, the marginals, the start plan, epsilon.
+#[test]
+fn fused_and_semirelaxed_errors() {
+    let (c, m) = (c3(), m23());
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut mb = m.clone();
+        mb[[2, 1]] = bad;
+        for e in [
+            fgw(&mb, &c, &c, 0.5).unwrap_err(),
+            srgw(&mb, &c, &c, 0.5).unwrap_err(),
+        ] {
+            assert!(
+                matches!(
+                    e,
+                    OtError::NonFinite {
+                        name: "M",
+                        index: (2, 1),
+                        ..
+                    }
+                ),
+                "{e}"
+            );
+        }
+        let mut cb = c.clone();
+        cb[[0, 2]] = bad;
+        for (e, name) in [
+            (fgw(&m, &cb, &c, 0.5).unwrap_err(), "C1"),
+            (fgw(&m, &c, &cb, 0.5).unwrap_err(), "C2"),
+            (srgw(&m, &cb, &c, 0.5).unwrap_err(), "C1"),
+            (srgw(&m, &c, &cb, 0.5).unwrap_err(), "C2"),
+        ] {
+            assert!(
+                matches!(e, OtError::NonFinite { name: n, index: (0, 2), .. } if n == name),
+                "{e}"
+            );
+        }
+        let e = semirelaxed_gromov_wasserstein(cb.view(), c.view(), None, &GwOptions::default())
+            .unwrap_err();
+        assert!(matches!(e, OtError::NonFinite { name: "C1", .. }), "{e}");
+    }
+    // M must be rows of C1 by rows of C2.
+    let wide = Array2::<f64>::zeros((3, 4));
+    for e in [
+        fgw(&wide, &c, &c, 0.5).unwrap_err(),
+        srgw(&wide, &c, &c, 0.5).unwrap_err(),
+    ] {
+        assert_eq!(
+            e,
+            OtError::MatrixShape {
+                name: "M",
+                rows: 3,
+                cols: 4,
+                expected_rows: 3,
+                expected_cols: 3,
+                expected_from: "rows of C1 by rows of C2",
+            }
+        );
+        assert!(
+            e.to_string()
+                .contains("M has shape (3, 4), expected (3, 3)"),
+            "{e}"
+        );
+    }
+    let tall = Array2::<f64>::zeros((9, 1));
+    assert!(matches!(
+        fgw(&tall, &c, &c, 0.5),
+        Err(OtError::MatrixShape {
+            rows: 9,
+            cols: 1,
+            ..
+        })
+    ));
+    // A view in another memory order is read by index, as its owned copy.
+    let (mt, mt_owned) = (m.t(), m.t().to_owned());
+    let opts = GwOptions::default();
+    let by_view = fused_gromov_wasserstein(mt, c.view(), c.view(), None, None, 0.5, &opts).unwrap();
+    let by_copy =
+        fused_gromov_wasserstein(mt_owned.view(), c.view(), c.view(), None, None, 0.5, &opts)
+            .unwrap();
+    assert_eq!(by_view, by_copy);
+    let rect = Array2::<f64>::zeros((3, 2));
+    assert!(matches!(
+        fgw(&m, &c, &rect, 0.5),
+        Err(OtError::NotSquare { name: "C2", .. })
+    ));
+    // alpha in [0, 1]; both ends are accepted.
+    for alpha in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
+        for e in [
+            fgw(&m, &c, &c, alpha).unwrap_err(),
+            srgw(&m, &c, &c, alpha).unwrap_err(),
+        ] {
+            assert!(
+                matches!(e, OtError::InvalidOption { name: "alpha", .. }),
+                "{e}"
+            );
+            assert!(e.to_string().contains("[0, 1]"), "{e}");
+        }
+    }
+    for alpha in [0.0, 1.0] {
+        assert!(fgw(&m, &c, &c, alpha).is_ok() && srgw(&m, &c, &c, alpha).is_ok());
+    }
+    // Marginals: negative, zero, unnormalised, wrong length.
+    let opts = GwOptions::default();
+    let neg = ndarray::array![0.6, -0.1, 0.5];
+    let e = fused_gromov_wasserstein(
+        m.view(),
+        c.view(),
+        c.view(),
+        Some(neg.view()),
+        None,
+        0.5,
+        &opts,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            OtError::NonPositiveMass {
+                name: "p",
+                index: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let half = ndarray::array![0.2, 0.2, 0.1];
+    let e = fused_gromov_wasserstein(
+        m.view(),
+        c.view(),
+        c.view(),
+        None,
+        Some(half.view()),
+        0.5,
+        &opts,
+    )
+    .unwrap_err();
+    assert!(matches!(e, OtError::NotNormalised { name: "q", .. }), "{e}");
+    let e =
+        semirelaxed_gromov_wasserstein(c.view(), c.view(), Some(neg.view()), &opts).unwrap_err();
+    assert!(
+        matches!(e, OtError::NonPositiveMass { name: "p", .. }),
+        "{e}"
+    );
+    let e =
+        semirelaxed_gromov_wasserstein(c.view(), c.view(), Some(half.view()), &opts).unwrap_err();
+    assert!(matches!(e, OtError::NotNormalised { name: "p", .. }), "{e}");
+    let short = ndarray::array![0.5, 0.5];
+    let e =
+        semirelaxed_gromov_wasserstein(c.view(), c.view(), Some(short.view()), &opts).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            OtError::ShapeMismatch {
+                name: "p",
+                got: 2,
+                expected: 3,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // Start plans: the semi-relaxed one needs only its rows to sum to p.
+    let free_cols = ndarray::array![
+        [1.0 / 3.0, 0.0, 0.0],
+        [1.0 / 3.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0 / 3.0]
+    ];
+    let mut solver = GwSolver::new();
+    assert!(solver
+        .solve_semirelaxed(c.view(), c.view(), None, Some(free_cols.view()), &opts)
+        .is_ok());
+    let e = solver
+        .solve_fused(
+            m.view(),
+            c.view(),
+            c.view(),
+            None,
+            None,
+            0.5,
+            Some(free_cols.view()),
+            &opts,
+        )
+        .unwrap_err();
+    assert!(
+        matches!(e, OtError::InfeasibleInit { axis: "column", .. }),
+        "{e}"
+    );
+    let off_rows = &free_cols * 1.5;
+    let e = solver
+        .solve_semirelaxed(c.view(), c.view(), None, Some(off_rows.view()), &opts)
+        .unwrap_err();
+    assert!(
+        matches!(e, OtError::InfeasibleInit { axis: "row", .. }),
+        "{e}"
+    );
+    let mut negative = free_cols.clone();
+    negative[[0, 1]] = -0.1;
+    negative[[0, 0]] += 0.1;
+    let e = solver
+        .solve_semirelaxed(c.view(), c.view(), None, Some(negative.view()), &opts)
+        .unwrap_err();
+    assert!(
+        matches!(e, OtError::InvalidOption { name: "init", .. }),
+        "{e}"
+    );
+    let e = solver
+        .solve_semirelaxed(c.view(), c.view(), None, Some(wide.view()), &opts)
+        .unwrap_err();
+    assert!(
+        matches!(e, OtError::InvalidOption { name: "init", .. }),
+        "{e}"
+    );
+    // The KL loss's domain and the options.
+    let kl = GwOptions {
+        loss: Loss::Kl,
+        ..Default::default()
+    };
+    let e = semirelaxed_gromov_wasserstein(c.view(), c.view(), None, &kl).unwrap_err();
+    assert!(matches!(e, OtError::KlDomain { name: "C2", .. }), "{e}");
+    let e =
+        fused_gromov_wasserstein(m.view(), c.view(), c.view(), None, None, 0.5, &kl).unwrap_err();
+    assert!(matches!(e, OtError::KlDomain { name: "C2", .. }), "{e}");
+    let zero_iter = GwOptions {
+        max_iter: 0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        fused_gromov_wasserstein(m.view(), c.view(), c.view(), None, None, 0.5, &zero_iter),
+        Err(OtError::InvalidOption {
+            name: "max_iter",
+            ..
+        })
+    ));
+    for (epsilon, tol, name) in [
+        (0.0, 1e-9, "epsilon"),
+        (f64::NAN, 1e-9, "epsilon"),
+        (0.1, -1.0, "tol"),
+    ] {
+        let eo = SemirelaxedEntropicOptions {
+            epsilon,
+            tol,
+            ..Default::default()
+        };
+        let e = entropic_semirelaxed_gromov_wasserstein(c.view(), c.view(), None, None, &eo)
+            .unwrap_err();
+        assert!(
+            matches!(e, OtError::InvalidOption { name: n, .. } if n == name),
+            "{e}"
+        );
+    }
+    let e = entropic_semirelaxed_fused_gromov_wasserstein(
+        wide.view(),
+        c.view(),
+        c.view(),
+        None,
+        0.5,
+        None,
+        &SemirelaxedEntropicOptions::default(),
+    )
+    .unwrap_err();
+    assert!(matches!(e, OtError::MatrixShape { name: "M", .. }), "{e}");
+}
+
+/// Structures of extreme magnitude: the fused and semi-relaxed solves of `(s² M, s C1, s C2)`
+/// for a power of two `s` are those of `(M, C1, C2)` with the value times `s²`; square
+/// entries whose squares overflow get a typed error.
+#[test]
+fn fused_and_semirelaxed_extreme_scales() {
+    let a = ndarray::array![
+        [0.0, 1.0, 2.0, 4.0],
+        [1.0, 0.0, 1.5, 3.0],
+        [2.0, 1.5, 0.0, 1.0],
+        [4.0, 3.0, 1.0, 0.0]
+    ];
+    let b = ndarray::array![
+        [0.0, 3.0, 1.0, 2.0],
+        [3.0, 0.0, 2.5, 1.0],
+        [1.0, 2.5, 0.0, 2.0],
+        [2.0, 1.0, 2.0, 0.0]
+    ];
+    let m = Array2::from_shape_fn((4, 4), |(i, j)| ((i * 7 + j * 3) % 5) as f64 / 4.0);
+    let opts = GwOptions::default();
+    let base =
+        fused_gromov_wasserstein(m.view(), a.view(), b.view(), None, None, 0.5, &opts).unwrap();
+    let sbase =
+        semirelaxed_fused_gromov_wasserstein(m.view(), a.view(), b.view(), None, 0.5, &opts)
+            .unwrap();
+    for e in [-450, 450] {
+        let s = 2f64.powi(e);
+        let (sa, sb, sm) = (&a * s, &b * s, &m * (s * s));
+        let r = fused_gromov_wasserstein(sm.view(), sa.view(), sb.view(), None, None, 0.5, &opts)
+            .unwrap();
+        assert_eq!(r.plan, base.plan, "2^{e}");
+        assert!(
+            (r.value / (s * s) / base.value - 1.0).abs() < 1e-12,
+            "2^{e}: {}",
+            r.value
+        );
+        let r =
+            semirelaxed_fused_gromov_wasserstein(sm.view(), sa.view(), sb.view(), None, 0.5, &opts)
+                .unwrap();
+        assert_eq!(r.plan, sbase.plan, "2^{e}");
+        assert!(
+            (r.value / (s * s) / sbase.value - 1.0).abs() < 1e-12,
+            "2^{e}: {}",
+            r.value
+        );
+    }
+    let huge = &a * 1e200;
+    for e in [
+        fgw(&m, &huge, &b, 0.5).unwrap_err(),
+        srgw(&m, &huge, &b, 0.5).unwrap_err(),
+    ] {
+        assert!(matches!(e, OtError::Numerical { .. }), "{e}");
+    }
+}

@@ -145,3 +145,182 @@ proptest! {
         prop_assert!(marginal_error(&r.plan, &p, &q) <= 1e-9);
     }
 }
+
+/// A feature cost `n1 x n2` in [0, 1) from a seed (xorshift).
+fn features(n1: usize, n2: usize, seed: u64) -> Array2<f64> {
+    let mut s = seed | 1;
+    Array2::from_shape_fn((n1, n2), |_| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    })
+}
+
+/// A permutation of `0..n` from a seed (Fisher–Yates on xorshift).
+fn shuffle(n: usize, seed: u64) -> Vec<usize> {
+    let mut perm: Vec<usize> = (0..n).collect();
+    let mut s = seed | 1;
+    for i in (1..n).rev() {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        perm.swap(i, (s % (i as u64 + 1)) as usize);
+    }
+    perm
+}
+
+/// Structures with marginals, half of them asymmetric, half with the KL loss (which needs
+/// positive entries).
+fn problem() -> impl Strategy<Value = (Array2<f64>, Array1<f64>, Array2<f64>, Array1<f64>, Loss)> {
+    (
+        cloud(2..22, 2).prop_flat_map(|c| {
+            let n = c.nrows();
+            (Just(c), masses(n))
+        }),
+        cloud(2..22, 3).prop_flat_map(|c| {
+            let n = c.nrows();
+            (Just(c), masses(n))
+        }),
+        0.0f64..0.5,
+        any::<bool>(),
+    )
+        .prop_map(|((c1, p), (mut c2, q), skew, kl)| {
+            let n2 = c2.nrows();
+            for i in 0..n2 {
+                for k in 0..i {
+                    c2[[i, k]] += skew;
+                }
+            }
+            if kl {
+                (c1 + 0.1, p, c2 + 0.1, q, Loss::Kl)
+            } else {
+                (c1, p, c2, q, Loss::Square)
+            }
+        })
+}
+
+proptest! {
+    #![proptest_config(config(48))]
+
+    /// alpha = 1 is exact GW: the same plan and value, bit for bit.
+    #[test]
+    fn fused_at_alpha_one_is_gw((c1, p, c2, q, loss) in problem(), seed in any::<u64>()) {
+        let m = features(c1.nrows(), c2.nrows(), seed);
+        let opts = GwOptions { loss, ..Default::default() };
+        let gw = gromov_wasserstein(c1.view(), c2.view(), Some(p.view()), Some(q.view()), &opts).unwrap();
+        let f = fused_gromov_wasserstein(m.view(), c1.view(), c2.view(), Some(p.view()), Some(q.view()), 1.0, &opts).unwrap();
+        prop_assert_eq!(f.value, gw.value);
+        prop_assert_eq!(f.gw_term, gw.value);
+        prop_assert_eq!(&f.plan, &gw.plan);
+        prop_assert_eq!(f.iterations, gw.iterations);
+    }
+
+    /// alpha = 0 is the OT linear program on M: its optimal cost, with a feasible plan.
+    #[test]
+    fn fused_at_alpha_zero_is_the_lp((c1, p, c2, q, loss) in problem(), seed in any::<u64>()) {
+        let m = features(c1.nrows(), c2.nrows(), seed);
+        let opts = GwOptions { loss, ..Default::default() };
+        let f = fused_gromov_wasserstein(m.view(), c1.view(), c2.view(), Some(p.view()), Some(q.view()), 0.0, &opts).unwrap();
+        let (_, lp) = lp::exact_ot(Some(p.view()), Some(q.view()), m.view()).unwrap();
+        prop_assert!((f.value - lp).abs() <= 1e-12 * (1.0 + lp.abs()), "fused {} vs LP {lp}", f.value);
+        prop_assert_eq!(f.value, f.linear_term);
+        prop_assert!(marginal_error(&f.plan, &p, &q) <= 1e-9);
+    }
+
+    /// Fused plans are feasible, their terms are those of the plan, and the solve never ends
+    /// above its start p qᵀ.
+    #[test]
+    fn fused_plans_are_feasible((c1, p, c2, q, loss) in problem(), seed in any::<u64>(), alpha in 0.0f64..1.0) {
+        let m = features(c1.nrows(), c2.nrows(), seed);
+        let opts = GwOptions { loss, ..Default::default() };
+        let f = fused_gromov_wasserstein(m.view(), c1.view(), c2.view(), Some(p.view()), Some(q.view()), alpha, &opts).unwrap();
+        prop_assert!(f.converged);
+        prop_assert!(f.plan.iter().all(|&v| v >= 0.0));
+        prop_assert!(marginal_error(&f.plan, &p, &q) <= 1e-9);
+        let gw = gw_value(c1.view(), c2.view(), f.plan.view(), loss).unwrap();
+        prop_assert!((gw - f.gw_term).abs() <= 1e-12 * (1.0 + gw.abs()));
+        let start = Array2::from_shape_fn((p.len(), q.len()), |(i, j)| p[i] * q[j]);
+        let v0 = (1.0 - alpha) * (&start * &m).sum()
+            + alpha * gw_value(c1.view(), c2.view(), start.view(), loss).unwrap();
+        prop_assert!(f.value <= v0 + 1e-12, "{} above the start's {v0}", f.value);
+    }
+
+    /// Relabelling the points of either side (structure, marginal and M together) changes
+    /// neither the fused nor the semi-relaxed value.
+    #[test]
+    fn fused_and_semirelaxed_invariant_under_relabelling(
+        (c1, p, c2, q, loss) in problem(),
+        seed in any::<u64>(),
+        alpha in 0.0f64..1.0,
+    ) {
+        let (n1, n2) = (c1.nrows(), c2.nrows());
+        let m = features(n1, n2, seed);
+        let (s1, s2) = (shuffle(n1, seed ^ 0xa5a5), shuffle(n2, seed ^ 0x5a5a));
+        let c1p = permute(&c1, &s1);
+        let c2p = permute(&c2, &s2);
+        let pp = Array1::from_iter(s1.iter().map(|&i| p[i]));
+        let qp = Array1::from_iter(s2.iter().map(|&j| q[j]));
+        let mp = Array2::from_shape_fn((n1, n2), |(i, j)| m[[s1[i], s2[j]]]);
+        let opts = GwOptions { loss, ..Default::default() };
+        let a = fused_gromov_wasserstein(m.view(), c1.view(), c2.view(), Some(p.view()), Some(q.view()), alpha, &opts).unwrap();
+        let b = fused_gromov_wasserstein(mp.view(), c1p.view(), c2p.view(), Some(pp.view()), Some(qp.view()), alpha, &opts).unwrap();
+        prop_assert!((a.value - b.value).abs() <= 1e-9 * (1.0 + a.value.abs()), "fused {} vs {}", a.value, b.value);
+        let a = semirelaxed_fused_gromov_wasserstein(m.view(), c1.view(), c2.view(), Some(p.view()), alpha, &opts).unwrap();
+        let b = semirelaxed_fused_gromov_wasserstein(mp.view(), c1p.view(), c2p.view(), Some(pp.view()), alpha, &opts).unwrap();
+        prop_assert!((a.value - b.value).abs() <= 1e-9 * (1.0 + a.value.abs()), "semi-relaxed {} vs {}", a.value, b.value);
+    }
+
+    /// Semi-relaxed GW relaxes the second marginal: started from exact GW's plan (feasible for
+    /// it) it ends at most at GW's value, fused or not. From its own start p 1ᵀ / n2 it finds a
+    /// local optimum that may lie above GW's.
+    #[test]
+    fn semirelaxed_at_most_gw_from_its_plan((c1, p, c2, q, loss) in problem(), seed in any::<u64>(), alpha in 0.0f64..1.0) {
+        let m = features(c1.nrows(), c2.nrows(), seed);
+        let opts = GwOptions { loss, ..Default::default() };
+        let gw = gromov_wasserstein(c1.view(), c2.view(), Some(p.view()), Some(q.view()), &opts).unwrap();
+        let sr = semirelaxed_gromov_wasserstein_from(c1.view(), c2.view(), Some(p.view()), Some(gw.plan.view()), &opts).unwrap();
+        prop_assert!(sr.value <= gw.value + 1e-12, "srGW {} vs GW {}", sr.value, gw.value);
+        let f = fused_gromov_wasserstein(m.view(), c1.view(), c2.view(), Some(p.view()), Some(q.view()), alpha, &opts).unwrap();
+        let sf = GwSolver::new()
+            .solve_semirelaxed_fused(m.view(), c1.view(), c2.view(), Some(p.view()), alpha, Some(f.plan.view()), &opts)
+            .unwrap();
+        prop_assert!(sf.value <= f.value + 1e-12, "srFGW {} vs FGW {}", sf.value, f.value);
+    }
+
+    /// Semi-relaxed plans carry p on their rows and report their column sums as q; the value
+    /// is that of the plan and never above the start p 1ᵀ / n2; alpha = 1 is the plain solve.
+    #[test]
+    fn semirelaxed_plans_are_feasible((c1, p, c2, _q, loss) in problem(), seed in any::<u64>()) {
+        let (n1, n2) = (c1.nrows(), c2.nrows());
+        let opts = GwOptions { loss, ..Default::default() };
+        let r = semirelaxed_gromov_wasserstein(c1.view(), c2.view(), Some(p.view()), &opts).unwrap();
+        prop_assert!(r.converged);
+        prop_assert!(r.plan.iter().all(|&v| v >= 0.0));
+        let rows = r.plan.sum_axis(ndarray::Axis(1)) - &p;
+        prop_assert!(rows.iter().all(|v| v.abs() <= 1e-9));
+        let cols = r.plan.sum_axis(ndarray::Axis(0)) - &r.q;
+        prop_assert!(cols.iter().all(|v| v.abs() <= 1e-15));
+        let v = gw_value(c1.view(), c2.view(), r.plan.view(), loss).unwrap();
+        prop_assert!((v - r.value).abs() <= 1e-12 * (1.0 + v.abs()));
+        let start = Array2::from_shape_fn((n1, n2), |(i, _)| p[i] / n2 as f64);
+        let v0 = gw_value(c1.view(), c2.view(), start.view(), loss).unwrap();
+        prop_assert!(r.value <= v0 + 1e-12);
+        let m = features(n1, n2, seed);
+        let f = semirelaxed_fused_gromov_wasserstein(m.view(), c1.view(), c2.view(), Some(p.view()), 1.0, &opts).unwrap();
+        prop_assert_eq!(f.value, r.value);
+        prop_assert_eq!(&f.plan, &r.plan);
+    }
+
+    /// Entropic semi-relaxed plans keep p on their rows and stay finite for small epsilon.
+    #[test]
+    fn entropic_semirelaxed_plans_are_feasible((c1, p, c2, _q, loss) in problem(), eps in 0.002f64..0.2) {
+        let opts = SemirelaxedEntropicOptions { epsilon: eps, loss, max_iter: 300, ..Default::default() };
+        let r = entropic_semirelaxed_gromov_wasserstein(c1.view(), c2.view(), Some(p.view()), None, &opts).unwrap();
+        prop_assert!(r.plan.iter().all(|v| v.is_finite() && *v >= 0.0));
+        let rows = r.plan.sum_axis(ndarray::Axis(1)) - &p;
+        prop_assert!(rows.iter().all(|v| v.abs() <= 1e-12));
+        let v = gw_value(c1.view(), c2.view(), r.plan.view(), loss).unwrap();
+        prop_assert!((v - r.value).abs() <= 1e-12 * (1.0 + v.abs()));
+    }
+}
