@@ -49,7 +49,10 @@ pub use barycenter::{
     gw_barycenter, gw_barycenter_from, BarycenterInput, BarycenterOptions, BarycenterResult,
     CouplingStart,
 };
-pub use batch::{solve_batch, GwProblem};
+pub use batch::{
+    solve_batch, solve_fused_batch, solve_semirelaxed_batch, FusedGwProblem, GwProblem,
+    SemirelaxedProblem,
+};
 pub use entropic::{entropic_gromov_wasserstein, EntropicOptions, EntropicScheme, LogSinkhorn};
 pub use error::{OtError, Result};
 pub use fused::{fused_gromov_wasserstein, fused_gromov_wasserstein_from, FusedGwResult};

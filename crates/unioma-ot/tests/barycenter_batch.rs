@@ -179,3 +179,52 @@ fn network_simplex_path_and_solver_reuse() {
         .unwrap();
     assert!(warm.value <= first.value + 1e-12);
 }
+
+/// Fused and semi-relaxed batches give each problem's one-shot result, bit for bit, whatever
+/// the order the threads take them in; a bad problem fails alone.
+#[test]
+fn fused_and_semirelaxed_batches_match_one_shot_solves() {
+    let cs: Vec<Array2<f64>> = (0..6)
+        .map(|s| cloud(10 + 3 * s, 2, 40 + s as u64))
+        .collect();
+    let ms: Vec<Array2<f64>> = cs
+        .windows(2)
+        .map(|w| {
+            Array2::from_shape_fn((w[0].nrows(), w[1].nrows()), |(i, j)| {
+                ((i * 13 + j * 7) % 11) as f64 / 10.0
+            })
+        })
+        .collect();
+    let opts = GwOptions::default();
+    let mut fused: Vec<FusedGwProblem> = cs
+        .windows(2)
+        .zip(&ms)
+        .enumerate()
+        .map(|(k, (w, m))| FusedGwProblem::new(m.view(), w[0].view(), w[1].view(), 0.2 * k as f64))
+        .collect();
+    fused[2].alpha = 2.0;
+    let out = solve_fused_batch(&fused, &opts);
+    for (k, (pb, r)) in fused.iter().zip(&out).enumerate() {
+        let seq = fused_gromov_wasserstein(pb.m, pb.c1, pb.c2, None, None, pb.alpha, &opts);
+        assert_eq!(r, &seq, "problem {k}");
+        assert_eq!(r.is_err(), k == 2, "problem {k}");
+    }
+    let relaxed: Vec<SemirelaxedProblem> = cs
+        .windows(2)
+        .zip(&ms)
+        .enumerate()
+        .map(|(k, (w, m))| SemirelaxedProblem {
+            m: (k % 2 == 1).then(|| m.view()),
+            alpha: 0.5,
+            ..SemirelaxedProblem::new(w[0].view(), w[1].view())
+        })
+        .collect();
+    let out = solve_semirelaxed_batch(&relaxed, &opts);
+    for (pb, r) in relaxed.iter().zip(&out) {
+        let seq = match pb.m {
+            Some(m) => semirelaxed_fused_gromov_wasserstein(m, pb.c1, pb.c2, None, pb.alpha, &opts),
+            None => semirelaxed_gromov_wasserstein(pb.c1, pb.c2, None, &opts),
+        };
+        assert_eq!(r.as_ref().unwrap(), &seq.unwrap());
+    }
+}
