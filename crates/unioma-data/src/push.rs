@@ -405,6 +405,9 @@ pub(crate) fn split_groups(groups: usize, (tr, va): (f64, f64), seed: u64) -> Ve
     which
 }
 
+/// The most modalities [`widen`] makes.
+pub const MAX_WIDEN: usize = 1024;
+
 /// Widens generated (or any) data to `m` modalities for the scalability study: noisy copies
 /// of the native modalities, cycling through them (`image_2`, `force_2`, `proprio_2`,
 /// `image_3`, ...; uniform noise of 5 % of each tensor's largest magnitude), so that every
@@ -428,6 +431,12 @@ pub fn widen(
     seed: u64,
 ) -> Result<()> {
     let base = manifest.modalities.clone();
+    if m > MAX_WIDEN {
+        return Err(DataError::InvalidOption {
+            name: "widen",
+            reason: format!("{m} modalities: at most {MAX_WIDEN}"),
+        });
+    }
     if m < base.len() {
         return Err(DataError::InvalidOption {
             name: "widen",
@@ -437,6 +446,17 @@ pub fn widen(
             ),
         });
     }
+    // What the copies take, checked against the memory budget before any is made.
+    let bytes_of = |name: &str| -> u128 {
+        splits
+            .values()
+            .map(|s| s.modalities.get(name).map_or(0, |x| x.len() as u128 * 4))
+            .sum()
+    };
+    let copies: u128 = (base.len()..m)
+        .map(|k| bytes_of(&base[k % base.len()].name))
+        .fold(0u128, u128::saturating_add);
+    unioma_io::budget::check(format!("{m} modalities (widen)"), copies)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xB3AC);
     for k in base.len()..m {
         let src = &base[k % base.len()];

@@ -396,6 +396,9 @@ pub struct Dataset {
     pub manifest: Manifest,
     /// CRC-32 of each split file, when the manifest carries them.
     checksums: Option<BTreeMap<String, String>>,
+    /// What identifies these contents: the manifest's checksum (which covers the split
+    /// files'), or for a manifest without one a CRC-32 of the manifest and split files.
+    fingerprint: String,
 }
 
 impl Dataset {
@@ -435,10 +438,22 @@ impl Dataset {
                 return Err(bad("integrity lists other splits than the manifest".into()));
             }
         }
+        let fingerprint = match &integrity {
+            Some(i) => i.manifest.clone(),
+            None => {
+                let mut h = crc32fast::Hasher::new();
+                h.update(text.as_bytes());
+                for name in manifest.splits.keys() {
+                    h.update(&unioma_io::read_bounded(&split_path(dir, name))?);
+                }
+                format!("{:08x}", h.finalize())
+            }
+        };
         let ds = Dataset {
             dir: dir.to_path_buf(),
             manifest,
             checksums: integrity.map(|i| i.splits),
+            fingerprint,
         };
         let mut groups = Vec::new();
         for name in ds.manifest.splits.keys() {
@@ -455,6 +470,12 @@ impl Dataset {
         }
         check_groups(&ds.manifest, &groups)?;
         Ok(ds)
+    }
+
+    /// The CRC-32 that identifies this dataset's contents (eight hex digits): a run records
+    /// it and refuses to go on, or be evaluated, on data that changed since.
+    pub fn fingerprint(&self) -> &str {
+        &self.fingerprint
     }
 
     /// Reads and checks one split.

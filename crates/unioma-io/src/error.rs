@@ -62,6 +62,14 @@ pub enum IoError {
         /// What failed.
         reason: String,
     },
+    /// A folder is locked by another process writing it.
+    #[error("{}: in use by another unioma process ({}); wait for it to end or write elsewhere", path.display(), holder.as_ref().map_or_else(|| "holder not recorded".to_string(), |h| h.to_string()))]
+    Locked {
+        /// The lock file.
+        path: PathBuf,
+        /// The holder, as its lock file records it.
+        holder: Option<crate::lock::Holder>,
+    },
 }
 
 impl IoError {

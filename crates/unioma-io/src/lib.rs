@@ -10,7 +10,9 @@
 //!   file length (default 8 GiB, `UNIOMA_MEMORY_BUDGET` or `--memory-budget` override it);
 //! - [`envelope`]: magic + format version + payload length + CRC-32 around files the project
 //!   writes and later trusts;
-//! - [`npy`]: `.npy` header checks against the file's real length and the budget.
+//! - [`npy`]: `.npy` header checks against the file's real length and the budget;
+//! - [`lock`]: exclusive locks on the folders a command writes;
+//! - [`digest`]: CRC-32 digests beside plain-text files that are read back.
 //!
 //! Every failure is an [`IoError`] naming the file, option or name and what failed.
 //!
@@ -29,8 +31,10 @@
 
 mod atomic;
 pub mod budget;
+pub mod digest;
 pub mod envelope;
 mod error;
+pub mod lock;
 mod name;
 pub mod npy;
 
@@ -38,6 +42,7 @@ use std::path::Path;
 
 pub use atomic::{temp_path, write_atomic, write_atomic_with};
 pub use error::{IoError, Result};
+pub use lock::FolderLock;
 pub use name::{name_problem, validate_name, validate_unique_names, NameKind, MAX_NAME_BYTES};
 
 /// Reads a whole file after checking its length against the memory budget.

@@ -8,7 +8,7 @@
 //! let path = dir.path().join("huge.npy");
 //! // A 128-byte file whose header declares a (10^6, 10^6) float64 array.
 //! let mut h = b"{'descr': '<f8', 'fortran_order': False, 'shape': (1000000, 1000000), }".to_vec();
-//! while (10 + h.len() + 1) % 64 != 0 { h.push(b' '); }
+//! while !(10 + h.len() + 1).is_multiple_of(64) { h.push(b' '); }
 //! h.push(b'\n');
 //! let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
 //! bytes.extend_from_slice(&(h.len() as u16).to_le_bytes());
@@ -213,7 +213,7 @@ mod tests {
 
     fn npy(header: &str, data: &[u8]) -> Vec<u8> {
         let mut h = header.as_bytes().to_vec();
-        while (10 + h.len() + 1) % 64 != 0 {
+        while !(10 + h.len() + 1).is_multiple_of(64) {
             h.push(b' ');
         }
         h.push(b'\n');

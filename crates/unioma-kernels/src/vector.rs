@@ -198,7 +198,9 @@ pub fn rbf_kernel(x: ArrayView2<'_, f64>, gamma: Option<f64>) -> Result<(Array2<
             Some(g) => g,
             None => median_gamma(&d2)?,
         };
-        return Ok((d2.mapv(|d| (-gamma * d).exp()), gamma));
+        let k = d2.mapv(|d| (-gamma * d).exp());
+        refuse_rounded_to_constant(&k, &d2, "the RBF kernel's gamma", gamma)?;
+        return Ok((k, gamma));
     }
     // gamma ||x_i - x_j||² = (gamma s²) ||x_i/s - x_j/s||².
     let (gamma_s, gamma) = match gamma {
@@ -219,7 +221,27 @@ pub fn rbf_kernel(x: ArrayView2<'_, f64>, gamma: Option<f64>) -> Result<(Array2<
         }
     };
     let k = d2.mapv(|d| if d == 0.0 { 1.0 } else { (-gamma_s * d).exp() });
+    refuse_rounded_to_constant(&k, &d2, "the RBF kernel's gamma", gamma)?;
     Ok((k, gamma))
+}
+
+/// A kernel whose every entry rounded to 1 although some points differ (a gamma so small that
+/// `exp(-gamma d)` is 1 in f64) says nothing about the points: refused, as documented.
+fn refuse_rounded_to_constant(
+    k: &Array2<f64>,
+    d2: &Array2<f64>,
+    what: &str,
+    gamma: f64,
+) -> Result<()> {
+    if k.iter().all(|&v| v == 1.0) && d2.iter().any(|&d| d > 0.0) {
+        return Err(KernelError::Range {
+            name: "X",
+            reason: format!(
+                "{what} {gamma:e} is so small that every entry of the kernel is 1 in f64 (a constant kernel); use a larger gamma or the median heuristic"
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Cosine similarity `<x_i, x_j> / (|x_i| |x_j|)`; a zero row is similar only to itself.
@@ -263,6 +285,15 @@ pub fn cosine_kernel(x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
 pub fn linear_kernel(x: ArrayView2<'_, f64>) -> Result<Array2<f64>> {
     check_features("X", x)?;
     let k = x.dot(&x.t());
+    if k.iter().all(|&v| v == 0.0) && x.iter().any(|&v| v != 0.0) {
+        return Err(KernelError::Range {
+            name: "X",
+            reason: format!(
+                "the linear kernel's inner products underflow to 0 in f64 (features reach only {:e}): every entry is 0; rescale or standardise the features",
+                max_abs(x.iter().copied())
+            ),
+        });
+    }
     if k.iter().any(|v| !v.is_finite()) {
         return Err(KernelError::Range {
             name: "X",

@@ -456,11 +456,12 @@ fn check_weights(weights: &[f64], n: usize) -> Result<()> {
         });
     }
     let sum: f64 = weights.iter().sum();
-    if (sum - 1.0).abs() > validate::MARGINAL_SUM_TOL {
+    let tol = validate::marginal_sum_tol(weights.len());
+    if (sum - 1.0).abs() > tol {
         return Err(OtError::NotNormalised {
             name: "weights",
             sum,
-            tol: validate::MARGINAL_SUM_TOL,
+            tol,
         });
     }
     Ok(())

@@ -66,4 +66,4 @@ pub use semirelaxed::{
     semirelaxed_fused_gromov_wasserstein, semirelaxed_gromov_wasserstein,
     semirelaxed_gromov_wasserstein_from, SemirelaxedEntropicOptions, SemirelaxedGwResult,
 };
-pub use validate::{pow2_scale, MARGINAL_SUM_TOL};
+pub use validate::{marginal_sum_tol, pow2_scale, MARGINAL_SUM_TOL};

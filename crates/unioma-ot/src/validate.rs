@@ -7,6 +7,18 @@ use crate::error::{OtError, Result};
 /// Tolerance on `|sum(p) - 1|` for a marginal to count as normalised.
 pub const MARGINAL_SUM_TOL: f64 = 1e-8;
 
+/// How far from 1 the sum of a marginal of `n` entries may be: [`MARGINAL_SUM_TOL`], or the
+/// rounding of `n` float32 entries normalised in float32 (`n` float32 epsilons) when that is
+/// larger. Accepted marginals are renormalised in float64, so plans' marginals stay exact.
+///
+/// ```
+/// assert_eq!(unioma_ot::marginal_sum_tol(0), 1e-8);
+/// assert!(unioma_ot::marginal_sum_tol(1000) > 1e-4);
+/// ```
+pub fn marginal_sum_tol(n: usize) -> f64 {
+    MARGINAL_SUM_TOL.max(n as f64 * f32::EPSILON as f64)
+}
+
 /// Magnitudes beyond `2^400` (about 1e120) or below `2^-400` are computed in a scaled domain.
 const SAFE_EXP: i32 = 400;
 
@@ -140,12 +152,9 @@ pub(crate) fn marginal_slice(
         }
     }
     let sum: f64 = p.iter().sum();
-    if (sum - 1.0).abs() > MARGINAL_SUM_TOL {
-        return Err(OtError::NotNormalised {
-            name,
-            sum,
-            tol: MARGINAL_SUM_TOL,
-        });
+    let tol = marginal_sum_tol(p.len());
+    if (sum - 1.0).abs() > tol {
+        return Err(OtError::NotNormalised { name, sum, tol });
     }
     Ok(p.iter().map(|v| v / sum).collect())
 }

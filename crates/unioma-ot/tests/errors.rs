@@ -798,3 +798,33 @@ fn fused_and_semirelaxed_extreme_scales() {
         assert!(matches!(e, OtError::Numerical { .. }), "{e}");
     }
 }
+
+#[test]
+fn float32_marginals_normalised_in_float32_are_accepted_and_renormalised() {
+    // 97 entries of 1/97 summed in float32: off 1 by float32 rounding, far above 1e-8.
+    let n = 97;
+    let p32: Vec<f32> = vec![1.0 / n as f32; n];
+    let p: ndarray::Array1<f64> = p32.iter().map(|&v| v as f64).collect();
+    assert!((p.sum() - 1.0).abs() > unioma_ot::MARGINAL_SUM_TOL);
+    let c = ndarray::Array2::from_shape_fn((n, n), |(i, j)| (i as f64 - j as f64).abs());
+    let r = unioma_ot::gromov_wasserstein(
+        c.view(),
+        c.view(),
+        Some(p.view()),
+        None,
+        &unioma_ot::GwOptions::default(),
+    )
+    .unwrap();
+    let rows = r.plan.sum_axis(ndarray::Axis(1));
+    assert!(rows.iter().all(|&v| (v - 1.0 / n as f64).abs() < 1e-12));
+    // A marginal that is really off is still refused.
+    let off = ndarray::Array1::from_elem(n, 1.001 / n as f64);
+    assert!(unioma_ot::gromov_wasserstein(
+        c.view(),
+        c.view(),
+        Some(off.view()),
+        None,
+        &unioma_ot::GwOptions::default()
+    )
+    .is_err());
+}
