@@ -80,3 +80,11 @@ pub fn square_side(path: &Path) -> Result<usize, CliError> {
 pub fn write_array<D: Dimension>(path: &Path, a: &Array<f64, D>) -> Result<(), CliError> {
     write_atomic(path, |w| a.write_npy(w).map_err(std::io::Error::other))
 }
+
+/// Refuses `count` square float64 arrays of side `n` (what a solve of size `n` holds: inputs,
+/// plan, gradients, buffers) when they exceed the memory budget; `what` names the option.
+pub fn check_square_arrays(what: &str, n: usize, count: usize) -> Result<(), CliError> {
+    let bytes = unioma_io::budget::array_bytes(&[n, n, count], 8);
+    unioma_io::budget::check(format!("{what} {n} ({count} arrays of {n} x {n})"), bytes)?;
+    Ok(())
+}

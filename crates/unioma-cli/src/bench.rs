@@ -132,6 +132,10 @@ pub struct BaryBench {
     pot: Option<PathBuf>,
 }
 
+/// Square arrays one GW solve of size N holds at once (inputs, plan, gradient, the solver's
+/// buffers), for the memory check before a size is run.
+pub const GW_ARRAYS: usize = 10;
+
 /// Runs a benchmark.
 pub fn run(which: BenchCommand) -> Result<(), CliError> {
     match which {
@@ -341,6 +345,9 @@ fn bench_gw(a: GwBench) -> Result<(), CliError> {
             "need at least one size and one repeat".into(),
         ));
     }
+    for &n in &a.sizes {
+        crate::arrays::check_square_arrays("--sizes", n, GW_ARRAYS)?;
+    }
     let scratch = Scratch::new()?;
     let opts = GwOptions::default();
     let mut rows = Vec::new();
@@ -462,6 +469,7 @@ fn bench_barycenter(a: BaryBench) -> Result<(), CliError> {
             "--inputs, --outer and --repeats must be at least 1".into(),
         ));
     }
+    crate::arrays::check_square_arrays("--n", a.n, a.inputs.saturating_mul(3) + GW_ARRAYS)?;
     let cs: Vec<_> = (0..a.inputs)
         .map(|s| cloud_distances(a.n, 2 + s % 2, a.seed + s as u64))
         .collect();

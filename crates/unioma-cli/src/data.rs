@@ -47,6 +47,9 @@ pub struct GenerateArgs {
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+    /// Replace a dataset already in `--out` (refused without it).
+    #[arg(long)]
+    force: bool,
     /// `vfd` only: also write the Vision&Touch HDF5 chunk layout into this folder.
     #[arg(long)]
     vision_touch: Option<PathBuf>,
@@ -70,6 +73,7 @@ fn generate_gap(a: &GenerateArgs) -> Result<(), CliError> {
             "--vision-touch is an option of the vfd generator".into(),
         ));
     }
+    refuse_existing(&a.out, a.force)?;
     let t = Instant::now();
     let defaults = unioma_data::gap::GapConfig::default();
     let (manifest, splits) = unioma_data::gap::generate(&unioma_data::gap::GapConfig {
@@ -79,6 +83,7 @@ fn generate_gap(a: &GenerateArgs) -> Result<(), CliError> {
         noise_modality: a.noise_modality,
         ..defaults
     })?;
+    let _lock = claim_out(&a.out, a.force)?;
     write_dataset(&a.out, &manifest, &splits)?;
     println!(
         "wrote {} ({}; modalities {}) to {} in {:.3} s",
@@ -247,6 +252,9 @@ pub struct ImportArgs {
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+    /// Replace a dataset already in `--out` (refused without it).
+    #[arg(long)]
+    force: bool,
 }
 
 fn parse_source<K>(
@@ -288,12 +296,14 @@ fn import_published(a: &ImportArgs) -> Result<(), CliError> {
     }
     #[cfg(feature = "hdf5")]
     {
+        refuse_existing(&a.out, a.force)?;
         let t = Instant::now();
         let (manifest, splits) = if a.layout == "vision-touch" {
             unioma_data::published::read_vision_touch(path, a.pool, a.seed)?
         } else {
             unioma_data::published::read_push(path, a.seed)?
         };
+        let _lock = claim_out(&a.out, a.force)?;
         write_dataset(&a.out, &manifest, &splits)?;
         println!(
             "imported {} ({}) from {} to {} in {:.1} s",
@@ -376,6 +386,8 @@ fn import(a: ImportArgs) -> Result<(), CliError> {
         split,
         seed: a.seed,
     })?;
+    // The inputs are read and checked first: their errors come before this one.
+    let _lock = claim_out(&a.out, a.force)?;
     write_dataset(&a.out, &manifest, &splits)?;
     println!(
         "wrote {} ({}) to {}",
@@ -447,6 +459,7 @@ fn generate_mujoco(a: &GenerateArgs) -> Result<(), CliError> {
         )));
     }
     let python = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let _lock = claim_out(&a.out, a.force)?;
     let mut cmd = Command::new(&python);
     cmd.current_dir(&dir)
         .env(
@@ -489,6 +502,28 @@ fn generate_mujoco(a: &GenerateArgs) -> Result<(), CliError> {
     Ok(())
 }
 
+/// Locks `out` for writing a dataset (a second writer is refused, naming the first) and
+/// refuses to replace a dataset already there (its `manifest.json`) unless `force`.
+fn claim_out(out: &Path, force: bool) -> Result<unioma_io::FolderLock, CliError> {
+    let lock = unioma_io::FolderLock::acquire(out)?;
+    refuse_existing(out, force)?;
+    Ok(lock)
+}
+
+/// The check of [`claim_out`] without writing anything: run first, so a dataset already in
+/// `--out` is refused before the generation's time is spent.
+fn refuse_existing(out: &Path, force: bool) -> Result<(), CliError> {
+    let manifest = out.join("manifest.json");
+    if manifest.exists() && !force {
+        return Err(CliError::Usage(format!(
+            "--out {}: holds a dataset already ({}); pass --force to replace it, or choose another folder",
+            out.display(),
+            manifest.display()
+        )));
+    }
+    Ok(())
+}
+
 /// Runs a data command.
 pub fn run(which: DataCommand) -> Result<(), CliError> {
     match which {
@@ -521,6 +556,7 @@ pub fn run(which: DataCommand) -> Result<(), CliError> {
                     "--vision-touch is an option of the vfd generator".into(),
                 ));
             }
+            refuse_existing(&a.out, a.force)?;
             let t = Instant::now();
             let (manifest, splits) = generate(&PushConfig {
                 samples: a.samples,
@@ -528,6 +564,7 @@ pub fn run(which: DataCommand) -> Result<(), CliError> {
                 ..Default::default()
             })?;
             let gen_s = t.elapsed().as_secs_f64();
+            let _lock = claim_out(&a.out, a.force)?;
             write_dataset(&a.out, &manifest, &splits)?;
             println!(
                 "wrote {} ({}) to {} in {:.3} s (generation {:.3} s)",

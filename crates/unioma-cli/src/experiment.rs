@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use unioma_experiments::grid::{parse_shard, run_cells, shard, slurm_script, ExperimentSpec};
+use unioma_experiments::grid::{
+    parse_shard, run_cells, shard, slurm_script, ExperimentSpec, SlurmJob,
+};
 use unioma_experiments::{evaluate, report};
 
 use crate::error::CliError;
@@ -72,6 +74,13 @@ pub struct ExperimentArgs {
 
 /// Runs `unioma experiment`.
 pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
+    // Checked before anything is read or written.
+    let shard_of = a.shard.as_deref().map(parse_shard).transpose()?;
+    if a.emit_slurm && shard_of.is_some() {
+        return Err(CliError::Usage(
+            "--shard with --emit-slurm: the script gives each array task its own shard; leave --shard out".into(),
+        ));
+    }
     let spec = ExperimentSpec::load(&a.file)?;
     let out = a
         .out
@@ -88,10 +97,20 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
             action: "create",
             source: e,
         })?;
-        let bin = std::env::current_exe()
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|_| "unioma".into());
-        let script = slurm_script(&a.file, &out, cells.len(), a.seeds, &bin);
+        let bin = std::env::current_exe().map_err(|e| CliError::Io {
+            path: "the unioma binary".into(),
+            action: "locate",
+            source: e,
+        })?;
+        let script = slurm_script(&SlurmJob {
+            binary: &bin,
+            file: &a.file,
+            out: &out,
+            cells: cells.len(),
+            seeds: a.seeds,
+            sets: &a.sets,
+            memory_budget: unioma_io::budget::budget()?,
+        })?;
         let path = out.join("slurm.sh");
         unioma_io::write_atomic(&path, script.as_bytes())?;
         println!(
@@ -102,8 +121,8 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
         return Ok(());
     }
     let total = cells.len();
-    let mine = match &a.shard {
-        Some(s) => shard(cells, parse_shard(s)?),
+    let mine = match shard_of {
+        Some(s) => shard(cells, s),
         None => cells,
     };
     eprintln!(
@@ -113,10 +132,17 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
         out.display()
     );
     let outcome = run_cells(&mine, &out, a.jobs, None, &|line| eprintln!("{line}"))?;
-    println!(
-        "{} cells run, {} already finished",
-        outcome.ran, outcome.skipped
-    );
+    if outcome.elsewhere > 0 {
+        println!(
+            "{} cells run, {} already finished, {} left to another process running them",
+            outcome.ran, outcome.skipped, outcome.elsewhere
+        );
+    } else {
+        println!(
+            "{} cells run, {} already finished",
+            outcome.ran, outcome.skipped
+        );
+    }
     if a.report {
         let w = report::report(
             &out,

@@ -72,10 +72,34 @@ fn default_burn_device() {
     }
 }
 
+/// Sets `f` on `cmd` and every subcommand below it.
+fn everywhere(cmd: clap::Command, f: fn(clap::Command) -> clap::Command) -> clap::Command {
+    let mut cmd = f(cmd);
+    let names: Vec<String> = cmd
+        .get_subcommands()
+        .map(|c| c.get_name().to_string())
+        .collect();
+    for name in names {
+        cmd = cmd.mut_subcommand(name, |c| everywhere(c, f));
+    }
+    cmd
+}
+
+/// The arguments, with negative numbers read as values (`--epsilon -1` is refused by the
+/// option's own check, not taken for a flag).
+fn parse_args() -> Result<Cli, clap::Error> {
+    use clap::{CommandFactory, FromArgMatches};
+    let cmd = everywhere(Cli::command(), |c| c.allow_negative_numbers(true));
+    Cli::from_arg_matches(&cmd.get_matches())
+}
+
 fn main() -> ExitCode {
     allocator::keep_freed_memory();
     default_burn_device();
-    let cli = Cli::parse();
+    let cli = match parse_args() {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
     if let Some(b) = &cli.memory_budget {
         match unioma_io::budget::parse_bytes(b) {
             Ok(bytes) => unioma_io::budget::set_budget(bytes),

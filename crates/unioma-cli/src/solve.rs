@@ -223,6 +223,10 @@ pub fn with_threads<T: Send>(
     match threads {
         None => Ok(f()),
         Some(0) => Err(CliError::Usage("--threads must be at least 1".into())),
+        Some(n) if n > unioma_train::config::MAX_THREADS => Err(CliError::Usage(format!(
+            "--threads {n}: at most {}",
+            unioma_train::config::MAX_THREADS
+        ))),
         Some(n) => {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(n)
@@ -356,6 +360,7 @@ pub fn demo(a: DemoArgs) -> Result<(), CliError> {
     if a.n < 4 {
         return Err(CliError::Usage("--n must be at least 4".into()));
     }
+    crate::arrays::check_square_arrays("--n", a.n, 3 + crate::bench::GW_ARRAYS)?;
     std::fs::create_dir_all(&a.out).map_err(|e| CliError::Io {
         path: a.out.clone(),
         action: "create",

@@ -41,12 +41,17 @@ pub struct TrainArgs {
     no_eval: bool,
 }
 
-/// Refuses to start a fresh run in a folder that holds a run (its `config.toml`) made with
-/// another config: that run's weights, log and summary would be replaced. The same config
-/// (a rerun) is allowed; `--force` replaces, `--resume` continues.
+/// Refuses to start a fresh run in a folder that holds a run (its `config.toml` and a
+/// checkpoint or summary) made with another config: that run's weights, log and summary would be
+/// replaced. The same config (a rerun) is allowed, and so is a run that failed before its
+/// first checkpoint (nothing trained to lose: the corrected config simply replaces it);
+/// `--force` replaces, `--resume` continues.
 fn refuse_overwrite(out: &Path, cfg: &TrainConfig) -> Result<(), CliError> {
     let path = out.join("config.toml");
-    if !path.exists() {
+    let trained = out.join(unioma_train::trainer::checkpoint::FILE).exists()
+        || out.join("summary.json").exists();
+    // A run that failed (its `failed.json` says why) is replaced by the corrected one.
+    if !path.exists() || !trained || out.join(FAILED_FILE).exists() {
         return Ok(());
     }
     let text = unioma_io::read_bounded_to_string(&path)?;
@@ -66,6 +71,10 @@ fn refuse_overwrite(out: &Path, cfg: &TrainConfig) -> Result<(), CliError> {
         path.display()
     )))
 }
+
+/// Written into a run folder when training fails after it started: the error and the step.
+/// A fresh run into the folder replaces that run without `--force`.
+const FAILED_FILE: &str = "failed.json";
 
 /// Runs `unioma train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
@@ -111,12 +120,38 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         a.out.display()
     );
     let mut t = trainer::Trainer::new(cfg, &a.out, a.resume)?;
+    if let Some(h) = t.took_over_from() {
+        eprintln!(
+            "note: {} was locked by a process that ended without releasing it ({h}); taken over",
+            a.out.display()
+        );
+    }
     let eval = !a.no_eval && t.data.splits.contains_key("test");
     // The untrained encoders of the same seed: what training has to beat.
     let before = (eval && t.state.step == 0)
         .then(|| unioma_experiments::evaluate::evaluate_trainer_short(&t, "test"))
         .transpose()?;
-    let summary = t.run(None)?;
+    let failed = a.out.join(FAILED_FILE);
+    if failed.exists() {
+        std::fs::remove_file(&failed).map_err(|e| CliError::Io {
+            path: failed.clone(),
+            action: "remove",
+            source: e,
+        })?;
+    }
+    let summary = match t.run(None) {
+        Ok(s) => s,
+        Err(e) => {
+            let record = serde_json::json!({
+                "error": e.to_string(),
+                "step": t.state.step,
+                "checkpoint": a.out.join(unioma_train::trainer::checkpoint::FILE).exists(),
+            });
+            // Best effort: the error itself is what the user must see.
+            let _ = unioma_io::write_atomic(&failed, record.to_string().as_bytes());
+            return Err(e.into());
+        }
+    };
     let after = eval
         .then(|| unioma_experiments::evaluate::evaluate_trainer_short(&t, "test"))
         .transpose()?;

@@ -36,7 +36,19 @@ fn train_keeps_the_fitted_tck_beside_its_runs_for_the_next_one() {
     };
     let (a, _) = train("a", &[]);
     let cache = dir.path().join(".tck-cache");
-    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 1);
+    let entries = || {
+        std::fs::read_dir(&cache)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "json")
+            })
+            .count()
+    };
+    assert_eq!(entries(), 1);
     let (b, log) = train("b", &["--set", "log.progress=true"]);
     assert_eq!(a, b);
     assert!(log.contains("reused from"), "{log}");
@@ -52,7 +64,7 @@ fn train_keeps_the_fitted_tck_beside_its_runs_for_the_next_one() {
     );
     assert_eq!(a, c);
     assert!(log.contains("fitted in"), "{log}");
-    assert_eq!(std::fs::read_dir(&cache).unwrap().count(), 1);
+    assert_eq!(entries(), 1);
 }
 
 #[test]
@@ -127,7 +139,7 @@ fn the_shipped_builtin_experiment_runs_and_reports() {
     let script = std::fs::read_to_string(out.join("slurm.sh")).unwrap();
     assert!(
         script.contains("#SBATCH --array=0-17")
-            && script.contains("--shard ${SLURM_ARRAY_TASK_ID}/18"),
+            && script.contains("--shard \"${SLURM_ARRAY_TASK_ID}/18\""),
         "{script}"
     );
 }

@@ -287,7 +287,7 @@ fn hostile_names_in_a_manifest_are_refused() {
 /// A `.npy` of `header` (a dict literal) followed by `data` bytes.
 fn npy(header: &str, data: &[u8]) -> Vec<u8> {
     let mut h = header.as_bytes().to_vec();
-    while (10 + h.len() + 1) % 64 != 0 {
+    while !(10 + h.len() + 1).is_multiple_of(64) {
         h.push(b' ');
     }
     h.push(b'\n');

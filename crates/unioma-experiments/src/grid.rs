@@ -1,6 +1,7 @@
 //! Experiment files: a grid of datasets x methods x seeds sharing one training config; every
-//! cell is a run folder. Re-running skips finished cells (their `eval.json` exists and parses)
-//! and redoes broken ones; `--shard i/n` picks a deterministic subset for array jobs.
+//! cell is a run folder. Re-running skips finished cells (their `eval.json` exists, parses and
+//! matches its digest) and redoes broken ones; a cell another process is running is left to it
+//! (each cell is locked while it runs); `--shard i/n` picks a deterministic subset for array jobs.
 //!
 //! ```toml
 //! name = "builtin"
@@ -115,8 +116,12 @@ impl ExperimentSpec {
     /// Reads an experiment file.
     pub fn load(path: &Path) -> Result<Self> {
         let text = unioma_io::read_bounded_to_string(path)?;
-        let spec: ExperimentSpec = toml::from_str(&text)
-            .map_err(|e| ExperimentError::spec(path.display().to_string(), e.message()))?;
+        let spec: ExperimentSpec = toml::from_str(&text).map_err(|e| {
+            ExperimentError::spec(
+                path.display().to_string(),
+                unioma_train::config::toml_message(&text, &e),
+            )
+        })?;
         spec.check()
             .map_err(|e| ExperimentError::spec(path.display().to_string(), e))?;
         Ok(spec)
@@ -143,12 +148,13 @@ impl ExperimentSpec {
         .map_err(name_err)?;
         unioma_io::validate_unique_names(NameKind::Method, self.methods.iter().map(String::as_str))
             .map_err(name_err)?;
-        // Two spellings of one folder ("a+b" and "a_plus_b") would share it too.
+        // Two spellings of one folder ("a+b" and "a_plus_b") would share it too, and method
+        // names are read without case ("Pairwise" is "pairwise").
         unioma_io::validate_unique_names(
             NameKind::Method,
             self.methods
                 .iter()
-                .map(|m| method_dir(m))
+                .map(|m| method_dir(m).to_lowercase())
                 .collect::<Vec<_>>()
                 .iter()
                 .map(String::as_str),
@@ -168,6 +174,7 @@ impl ExperimentSpec {
         }
         self.check()
             .map_err(|e| ExperimentError::spec(format!("experiment `{}`", self.name), e))?;
+        self.check_size(seeds)?;
         let base = toml::to_string(&self.train).expect("a table serialises");
         let points = self.sweep_points()?;
         let mut out = Vec::new();
@@ -202,6 +209,36 @@ impl ExperimentSpec {
         }
         self.check_selection(&out)?;
         Ok(out)
+    }
+}
+
+/// The most cells one grid may have: far more than any study runs, few enough that listing
+/// them (a config each) stays small.
+pub const MAX_CELLS: u128 = 100_000;
+
+impl ExperimentSpec {
+    /// Refuses a grid of more than [`MAX_CELLS`] cells before any is built (the count is
+    /// datasets x methods x sweep points x seeds, without overflow).
+    fn check_size(&self, seeds: Option<u64>) -> Result<()> {
+        let sweep = self.sweep.values().fold(1u128, |acc, v| {
+            acc.saturating_mul(v.as_array().map_or(1, |l| l.len().max(1)) as u128)
+        });
+        let n_seeds = seeds.unwrap_or(self.seeds) as u128;
+        let cells = (self.datasets.len() as u128)
+            .saturating_mul(self.methods.len() as u128)
+            .saturating_mul(sweep)
+            .saturating_mul(n_seeds);
+        if cells > MAX_CELLS {
+            return Err(ExperimentError::spec(
+                if seeds.is_some() { "--seeds".to_string() } else { format!("experiment `{}`", self.name) },
+                format!(
+                    "the grid has {} datasets x {} methods x {sweep} sweep points x {n_seeds} seeds = {cells} cells; at most {MAX_CELLS} are run in one grid",
+                    self.datasets.len(),
+                    self.methods.len()
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -242,20 +279,51 @@ pub struct GridOutcome {
     pub ran: usize,
     /// Cells already finished.
     pub skipped: usize,
+    /// Cells another process was running (or finished while this one ran): left to it.
+    pub elsewhere: usize,
     /// Cells left because `stop_after` was reached.
     pub left: usize,
 }
 
-/// The finished report of a cell, if its `eval.json` exists and parses.
+/// The finished report of a cell, if its `eval.json` exists, parses and matches its digest
+/// (an edited or damaged report is not finished: the cell runs again).
 pub fn finished(dir: &Path) -> Option<EvalReport> {
-    let text = std::fs::read_to_string(dir.join("eval.json")).ok()?;
-    serde_json::from_str(&text).ok()
+    crate::evaluate::read_report(dir).ok().flatten()
 }
 
-fn run_cell(cell: &Cell, out: &Path) -> Result<EvalReport> {
+/// The lock of a cell, beside its folder (`.seed-0.lock`): the folder itself is cleared
+/// under it when a broken cell starts again.
+fn cell_lock(dir: &Path) -> Result<Option<unioma_io::FolderLock>> {
+    let parent = dir.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| ExperimentError::io(parent, "creating", e))?;
+    let name = dir.file_name().unwrap_or_default().to_string_lossy();
+    match unioma_io::FolderLock::acquire_file(&parent.join(format!(".{name}.lock"))) {
+        Ok(lock) => Ok(Some(lock)),
+        Err(unioma_io::IoError::Locked { .. }) => Ok(None),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// What became of one cell.
+enum CellRun {
+    /// Trained and evaluated now.
+    Ran(Box<EvalReport>),
+    /// Another process is running it, or finished it meanwhile.
+    Elsewhere,
+}
+
+fn run_cell(cell: &Cell, out: &Path) -> Result<CellRun> {
     let dir = cell.dir(out);
+    let Some(_lock) = cell_lock(&dir)? else {
+        return Ok(CellRun::Elsewhere);
+    };
+    // Checked again under the lock: another process may have finished it since the grid
+    // was listed.
+    if finished(&dir).is_some() {
+        return Ok(CellRun::Elsewhere);
+    }
     if dir.exists() {
-        // A broken cell (killed before its eval.json): start it again.
+        // A broken cell (killed before its eval.json, or a damaged one): start it again.
         std::fs::remove_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, "clearing", e))?;
     }
     let mut config = cell.config.clone();
@@ -268,10 +336,9 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<EvalReport> {
     let mut report = evaluate_trainer(&t, "test")?;
     report.sweep = cell.sweep.clone();
     report.validation = Some(crate::evaluate::validation_scores(&t)?);
-    let json = serde_json::to_string_pretty(&report).expect("report serialises");
-    // Written last, atomically: its presence marks the cell finished.
-    unioma_io::write_atomic(&dir.join("eval.json"), json.as_bytes())?;
-    Ok(report)
+    // Written last: its presence marks the cell finished.
+    crate::evaluate::write_report(&dir, &report)?;
+    Ok(CellRun::Ran(Box::new(report)))
 }
 
 /// Runs `cells` under `out` with `jobs` cells at a time, skipping finished ones; stops
@@ -291,6 +358,7 @@ pub fn run_cells(
     let skipped = cells.len() - todo.len();
     let next = AtomicUsize::new(0);
     let started = AtomicUsize::new(0);
+    let elsewhere = AtomicUsize::new(0);
     let first_error: Mutex<Option<ExperimentError>> = Mutex::new(None);
     let limit = stop_after.unwrap_or(usize::MAX);
     std::thread::scope(|scope| {
@@ -306,7 +374,14 @@ pub fn run_cells(
                 let cell = todo[k];
                 let t0 = std::time::Instant::now();
                 match run_cell(cell, out) {
-                    Ok(r) => progress(&format!(
+                    Ok(CellRun::Elsewhere) => {
+                        elsewhere.fetch_add(1, Ordering::SeqCst);
+                        progress(&format!(
+                            "{} is run (or was finished) by another process: skipped",
+                            cell.name()
+                        ));
+                    }
+                    Ok(CellRun::Ran(r)) => progress(&format!(
                         "{} done in {:.1} s: {}",
                         cell.name(),
                         t0.elapsed().as_secs_f64(),
@@ -329,37 +404,104 @@ pub fn run_cells(
     if let Some(e) = first_error.into_inner().expect("lock") {
         return Err(e);
     }
-    let ran = todo.len().min(limit);
+    let reached = todo.len().min(limit);
+    let elsewhere = elsewhere.into_inner();
     Ok(GridOutcome {
-        ran,
+        ran: reached - elsewhere,
         skipped,
-        left: todo.len() - ran,
+        elsewhere,
+        left: todo.len() - reached,
     })
 }
 
-/// A Slurm array script running one cell per array task of the grid in `file`.
-pub fn slurm_script(
-    file: &Path,
-    out: &Path,
-    cells: usize,
-    seeds: Option<u64>,
-    binary: &str,
-) -> String {
-    let seeds = seeds.map(|s| format!(" --seeds {s}")).unwrap_or_default();
-    format!(
+/// What a Slurm array script runs: the grid of `file` into `out`, one cell per array task,
+/// with the options the emitting command was given.
+#[derive(Debug, Clone)]
+pub struct SlurmJob<'a> {
+    /// The `unioma` binary.
+    pub binary: &'a Path,
+    /// The experiment file.
+    pub file: &'a Path,
+    /// The experiment folder (created if needed).
+    pub out: &'a Path,
+    /// Cells in the grid (one array task each).
+    pub cells: usize,
+    /// `--seeds`, when given.
+    pub seeds: Option<u64>,
+    /// `--set` overrides, in order.
+    pub sets: &'a [String],
+    /// The memory budget in force, in bytes.
+    pub memory_budget: u64,
+}
+
+/// `path` made absolute (relative to the current folder) without resolving links, so the
+/// script runs the same from any folder sbatch is called in.
+fn absolute(path: &Path) -> Result<PathBuf> {
+    std::path::absolute(path).map_err(|e| ExperimentError::io(path, "resolving", e))
+}
+
+/// One word for the shell: single-quoted where needed, so `$(...)`, spaces and quotes in a
+/// path are never run or split.
+fn quoted(what: &str, text: &str) -> Result<String> {
+    shlex::try_quote(text)
+        .map(|q| q.into_owned())
+        .map_err(|_| ExperimentError::spec(what, format!("{text:?} holds a NUL byte")))
+}
+
+fn utf8<'p>(what: &str, p: &'p Path) -> Result<&'p str> {
+    p.to_str()
+        .ok_or_else(|| ExperimentError::spec(what, format!("{} is not valid UTF-8", p.display())))
+}
+
+/// A Slurm array script running one cell of the grid per array task: absolute, shell-quoted
+/// paths (binary, experiment file, folder, logs) and the `--seeds`, `--set` and memory budget
+/// the emitting command had.
+pub fn slurm_script(job: &SlurmJob<'_>) -> Result<String> {
+    let binary = absolute(job.binary)?;
+    let file = absolute(job.file)?;
+    let out = absolute(job.out)?;
+    let out_text = utf8("--out", &out)?;
+    // sbatch reads `#SBATCH` lines itself, without a shell: `%` starts a file-name pattern
+    // there and quotes cannot be escaped.
+    if let Some(c) = out_text
+        .chars()
+        .find(|c| matches!(c, '%' | '"' | '\\' | '\n' | '\r'))
+    {
+        return Err(ExperimentError::spec(
+            "--out",
+            format!("{out_text:?}: the character {c:?} cannot be written in an #SBATCH --output line; choose a folder without it"),
+        ));
+    }
+    let mut args = vec![
+        quoted("the unioma binary", utf8("the unioma binary", &binary)?)?,
+        "experiment".to_string(),
+        quoted("the experiment file", utf8("the experiment file", &file)?)?,
+    ];
+    if let Some(s) = job.seeds {
+        args.push(format!("--seeds {s}"));
+    }
+    args.push(format!("--out {}", quoted("--out", out_text)?));
+    for set in job.sets {
+        args.push(format!("--set {}", quoted("--set", set)?));
+    }
+    args.push(format!("--memory-budget {}", job.memory_budget));
+    args.push(format!(
+        "--shard \"${{SLURM_ARRAY_TASK_ID}}/{}\" --jobs 1",
+        job.cells
+    ));
+    Ok(format!(
         "#!/bin/bash\n\
          # One cell of the experiment grid per array task; re-submitting skips finished cells.\n\
          #SBATCH --job-name=unioma\n\
          #SBATCH --array=0-{last}\n\
          #SBATCH --cpus-per-task=4\n\
          #SBATCH --time=04:00:00\n\
-         #SBATCH --output={out}/slurm-%A_%a.log\n\
+         #SBATCH --output=\"{out_text}/slurm-%A_%a.log\"\n\
          set -euo pipefail\n\
-         {binary} experiment {file}{seeds} --out {out} --shard ${{SLURM_ARRAY_TASK_ID}}/{cells} --jobs 1\n",
-        last = cells.saturating_sub(1),
-        out = out.display(),
-        file = file.display(),
-    )
+         {command}\n",
+        last = job.cells.saturating_sub(1),
+        command = args.join(" "),
+    ))
 }
 
 /// The dataset check of a sweep; the rest of the sweep is in [`crate::sweep`].

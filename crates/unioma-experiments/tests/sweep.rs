@@ -55,10 +55,9 @@ fn selection_lines(md: &str) -> Vec<String> {
 
 fn rewrite(out: &Path, f: impl Fn(&mut EvalReport)) {
     for found in collect(out).unwrap() {
-        let path = Path::new(&found.report.run).join("eval.json");
         let mut r = found.report.clone();
         f(&mut r);
-        std::fs::write(&path, serde_json::to_string(&r).unwrap()).unwrap();
+        unioma_experiments::evaluate::write_report(Path::new(&found.report.run), &r).unwrap();
     }
 }
 
@@ -111,10 +110,17 @@ fn sweep_cells_select_on_validation_only_and_report_the_tradeoff() {
     let mut all: Vec<PathBuf> = cells.iter().map(|c| c.dir(&out)).collect();
     all.sort();
     assert_eq!(seen, all);
-    assert!(
-        slurm_script(Path::new("s.toml"), &out, cells.len(), None, "unioma")
-            .contains("--array=0-7")
-    );
+    assert!(slurm_script(&unioma_experiments::grid::SlurmJob {
+        binary: Path::new("/usr/bin/unioma"),
+        file: Path::new("s.toml"),
+        out: &out,
+        cells: cells.len(),
+        seeds: None,
+        sets: &[],
+        memory_budget: 1 << 30,
+    })
+    .unwrap()
+    .contains("--array=0-7"));
 
     spec.plan().unwrap().unwrap().write(&out).unwrap();
     run_cells(&cells, &out, 2, None, &|_: &str| {}).unwrap();

@@ -154,13 +154,10 @@ fn open_once(
 #[cfg(any(feature = "wgpu", feature = "cuda", feature = "libtorch"))]
 fn smoke(device: &Device, name: &str) -> std::result::Result<(), String> {
     let device = device.clone();
-    let hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(|_| {}));
-    let out = std::panic::catch_unwind(move || {
+    let out = crate::quiet::catch_quietly(move || {
         let t = burn::tensor::Tensor::<1>::from_floats([1.0, 2.0, 3.0], &device);
         t.sum().into_scalar::<f32>()
     });
-    std::panic::set_hook(hook);
     match out {
         Ok(6.0) => Ok(()),
         Ok(s) => Err(format!("{name}: a test sum gave {s} instead of 6")),

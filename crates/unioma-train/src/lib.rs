@@ -35,6 +35,7 @@ pub mod host;
 pub mod loss;
 pub mod model;
 pub mod objectives;
+pub mod quiet;
 pub mod structure;
 pub mod trainer;
 

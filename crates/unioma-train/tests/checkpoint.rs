@@ -108,7 +108,9 @@ fn every_flip_and_truncation_of_a_checkpoint_is_refused() {
         "re-sealed payload sweep (state and record headers, checksum recomputed): {} corruptions, {typed} typed errors, {loaded} loaded (value bytes), 0 panics",
         typed + loaded
     );
-    // On disk: a resume and an evaluation refuse the damaged file, naming it.
+    // On disk: a resume and an evaluation refuse the damaged file, naming it (the trainer
+    // above holds the run folder's lock: released first).
+    drop(t);
     let mut bad = good.clone();
     bad[good.len() / 2] ^= 0x10;
     std::fs::write(&path, &bad).unwrap();
@@ -190,6 +192,9 @@ fn edited_states_are_refused_and_a_kill_before_the_first_checkpoint_resumes() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("format 1"), "{e}");
+    // Its folder is opened again below: the lock released, its embeddings kept.
+    let full_embeddings = support::test_embeddings(&full);
+    drop(full);
 
     // A fitted TCK file edited after the checkpoint (one digit) is refused on resume.
     let tck = full_dir.join("tck-force.json");
@@ -208,7 +213,11 @@ fn edited_states_are_refused_and_a_kill_before_the_first_checkpoint_resumes() {
         .err()
         .unwrap()
         .to_string();
-    assert!(e.contains("tck-force.json") && e.contains("changed"), "{e}");
+    // Caught by the file's digest (and, without it, by the checkpoint's record).
+    assert!(
+        e.contains("tck-force.json") && (e.contains("edited") || e.contains("changed")),
+        "{e}"
+    );
     std::fs::write(&tck, &text).unwrap();
     Trainer::new(cfg.clone(), &full_dir, true).unwrap();
 
@@ -221,7 +230,7 @@ fn edited_states_are_refused_and_a_kill_before_the_first_checkpoint_resumes() {
     resumed.run(None).unwrap();
     support::assert_runs_agree(
         &support::test_embeddings(&resumed),
-        &support::test_embeddings(&full),
+        &full_embeddings,
         "weights after the resume",
     );
     // Evaluation still needs a checkpoint.

@@ -159,7 +159,9 @@ fn early_stopping_keeps_the_best_epoch() {
         &support::test_embeddings(&t1),
         "best weights kept",
     );
-    // What evaluation opens, and what a resume finds: the finished run with those weights.
+    // What evaluation opens, and what a resume finds: the finished run with those weights
+    // (each opened once its folder's lock is free).
+    drop(t);
     let reopened = Trainer::open(&stopped).unwrap();
     assert!(reopened.state.finished);
     support::assert_runs_agree(
@@ -167,7 +169,9 @@ fn early_stopping_keeps_the_best_epoch() {
         &support::flat(&kept),
         "reopened run",
     );
-    let again = Trainer::new(reopened.cfg.clone(), &stopped, true)
+    let cfg = reopened.cfg.clone();
+    drop(reopened);
+    let again = Trainer::new(cfg, &stopped, true)
         .unwrap()
         .run(None)
         .unwrap();

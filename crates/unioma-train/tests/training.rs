@@ -32,9 +32,11 @@ fn a_cached_tck_is_the_fitted_one_and_a_damaged_cache_is_refitted() {
     };
     let fitted = |run: &str| std::fs::read(dir.path().join(run).join("tck-force.json")).unwrap();
     let files = || {
+        // The entries, without their digests.
         let mut f: Vec<_> = std::fs::read_dir(&cache)
             .unwrap()
             .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "json"))
             .collect();
         f.sort();
         f
@@ -131,7 +133,8 @@ fn resumed_run_ends_with_the_same_weights() {
         );
         support::assert_runs_agree(&a.val_gw, &b.val_gw, "validation GW after the resume");
     }
-    // A different config refuses to resume.
+    // A different config refuses to resume (the folder's lock released first).
+    drop(resumed);
     let other = small(&[
         "objective.name=pairwise+gw",
         "optim.lr=0.01",

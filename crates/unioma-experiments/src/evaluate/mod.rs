@@ -215,6 +215,31 @@ pub fn validation_scores(t: &Trainer) -> Result<ValidationScores> {
     })
 }
 
+/// A cell's report file in its run folder.
+pub const REPORT_FILE: &str = "eval.json";
+
+/// Writes `report` as `dir/eval.json` with its digest (`eval.json.crc32`, written first), so
+/// an edited or damaged report is caught when it is read back ([`read_report`]).
+pub fn write_report(dir: &Path, report: &EvalReport) -> Result<()> {
+    let json = serde_json::to_string_pretty(report).expect("report serialises");
+    unioma_io::digest::write_with_digest(&dir.join(REPORT_FILE), json.as_bytes())?;
+    Ok(())
+}
+
+/// Reads `dir/eval.json`: `None` when there is none; an error when it does not parse or does
+/// not match its digest. A report without a digest (written by hand or by an older unioma) is
+/// read as it is.
+pub fn read_report(dir: &Path) -> Result<Option<EvalReport>> {
+    let path = dir.join(REPORT_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let bytes = unioma_io::digest::read_verified(&path)?.into_bytes();
+    serde_json::from_slice(&bytes)
+        .map(Some)
+        .map_err(|e| ExperimentError::io(&path, "parsing", e))
+}
+
 /// Evaluates the run in `dir` on `split` (probes fitted on train, penalties chosen on val).
 pub fn evaluate(dir: &Path, split: &str) -> Result<EvalReport> {
     let trainer = Trainer::open(dir)?;

@@ -29,10 +29,10 @@ pub fn collect(dir: &Path) -> Result<Vec<Found>> {
             if p.is_dir() {
                 stack.push(p);
             } else if p.file_name().is_some_and(|n| n == "eval.json") {
-                let text = std::fs::read_to_string(&p)
-                    .map_err(|e| ExperimentError::io(&p, "reading", e))?;
-                let report: EvalReport = serde_json::from_str(&text)
-                    .map_err(|e| ExperimentError::io(&p, "parsing", e))?;
+                let cell = p.parent().unwrap_or(dir);
+                let Some(report) = crate::evaluate::read_report(cell)? else {
+                    continue;
+                };
                 let rel = p.strip_prefix(dir).unwrap_or(&p);
                 let dataset = rel
                     .components()

@@ -46,6 +46,10 @@ pub use reference::{all_keys, explain, reference};
 
 use crate::error::{Result, TrainError};
 
+/// The most threads a run's pool may have (`optim.threads`): past the cores they only
+/// contend, and far past them thread creation fails or stalls.
+pub const MAX_THREADS: usize = 1024;
+
 section! {
     /// Every hyperparameter of a run.
     #[serde(deny_unknown_fields, default)]
@@ -399,6 +403,15 @@ impl TrainConfig {
                 return Err(TrainError::invalid(key, "must be at least 1"));
             }
         }
+        if self.optim.threads > MAX_THREADS {
+            return Err(TrainError::invalid(
+                "optim.threads",
+                format!(
+                    "{} threads: at most {MAX_THREADS} (0 uses one per core)",
+                    self.optim.threads
+                ),
+            ));
+        }
         if self.optim.batch_size < 4 {
             return Err(TrainError::invalid(
                 "optim.batch_size",
@@ -460,14 +473,25 @@ pub(crate) fn with_sets(origin: &str, sets: &[String]) -> String {
     }
 }
 
-/// A TOML syntax error with its line and column.
-fn toml_message(text: &str, e: &toml::de::Error) -> String {
+/// A TOML error with its line and column (and, for a key given twice, the key).
+pub fn toml_message(text: &str, e: &toml::de::Error) -> String {
     match e.span() {
         Some(span) => {
-            let before = &text[..span.start.min(text.len())];
+            let start = span.start.min(text.len());
+            let before = &text[..start];
             let line = before.matches('\n').count() + 1;
             let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-            format!("line {line}, column {col}: {}", e.message())
+            let mut message = e.message().to_string();
+            if message == "duplicate key" {
+                let key = text
+                    .get(start..span.end.min(text.len()))
+                    .unwrap_or("")
+                    .trim();
+                if !key.is_empty() {
+                    message = format!("duplicate key `{key}` (each key may be given once)");
+                }
+            }
+            format!("line {line}, column {col}: {message}")
         }
         None => e.message().to_string(),
     }

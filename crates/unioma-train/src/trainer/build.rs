@@ -72,6 +72,8 @@ impl Trainer {
         let pool = solver_pool(cfg.optim.threads)?;
         // Before anything is written: a device this binary or machine lacks is a config error.
         let target = crate::device::open(cfg.optim.device)?;
+        // Before the first write: a second writer of this folder is refused here.
+        let lock = unioma_io::FolderLock::acquire(out)?;
         let started_fresh = prepare_folder(&cfg, out, resume, registry)?;
         let features = install(pool.as_deref(), || {
             features::input_features(&cfg, &data, out, resume)
@@ -80,7 +82,10 @@ impl Trainer {
         let device = target.autodiff();
         let optim = optimizer(&cfg);
         let (state, model, optim) = if resume && !started_fresh {
-            restore(&cfg, &data, out, model, optim)?
+            let restored = restore(&cfg, &data, out, model, optim)?;
+            // Steps logged after the checkpoint are run again: their lines go.
+            log::RunLog::truncate_to(out, restored.0.step, restored.0.epochs.len())?;
+            restored
         } else {
             let mut fresh = TrainState::fresh(cfg.seed);
             fresh.inputs = tck_checksums(&cfg, &data, out)?;
@@ -112,6 +117,7 @@ impl Trainer {
             state,
             scalers,
             pool,
+            lock,
         };
         if resume {
             t.check_state()?;
@@ -183,7 +189,6 @@ fn prepare_folder(
     resume: bool,
     registry: &Registry,
 ) -> Result<bool> {
-    std::fs::create_dir_all(out).map_err(|e| TrainError::io(out, "creating", e))?;
     let checkpoint_path = out.join(checkpoint::FILE);
     let config_path = out.join("config.toml");
     let started_fresh = resume && !checkpoint_path.exists();
@@ -245,17 +250,25 @@ fn draw_model(cfg: &TrainConfig, data: &RunData, fuses: bool, target: &Device) -
     })
 }
 
-/// CRC-32 of the run's fitted TCK files (none without the TCK).
+/// The key of the dataset's fingerprint among a checkpoint's recorded inputs.
+const DATASET_INPUT: &str = "dataset";
+
+/// What the run's weights depend on beyond its config: CRC-32 of its fitted TCK files (none
+/// without the TCK) and the dataset folder's fingerprint (none for the built-in data).
 fn tck_checksums(
     cfg: &TrainConfig,
     data: &RunData,
     out: &Path,
 ) -> Result<std::collections::BTreeMap<String, String>> {
-    if cfg.structure.series_kernel == SeriesKernel::Tck {
-        features::tck_checksums(out, data)
+    let mut sums = if cfg.structure.series_kernel == SeriesKernel::Tck {
+        features::tck_checksums(out, data)?
     } else {
-        Ok(Default::default())
+        Default::default()
+    };
+    if let Some(f) = &data.fingerprint {
+        sums.insert(DATASET_INPUT.to_string(), f.clone());
     }
+    Ok(sums)
 }
 
 /// The state, weights and optimiser of the run's checkpoint, after checking that the fitted
@@ -274,11 +287,19 @@ fn restore(
         .iter()
         .find(|(name, sum)| tck_sums.get(*name) != Some(*sum))
     {
+        let now = tck_sums.get(name).map_or("missing", String::as_str);
+        if name == DATASET_INPUT {
+            return Err(TrainError::invalid(
+                "data.dir",
+                format!(
+                    "the dataset changed since the run was trained on it (fingerprint {sum}, now {now}); evaluate or resume it on the data it was trained on, or train it again"
+                ),
+            ));
+        }
         return Err(TrainError::Corrupt {
             path: out.join(name),
             what: format!(
-                "the fitted TCK changed since the checkpoint (recorded CRC-32 {sum}, now {}); start the run again",
-                tck_sums.get(name).map_or("missing", String::as_str)
+                "the fitted TCK changed since the checkpoint (recorded CRC-32 {sum}, now {now}); start the run again"
             ),
         });
     }

@@ -185,17 +185,17 @@ pub fn load_bytes(
         serde_json::from_slice(parts[0]).map_err(|e| corrupt(format!("state: {e}")))?;
     let (weights, moments) = (parts[1].to_vec(), parts[2].to_vec());
     // burn's loaders panic on records that do not fit ("Missing tensors"): catch that.
-    let model = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+    let model = crate::quiet::catch_quietly(|| {
         let record =
             burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(weights))
                 .map_err(|e| format!("weights: {e}"))?;
         Ok::<_, String>(model.load_record(record))
-    }))
+    })
     .map_err(|p| corrupt(format!("weights do not fit the model ({})", panic_text(p))))?
     .map_err(corrupt)?;
-    let optim = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+    let optim = crate::quiet::catch_quietly(|| {
         optim.from_bytes(burn::tensor::Bytes::from_bytes_vec(moments))
-    }))
+    })
     .map_err(|p| {
         corrupt(format!(
             "optimiser moments do not fit the model ({})",

@@ -19,6 +19,9 @@ pub struct RunData {
     pub targets: Vec<TargetSpec>,
     /// Splits by name.
     pub splits: BTreeMap<String, Split>,
+    /// The dataset folder's fingerprint ([`Dataset::fingerprint`]); `None` for the built-in
+    /// data, which the config alone determines.
+    pub fingerprint: Option<String>,
 }
 
 impl RunData {
@@ -30,6 +33,7 @@ impl RunData {
 
 /// Loads (or generates) the data of `cfg.data` and selects its modalities.
 pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
+    let mut fingerprint = None;
     let (mut manifest, mut splits): (Manifest, _) = match &cfg.data.source() {
         DataSource::Builtin => {
             let pc = unioma_data::push::PushConfig {
@@ -50,6 +54,7 @@ pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
                 ));
             }
             let ds = Dataset::open(dir)?;
+            fingerprint = Some(ds.fingerprint().to_string());
             let mut splits = BTreeMap::new();
             for name in ds.manifest.splits.keys() {
                 splits.insert(name.clone(), ds.load(name)?);
@@ -61,7 +66,9 @@ pub fn load_data(cfg: &TrainConfig) -> Result<RunData> {
         unioma_data::push::widen(&mut manifest, &mut splits, cfg.data.builtin.widen, cfg.seed)
             .map_err(|e| TrainError::invalid("data.builtin.widen", e.to_string()))?;
     }
-    select(manifest, splits, &cfg.data.modalities)
+    let mut data = select(manifest, splits, &cfg.data.modalities)?;
+    data.fingerprint = fingerprint;
+    Ok(data)
 }
 
 /// The run data of the modalities `names` (empty: all) of a dataset in memory.
@@ -128,6 +135,7 @@ pub fn select(
         specs,
         targets: manifest.targets.clone(),
         splits,
+        fingerprint: None,
     })
 }
 
@@ -147,6 +155,38 @@ pub fn check_against_data(cfg: &TrainConfig, data: &RunData) -> Result<RunShape>
             ));
         }
     }
+    check_sizes(cfg, data.specs.len())?;
+    let pool = cfg.structure.image_pool;
+    for spec in data
+        .specs
+        .iter()
+        .filter(|s| s.kind == unioma_data::ModalityKind::Image)
+    {
+        // Per-sample shape (channels, height, width): the pooling window must fit.
+        let side = spec.shape.iter().skip(1).copied().min().unwrap_or(0);
+        if pool > side {
+            return Err(TrainError::invalid(
+                "structure.image_pool",
+                format!(
+                    "{pool} is larger than the `{}` images ({}); use at most {side}",
+                    spec.name,
+                    spec.shape
+                        .iter()
+                        .map(usize::to_string)
+                        .collect::<Vec<_>>()
+                        .join("x")
+                ),
+            ));
+        }
+    }
+    let tck = cfg.structure.series_kernel == crate::config::SeriesKernel::Tck
+        && data
+            .specs
+            .iter()
+            .any(|s| s.kind == unioma_data::ModalityKind::Series);
+    if let Some(dir) = cfg.structure.tck_cache.folder().filter(|_| tck) {
+        check_writable_folder(dir)?;
+    }
     let train_n = data.splits["train"].n;
     if train_n < 4 {
         return Err(TrainError::invalid(
@@ -161,4 +201,60 @@ pub fn check_against_data(cfg: &TrainConfig, data: &RunData) -> Result<RunShape>
         batch_size: cfg.optim.batch_size,
         downsampled: cfg.data.downsample.clone(),
     })
+}
+
+/// The TCK cache folder can be created and written: checked before the run writes anything,
+/// so a cache that is a file or read-only fails as a config error.
+fn check_writable_folder(dir: &std::path::Path) -> Result<()> {
+    let bad = |why: String| {
+        TrainError::invalid(
+            "structure.tck_cache",
+            format!(
+                "`{}` {why}; give a writable folder, or false to keep no cache",
+                dir.display()
+            ),
+        )
+    };
+    if dir.exists() && !dir.is_dir() {
+        return Err(bad("is a file, not a folder".into()));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| bad(format!("cannot be created ({e})")))?;
+    let probe = unioma_io::temp_path(&dir.join("write-probe"));
+    std::fs::write(&probe, b"")
+        .and_then(|()| std::fs::remove_file(&probe))
+        .map_err(|e| bad(format!("cannot be written ({e})")))
+}
+
+/// Refuses widths and batch sizes whose arrays would not fit the memory budget, before any is
+/// allocated. The model's bytes are bounded from above (the widest conv layer, the MLP, the
+/// heads and the fusion transformer, with AdamW's two moments and the gradient: x4), the
+/// batch's by its N x N kernels (input, embedding and barycenter per modality).
+fn check_sizes(cfg: &TrainConfig, modalities: usize) -> Result<()> {
+    let m = &cfg.model;
+    let (w, e, h, c) = (
+        m.width as u128,
+        m.embed_dim as u128,
+        m.head_hidden as u128,
+        m.comm_width as u128,
+    );
+    let conv = 9 * (8 * w).saturating_mul(8 * w);
+    let mlp = (2 * w).saturating_mul(2 * w).saturating_mul(2);
+    let heads = h.saturating_mul(8 * w) + h.saturating_mul(e);
+    let fusion = 12 * c.saturating_mul(c);
+    let params = (conv + mlp + heads + fusion).saturating_mul(modalities as u128 + 1);
+    unioma_io::budget::check(
+        format!(
+            "the model (model.width = {}, model.embed_dim = {}, model.head_hidden = {}, model.comm_width = {})",
+            m.width, m.embed_dim, m.head_hidden, m.comm_width
+        ),
+        params.saturating_mul(16),
+    )?;
+    let n = cfg.optim.batch_size as u128;
+    unioma_io::budget::check(
+        format!("a batch's N x N kernels (optim.batch_size = {n})"),
+        n.saturating_mul(n)
+            .saturating_mul(8)
+            .saturating_mul(3 * modalities as u128 + 1),
+    )?;
+    Ok(())
 }

@@ -67,10 +67,16 @@ pub fn tck_cache_path(
     ))
 }
 
-/// A fitted TCK from the cache and its file's text, if one is there and reads back; a damaged
-/// file is ignored (and replaced by the fit that follows), never trusted.
+/// A fitted TCK from the cache and its file's text, if one is there, matches its digest and
+/// reads back; a damaged, edited or unchecked file is ignored (and replaced by the fit that
+/// follows), never trusted.
 fn cached_tck(path: &Path) -> Option<(Tck, String)> {
-    let text = unioma_io::read_bounded_to_string(path).ok()?;
+    let unioma_io::digest::Verified::Checked(bytes) =
+        unioma_io::digest::read_verified(path).ok()?
+    else {
+        return None;
+    };
+    let text = String::from_utf8(bytes).ok()?;
     Tck::from_json(&text).ok().map(|t| (t, text))
 }
 
@@ -103,14 +109,16 @@ pub fn input_features(
             .filter(|_| tck_series)
             .map(|dir| (dir, tck_cache_path(dir, &spec.name, train, &opts.tck)));
         let (map, train_features) = if tck_series && resume && cache.exists() {
-            let text = unioma_io::read_bounded_to_string(&cache)?;
+            // Checked against its digest here and against the checkpoint's record after.
+            let bytes = unioma_io::digest::read_verified(&cache)?.into_bytes();
+            let text = String::from_utf8_lossy(&bytes);
             let map = FeatureMap::from_tck(Tck::from_json(&text)?);
             let f = map.apply(spec, train)?;
             (map, f)
         } else if let Some((tck, json)) = shared.as_ref().and_then(|(_, p)| cached_tck(p)) {
             let map = FeatureMap::from_tck(tck);
             let f = map.apply(spec, train)?;
-            unioma_io::write_atomic(&cache, json.as_bytes())?;
+            unioma_io::digest::write_with_digest(&cache, json.as_bytes())?;
             if cfg.log.progress {
                 let dir = shared.as_ref().map(|(d, _)| d.display());
                 eprintln!("TCK of {}: reused from {}", spec.name, dir.expect("cached"));
@@ -121,10 +129,10 @@ pub fn input_features(
             let (map, f) = FeatureMap::fit(spec, train, &opts)?;
             if let Some(tck) = map.tck() {
                 let json = tck.to_json();
-                unioma_io::write_atomic(&cache, json.as_bytes())?;
+                unioma_io::digest::write_with_digest(&cache, json.as_bytes())?;
                 if let Some((dir, path)) = &shared {
                     std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, "creating", e))?;
-                    unioma_io::write_atomic(path, json.as_bytes())?;
+                    unioma_io::digest::write_with_digest(path, json.as_bytes())?;
                 }
                 if cfg.log.progress {
                     eprintln!(

@@ -174,8 +174,47 @@ impl RunLog {
         Ok(())
     }
 
+    /// Keeps the lines of `dir/log.jsonl` that a checkpoint at `step` (with `epochs` epochs
+    /// done) covers: step lines before `step`, epoch lines up to `epochs`; a line cut by a kill
+    /// goes too. Replaced atomically, so a second kill leaves either log whole.
+    pub fn truncate_to(dir: &Path, step: u64, epochs: usize) -> Result<()> {
+        let path = dir.join(FILE);
+        if !path.exists() {
+            return Ok(());
+        }
+        let text = unioma_io::read_bounded(&path)?;
+        let text = String::from_utf8_lossy(&text);
+        let mut kept = String::with_capacity(text.len());
+        let mut dropped = false;
+        for line in text.split_inclusive('\n') {
+            let keep = line.ends_with('\n')
+                && serde_json::from_str::<serde_json::Value>(line).is_ok_and(|v| {
+                    match v["kind"].as_str() {
+                        Some("step") => v["step"].as_u64().is_some_and(|s| s < step),
+                        Some("epoch") => v["epoch"].as_u64().is_some_and(|e| e as usize <= epochs),
+                        _ => true,
+                    }
+                });
+            if keep {
+                kept.push_str(line);
+            } else {
+                dropped = true;
+            }
+        }
+        if dropped {
+            unioma_io::write_atomic(&path, kept.as_bytes())?;
+        }
+        Ok(())
+    }
+
     fn line(&mut self, text: &str) -> Result<()> {
-        writeln!(self.file, "{text}").map_err(|e| TrainError::io(&self.path, "writing", e))
+        // One write per line: a kill leaves at most the last line cut, never two mixed.
+        let mut bytes = Vec::with_capacity(text.len() + 1);
+        bytes.extend_from_slice(text.as_bytes());
+        bytes.push(b'\n');
+        self.file
+            .write_all(&bytes)
+            .map_err(|e| TrainError::io(&self.path, "writing", e))
     }
 
     /// One step's line.

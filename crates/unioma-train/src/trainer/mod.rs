@@ -34,7 +34,7 @@ pub use log::{EpochRecord, PhaseTimes};
 pub use validate::{embed_split, BatchKernels, SplitLosses};
 
 use crate::config::TrainConfig;
-use crate::error::Result;
+use crate::error::{Result, TrainError};
 use crate::loss::LossSettings;
 use crate::model::{InputScaler, Model};
 use crate::objectives::Objective;
@@ -86,6 +86,8 @@ pub struct Trainer {
     settings: LossSettings,
     scalers: Vec<InputScaler>,
     pool: Option<Arc<rayon::ThreadPool>>,
+    /// The run folder's lock, held while this trainer lives: no second writer.
+    lock: unioma_io::FolderLock,
 }
 
 /// Runs `f` on `pool` (or on the caller's pool when there is none).
@@ -97,6 +99,12 @@ fn install<R: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> R + Se
 }
 
 impl Trainer {
+    /// The process that held the run folder's lock last and ended without releasing it
+    /// (killed, crashed): its lock was taken over.
+    pub fn took_over_from(&self) -> Option<&unioma_io::lock::Holder> {
+        self.lock.stale()
+    }
+
     /// Threads of this trainer's solver pool.
     pub fn threads(&self) -> usize {
         install(self.pool.as_deref(), rayon::current_num_threads)
@@ -182,6 +190,15 @@ impl Trainer {
                 } else {
                     0.0
                 };
+            if !val_loss.is_finite() {
+                // The weights went non-finite: the last checkpoint (the step before) stays the
+                // run's readable state.
+                return Err(TrainError::NonFinite {
+                    step: self.state.step,
+                    what: "the validation loss".into(),
+                    value: val_loss,
+                });
+            }
             let record = EpochRecord {
                 epoch: epoch + 1,
                 train_loss: self.state.epoch_loss_sum / per_epoch.max(1) as f64,
