@@ -250,6 +250,11 @@ fn the_hostile_sweep_ends_in_refusals_or_correct_results() {
     bad.extend(["--set", "optim.lr=1e300"]);
     sw.case(&bad, Refused, "not finite", None);
     assert!(failed.join("failed.json").exists());
+    // Checkpointing after every step: the overflowed weights are never saved.
+    let mut every = bad.clone();
+    every.extend(["--set", "log.checkpoint_every=1", "--force"]);
+    sw.case(&every, Refused, "not finite", None);
+    assert!(!failed.join("checkpoint.bin").exists());
     sw.case(&a, Accepted, "", None);
     assert!(!failed.join("failed.json").exists());
     // A key given twice is named, with its line.

@@ -95,6 +95,25 @@ impl Model {
         v.into_iter().map(|x| x / s).collect()
     }
 
+    /// Whether every float parameter is finite (a step that overflowed the weights leaves NaN
+    /// or inf in them, which a checkpoint must not keep).
+    pub fn weights_finite(&self) -> bool {
+        struct Finite(bool);
+        impl burn::module::ModuleVisitor for Finite {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                if self.0 {
+                    // The sum of magnitudes is NaN or inf exactly when some entry is (or
+                    // when they are so large that f32 overflows: no usable weights either).
+                    let s = param.val().abs().sum().into_scalar::<f32>();
+                    self.0 = s.is_finite();
+                }
+            }
+        }
+        let mut v = Finite(true);
+        self.visit(&mut v);
+        v.0
+    }
+
     /// Body features of each modality's rows.
     pub fn features(&self, inputs: &[Tensor<2>], specs: &[ModalitySpec]) -> Vec<Tensor<2>> {
         self.encoders

@@ -133,6 +133,14 @@ impl Trainer {
     }
 
     fn save_checkpoint(&self) -> Result<()> {
+        // Never over a good checkpoint with weights the last update made non-finite.
+        if !self.model.weights_finite() {
+            return Err(TrainError::NonFinite {
+                step: self.state.step,
+                what: "a weight after the update".into(),
+                value: f64::NAN,
+            });
+        }
         checkpoint::save(
             &self.out.join(checkpoint::FILE),
             &self.state,
