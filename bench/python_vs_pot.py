@@ -96,6 +96,34 @@ def main():
             worst = max(worst, vu - vp)
         report(f"one call, N = {n}", statistics.median(tps), statistics.median(tus))
 
+    # Fused (alpha 0.5, a feature cost between the clouds) and semi-relaxed GW, same inputs.
+    for n in [int(s) for s in args.sizes.split(",")]:
+        for name, pot_f, our_f in [
+            (
+                "fused GW",
+                lambda a, b, m: float(ot.gromov.fused_gromov_wasserstein2(m, a, b, alpha=0.5)),
+                lambda a, b, m: float(gromov.fused_gromov_wasserstein2(m, a, b, alpha=0.5)),
+            ),
+            (
+                "semi-relaxed GW",
+                lambda a, b, m: float(ot.gromov.semirelaxed_gromov_wasserstein2(a, b)),
+                lambda a, b, m: float(gromov.semirelaxed_gromov_wasserstein2(a, b)),
+            ),
+        ]:
+            tps, tus = [], []
+            for _ in range(args.instances):
+                xa, xb = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+                a, b = cloud(rng, n), cloud(rng, n, d=3)
+                m = np.sqrt(((xa[:, None, :] - xb[None, :, :]) ** 2).sum(-1))
+                m /= m.max()
+                tp, vp, tu, vu = alternating(
+                    lambda: pot_f(a, b, m), lambda: our_f(a, b, m), args.repeats
+                )
+                tps.append(tp)
+                tus.append(tu)
+                worst = max(worst, vu - vp)
+            report(f"{name}, N = {n}", statistics.median(tps), statistics.median(tus))
+
     pairs = [(cloud(rng, 64), cloud(rng, 64)) for _ in range(20)]
     k = args.calls
 

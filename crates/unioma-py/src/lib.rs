@@ -183,6 +183,152 @@ fn gw<'py>(
     Ok(solve_out(py, r))
 }
 
+/// Fused GW by conditional gradient: `(1 - alpha) <M, T> + alpha GW(T)`. Returns `(plan,
+/// value, linear_term, gw_term, iterations, converged)` (the two terms unweighted).
+#[pyfunction]
+#[pyo3(signature = (m, c1, c2, p=None, q=None, loss="square_loss", symmetric=None, alpha=0.5, max_iter=10_000, tol_rel=1e-9, tol_abs=1e-9, g0=None))]
+#[allow(clippy::too_many_arguments)]
+#[allow(clippy::type_complexity)]
+fn fgw<'py>(
+    py: Python<'py>,
+    m: &Bound<'py, PyAny>,
+    c1: &Bound<'py, PyAny>,
+    c2: &Bound<'py, PyAny>,
+    p: Option<&Bound<'py, PyAny>>,
+    q: Option<&Bound<'py, PyAny>>,
+    loss: &str,
+    symmetric: Option<bool>,
+    alpha: f64,
+    max_iter: usize,
+    tol_rel: f64,
+    tol_abs: f64,
+    g0: Option<&Bound<'py, PyAny>>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, f64, f64, f64, usize, bool)> {
+    let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
+    let (m, c1, c2) = (input2("M", m)?, input2("C1", c1)?, input2("C2", c2)?);
+    let (p, q) = (opt_input::<Ix1>("p", p)?, opt_input::<Ix1>("q", q)?);
+    let g0 = opt_input::<Ix2>("G0", g0)?;
+    let (mv, c1v, c2v) = (m.view(), c1.view(), c2.view());
+    let (pv, qv) = (p.as_ref().map(|a| a.view()), q.as_ref().map(|a| a.view()));
+    let g0v = g0.as_ref().map(|a| a.view());
+    let r = solve(py, || {
+        unioma_ot::fused_gromov_wasserstein_from(mv, c1v, c2v, pv, qv, alpha, g0v, &opts)
+    })?
+    .map_err(value_err)?;
+    Ok((
+        r.plan.into_pyarray(py),
+        r.value,
+        r.linear_term,
+        r.gw_term,
+        r.iterations,
+        r.converged,
+    ))
+}
+
+type SemirelaxedOut<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    f64,
+    f64,
+    f64,
+    Bound<'py, numpy::PyArray1<f64>>,
+    usize,
+    bool,
+);
+
+fn semirelaxed_out(py: Python<'_>, r: unioma_ot::SemirelaxedGwResult) -> SemirelaxedOut<'_> {
+    (
+        r.plan.into_pyarray(py),
+        r.value,
+        r.linear_term,
+        r.gw_term,
+        r.q.into_pyarray(py),
+        r.iterations,
+        r.converged,
+    )
+}
+
+/// Semi-relaxed (fused when `m` is given) GW by conditional gradient: only the first marginal
+/// is constrained. Returns `(plan, value, linear_term, gw_term, q, iterations, converged)`.
+#[pyfunction]
+#[pyo3(signature = (m, c1, c2, p=None, loss="square_loss", symmetric=None, alpha=1.0, max_iter=10_000, tol_rel=1e-9, tol_abs=1e-9, g0=None))]
+#[allow(clippy::too_many_arguments)]
+fn srgw<'py>(
+    py: Python<'py>,
+    m: Option<&Bound<'py, PyAny>>,
+    c1: &Bound<'py, PyAny>,
+    c2: &Bound<'py, PyAny>,
+    p: Option<&Bound<'py, PyAny>>,
+    loss: &str,
+    symmetric: Option<bool>,
+    alpha: f64,
+    max_iter: usize,
+    tol_rel: f64,
+    tol_abs: f64,
+    g0: Option<&Bound<'py, PyAny>>,
+) -> PyResult<SemirelaxedOut<'py>> {
+    let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
+    let m = opt_input::<Ix2>("M", m)?;
+    let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    let p = opt_input::<Ix1>("p", p)?;
+    let g0 = opt_input::<Ix2>("G0", g0)?;
+    let mv = m.as_ref().map(|a| a.view());
+    let (c1v, c2v) = (c1.view(), c2.view());
+    let pv = p.as_ref().map(|a| a.view());
+    let g0v = g0.as_ref().map(|a| a.view());
+    let r = solve(py, || {
+        let mut solver = unioma_ot::GwSolver::new();
+        match mv {
+            Some(mv) => solver.solve_semirelaxed_fused(mv, c1v, c2v, pv, alpha, g0v, &opts),
+            None => solver.solve_semirelaxed(c1v, c2v, pv, g0v, &opts),
+        }
+    })?
+    .map_err(value_err)?;
+    Ok(semirelaxed_out(py, r))
+}
+
+/// Entropic semi-relaxed (fused when `m` is given) GW by mirror descent. Returns as [`srgw`].
+#[pyfunction]
+#[pyo3(signature = (m, c1, c2, p=None, loss="square_loss", symmetric=None, alpha=1.0, epsilon=0.1, max_iter=10_000, tol=1e-9, g0=None))]
+#[allow(clippy::too_many_arguments)]
+fn entropic_srgw<'py>(
+    py: Python<'py>,
+    m: Option<&Bound<'py, PyAny>>,
+    c1: &Bound<'py, PyAny>,
+    c2: &Bound<'py, PyAny>,
+    p: Option<&Bound<'py, PyAny>>,
+    loss: &str,
+    symmetric: Option<bool>,
+    alpha: f64,
+    epsilon: f64,
+    max_iter: usize,
+    tol: f64,
+    g0: Option<&Bound<'py, PyAny>>,
+) -> PyResult<SemirelaxedOut<'py>> {
+    let opts = unioma_ot::SemirelaxedEntropicOptions {
+        epsilon,
+        loss: loss_of(loss)?,
+        symmetry: symmetry_of(symmetric),
+        max_iter,
+        tol,
+    };
+    let m = opt_input::<Ix2>("M", m)?;
+    let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    let p = opt_input::<Ix1>("p", p)?;
+    let g0 = opt_input::<Ix2>("G0", g0)?;
+    let mv = m.as_ref().map(|a| a.view());
+    let (c1v, c2v) = (c1.view(), c2.view());
+    let pv = p.as_ref().map(|a| a.view());
+    let g0v = g0.as_ref().map(|a| a.view());
+    let r = solve(py, || match mv {
+        Some(mv) => unioma_ot::entropic_semirelaxed_fused_gromov_wasserstein(
+            mv, c1v, c2v, pv, alpha, g0v, &opts,
+        ),
+        None => unioma_ot::entropic_semirelaxed_gromov_wasserstein(c1v, c2v, pv, g0v, &opts),
+    })?
+    .map_err(value_err)?;
+    Ok(semirelaxed_out(py, r))
+}
+
 /// Entropic (PGD) or proximal-point (PPA) GW. Returns `(plan, value, iterations, converged)`.
 #[pyfunction]
 #[pyo3(signature = (c1, c2, p=None, q=None, loss="square_loss", epsilon=0.1, symmetric=None, solver="PGD", max_iter=1000, tol=1e-9, g0=None))]
@@ -713,6 +859,9 @@ fn _marginal_tol() -> f64 {
 fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gw, m)?)?;
     m.add_function(wrap_pyfunction!(entropic_gw, m)?)?;
+    m.add_function(wrap_pyfunction!(fgw, m)?)?;
+    m.add_function(wrap_pyfunction!(srgw, m)?)?;
+    m.add_function(wrap_pyfunction!(entropic_srgw, m)?)?;
     m.add_function(wrap_pyfunction!(barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(consensus, m)?)?;
     m.add_function(wrap_pyfunction!(gw_pairwise, m)?)?;

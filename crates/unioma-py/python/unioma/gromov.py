@@ -30,6 +30,16 @@ __all__ = [
     "gromov_wasserstein2",
     "entropic_gromov_wasserstein",
     "entropic_gromov_wasserstein2",
+    "fused_gromov_wasserstein",
+    "fused_gromov_wasserstein2",
+    "semirelaxed_gromov_wasserstein",
+    "semirelaxed_gromov_wasserstein2",
+    "semirelaxed_fused_gromov_wasserstein",
+    "semirelaxed_fused_gromov_wasserstein2",
+    "entropic_semirelaxed_gromov_wasserstein",
+    "entropic_semirelaxed_gromov_wasserstein2",
+    "entropic_semirelaxed_fused_gromov_wasserstein",
+    "entropic_semirelaxed_fused_gromov_wasserstein2",
     "gromov_barycenters",
     "gw_pairwise",
     "gw_batch",
@@ -212,6 +222,252 @@ def entropic_gromov_wasserstein2(
     )
     lg["T"] = T
     return (lg["gw_dist"], lg) if log else lg["gw_dist"]
+
+
+# --- fused and semi-relaxed GW -----------------------------------------------------------------
+
+
+def _start(G0: Any, fname: str) -> Optional[np.ndarray]:
+    if isinstance(G0, str):
+        raise NotImplementedError(
+            f"{fname}: G0={G0!r} is not supported; give a plan, or None for the default start"
+        )
+    return opt_float(G0, "G0")
+
+
+def _fused(M, C1, C2, p, q, loss_fun, symmetric, alpha, armijo, G0, max_iter, tol_rel, tol_abs,
+           kwargs, fname):
+    no_extra(fname, kwargs)
+    if armijo:
+        raise NotImplementedError(
+            f"{fname}: armijo=True is not supported (unioma always uses the exact line search)"
+        )
+    a = real(alpha, "alpha")
+    plan, value, lin, quad, n_iter, converged = _unioma.fgw(
+        as_float(M, "M"),
+        as_float(C1, "C1"),
+        as_float(C2, "C2"),
+        opt_float(p, "p"),
+        opt_float(q, "q"),
+        check_loss(loss_fun),
+        check_symmetric(symmetric),
+        a,
+        count(max_iter, "max_iter"),
+        real(tol_rel, "tol_rel"),
+        real(tol_abs, "tol_abs"),
+        _start(G0, fname),
+    )
+    log = {
+        "fgw_dist": _value_like(value, M, True),
+        "lin_loss": _value_like((1 - a) * lin, M, True),
+        "quad_loss": _value_like(a * quad, M, True),
+        "n_iter": n_iter,
+        "converged": converged,
+    }
+    return plan_like(plan, C1), log
+
+
+def fused_gromov_wasserstein(
+    M: ArrayLike,
+    C1: ArrayLike,
+    C2: ArrayLike,
+    p: Optional[ArrayLike] = None,
+    q: Optional[ArrayLike] = None,
+    loss_fun: str = "square_loss",
+    symmetric: Optional[bool] = None,
+    alpha: float = 0.5,
+    armijo: bool = False,
+    G0: Optional[ArrayLike] = None,
+    log: bool = False,
+    max_iter: Union[int, float] = 1e4,
+    tol_rel: float = 1e-9,
+    tol_abs: float = 1e-9,
+    **kwargs: Any,
+):
+    """The fused GW coupling, minimising `(1 - alpha) <M, T> + alpha GW(T)` by conditional
+    gradient with the exact line search, as `ot.gromov.fused_gromov_wasserstein`. Returns `T`,
+    or `(T, log)` with `log["fgw_dist"]`, `log["lin_loss"]`, `log["quad_loss"]`."""
+    T, lg = _fused(M, C1, C2, p, q, loss_fun, symmetric, alpha, armijo, G0, max_iter, tol_rel,
+                   tol_abs, kwargs, "fused_gromov_wasserstein")
+    return (T, lg) if log else T
+
+
+def fused_gromov_wasserstein2(
+    M: ArrayLike,
+    C1: ArrayLike,
+    C2: ArrayLike,
+    p: Optional[ArrayLike] = None,
+    q: Optional[ArrayLike] = None,
+    loss_fun: str = "square_loss",
+    symmetric: Optional[bool] = None,
+    alpha: float = 0.5,
+    armijo: bool = False,
+    G0: Optional[ArrayLike] = None,
+    log: bool = False,
+    max_iter: Union[int, float] = 1e4,
+    tol_rel: float = 1e-9,
+    tol_abs: float = 1e-9,
+    **kwargs: Any,
+):
+    """The fused GW value, as `ot.gromov.fused_gromov_wasserstein2`. Returns `fgw`, or
+    `(fgw, log)` with `log["T"]` as well."""
+    T, lg = _fused(M, C1, C2, p, q, loss_fun, symmetric, alpha, armijo, G0, max_iter, tol_rel,
+                   tol_abs, kwargs, "fused_gromov_wasserstein2")
+    lg["T"] = T
+    return (lg["fgw_dist"], lg) if log else lg["fgw_dist"]
+
+
+def _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter, tol, epsilon, kwargs,
+                 fname, key):
+    no_extra(fname, kwargs)
+    like = C1 if M is None else M
+    args = (
+        opt_float(M, "M"),
+        as_float(C1, "C1"),
+        as_float(C2, "C2"),
+        opt_float(p, "p"),
+        check_loss(loss_fun),
+        check_symmetric(symmetric),
+        real(alpha, "alpha"),
+    )
+    if epsilon is None:
+        tol_rel, tol_abs = tol
+        out = _unioma.srgw(*args, count(max_iter, "max_iter"), real(tol_rel, "tol_rel"),
+                           real(tol_abs, "tol_abs"), _start(G0, fname))
+    else:
+        out = _unioma.entropic_srgw(*args, real(epsilon, "epsilon"), count(max_iter, "max_iter"),
+                                    real(tol, "tol"), _start(G0, fname))
+    plan, value, lin, quad, q, n_iter, converged = out
+    a = args[6]
+    log = {
+        key: _value_like(value, like, epsilon is None),
+        "q": q.astype(np.asarray(like).dtype, copy=False),
+        "n_iter": n_iter,
+        "converged": converged,
+    }
+    if M is not None:
+        log["lin_loss"] = _value_like((1 - a) * lin, like, epsilon is None)
+        log["quad_loss"] = _value_like(a * quad, like, epsilon is None)
+    return plan_like(plan, C1), log
+
+
+def _finish(T, lg, key, log, value):
+    if not value:
+        return (T, lg) if log else T
+    lg["T"] = T
+    return (lg[key], lg) if log else lg[key]
+
+
+def semirelaxed_gromov_wasserstein(C1, C2, p=None, loss_fun="square_loss", symmetric=None,
+                                   log=False, G0=None, max_iter=1e4, tol_rel=1e-9, tol_abs=1e-9,
+                                   random_state=0, **kwargs):
+    """The semi-relaxed GW coupling (only the first marginal `p` fixed; the second, `q`, free)
+    by conditional gradient, as `ot.gromov.semirelaxed_gromov_wasserstein`. Returns `T`, or
+    `(T, log)` with `log["srgw_dist"]` and the free marginal `log["q"]`. `random_state` only
+    matters for POT's named starts, which are not supported."""
+    del random_state
+    T, lg = _semirelaxed(None, C1, C2, p, loss_fun, symmetric, 1.0, G0, max_iter,
+                         (tol_rel, tol_abs), None, kwargs, "semirelaxed_gromov_wasserstein",
+                         "srgw_dist")
+    return _finish(T, lg, "srgw_dist", log, False)
+
+
+def semirelaxed_gromov_wasserstein2(C1, C2, p=None, loss_fun="square_loss", symmetric=None,
+                                    log=False, G0=None, max_iter=1e4, tol_rel=1e-9, tol_abs=1e-9,
+                                    random_state=0, **kwargs):
+    """The semi-relaxed GW value, as `ot.gromov.semirelaxed_gromov_wasserstein2`."""
+    del random_state
+    T, lg = _semirelaxed(None, C1, C2, p, loss_fun, symmetric, 1.0, G0, max_iter,
+                         (tol_rel, tol_abs), None, kwargs, "semirelaxed_gromov_wasserstein2",
+                         "srgw_dist")
+    return _finish(T, lg, "srgw_dist", log, True)
+
+
+def semirelaxed_fused_gromov_wasserstein(M, C1, C2, p=None, loss_fun="square_loss",
+                                         symmetric=None, alpha=0.5, G0=None, log=False,
+                                         max_iter=1e4, tol_rel=1e-9, tol_abs=1e-9,
+                                         random_state=0, **kwargs):
+    """The semi-relaxed fused GW coupling, as `ot.gromov.semirelaxed_fused_gromov_wasserstein`;
+    `log["srfgw_dist"]`, `log["lin_loss"]`, `log["quad_loss"]`, `log["q"]`."""
+    del random_state
+    T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter,
+                         (tol_rel, tol_abs), None, kwargs,
+                         "semirelaxed_fused_gromov_wasserstein", "srfgw_dist")
+    return _finish(T, lg, "srfgw_dist", log, False)
+
+
+def semirelaxed_fused_gromov_wasserstein2(M, C1, C2, p=None, loss_fun="square_loss",
+                                          symmetric=None, alpha=0.5, G0=None, log=False,
+                                          max_iter=1e4, tol_rel=1e-9, tol_abs=1e-9,
+                                          random_state=0, **kwargs):
+    """The semi-relaxed fused GW value, as
+    `ot.gromov.semirelaxed_fused_gromov_wasserstein2`."""
+    del random_state
+    T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter,
+                         (tol_rel, tol_abs), None, kwargs,
+                         "semirelaxed_fused_gromov_wasserstein2", "srfgw_dist")
+    return _finish(T, lg, "srfgw_dist", log, True)
+
+
+def _no_verbose(verbose, fname):
+    if verbose:
+        raise NotImplementedError(f"{fname}: verbose=True is not supported")
+
+
+def entropic_semirelaxed_gromov_wasserstein(C1, C2, p=None, loss_fun="square_loss", epsilon=0.1,
+                                            symmetric=None, G0=None, max_iter=1e4, tol=1e-9,
+                                            log=False, verbose=False, random_state=0):
+    """The entropic semi-relaxed GW coupling by mirror descent in the KL geometry, as
+    `ot.gromov.entropic_semirelaxed_gromov_wasserstein`; `log["srgw_dist"]`, `log["q"]`."""
+    fname = "entropic_semirelaxed_gromov_wasserstein"
+    _no_verbose(verbose, fname)
+    del random_state
+    T, lg = _semirelaxed(None, C1, C2, p, loss_fun, symmetric, 1.0, G0, max_iter, tol, epsilon,
+                         {}, fname, "srgw_dist")
+    return _finish(T, lg, "srgw_dist", log, False)
+
+
+def entropic_semirelaxed_gromov_wasserstein2(C1, C2, p=None, loss_fun="square_loss",
+                                             epsilon=0.1, symmetric=None, G0=None, max_iter=1e4,
+                                             tol=1e-9, log=False, verbose=False,
+                                             random_state=0):
+    """The entropic semi-relaxed GW value, as
+    `ot.gromov.entropic_semirelaxed_gromov_wasserstein2`."""
+    fname = "entropic_semirelaxed_gromov_wasserstein2"
+    _no_verbose(verbose, fname)
+    del random_state
+    T, lg = _semirelaxed(None, C1, C2, p, loss_fun, symmetric, 1.0, G0, max_iter, tol, epsilon,
+                         {}, fname, "srgw_dist")
+    return _finish(T, lg, "srgw_dist", log, True)
+
+
+def entropic_semirelaxed_fused_gromov_wasserstein(M, C1, C2, p=None, loss_fun="square_loss",
+                                                  symmetric=None, epsilon=0.1, alpha=0.5,
+                                                  G0=None, max_iter=1e4, tol=1e-9, log=False,
+                                                  verbose=False, random_state=0):
+    """The entropic semi-relaxed fused GW coupling, as
+    `ot.gromov.entropic_semirelaxed_fused_gromov_wasserstein`; `log["srfgw_dist"]`,
+    `log["lin_loss"]`, `log["quad_loss"]`, `log["q"]`."""
+    fname = "entropic_semirelaxed_fused_gromov_wasserstein"
+    _no_verbose(verbose, fname)
+    del random_state
+    T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter, tol, epsilon,
+                         {}, fname, "srfgw_dist")
+    return _finish(T, lg, "srfgw_dist", log, False)
+
+
+def entropic_semirelaxed_fused_gromov_wasserstein2(M, C1, C2, p=None, loss_fun="square_loss",
+                                                   symmetric=None, epsilon=0.1, alpha=0.5,
+                                                   G0=None, max_iter=1e4, tol=1e-9, log=False,
+                                                   verbose=False, random_state=0):
+    """The entropic semi-relaxed fused GW value, as
+    `ot.gromov.entropic_semirelaxed_fused_gromov_wasserstein2`."""
+    fname = "entropic_semirelaxed_fused_gromov_wasserstein2"
+    _no_verbose(verbose, fname)
+    del random_state
+    T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter, tol, epsilon,
+                         {}, fname, "srfgw_dist")
+    return _finish(T, lg, "srfgw_dist", log, True)
 
 
 def _pot_random_init(N: int, random_state: Any) -> np.ndarray:
