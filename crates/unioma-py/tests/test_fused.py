@@ -35,7 +35,9 @@ def problem(seed, n1=14, n2=11):
 @pytest.mark.parametrize("alpha", [0.0, 0.3, 0.5, 1.0])
 def test_fused_value_at_most_pot_with_exact_marginals(seed, alpha):
     M, C1, C2, p, q = problem(seed)
-    vp = float(ot.gromov.fused_gromov_wasserstein2(M, C1, C2, p, q, alpha=alpha))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # POT divides by alpha for its log at alpha = 0
+        vp = float(ot.gromov.fused_gromov_wasserstein2(M, C1, C2, p, q, alpha=alpha))
     T, log = gromov.fused_gromov_wasserstein(M, C1, C2, p, q, alpha=alpha, log=True)
     assert log["fgw_dist"] <= vp + TOL, (log["fgw_dist"], vp)
     np.testing.assert_allclose(T.sum(axis=1), p, rtol=0, atol=1e-9)
