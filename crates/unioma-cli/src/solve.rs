@@ -61,6 +61,19 @@ pub struct GwArgs {
     /// Start coupling (.npy, n1×n2); p qᵀ when absent.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Feature cost between the points of C1 and C2 (.npy, n1×n2): fused GW,
+    /// `(1 - alpha) <M, T> + alpha GW(T)`.
+    #[arg(long, value_name = "M")]
+    features: Option<PathBuf>,
+    /// Weight of the structure term in fused GW, in [0, 1] (with --features; default 0.5).
+    #[arg(long)]
+    alpha: Option<f64>,
+    /// Semi-relaxed GW: only C1's marginal is held; C2's (written by --q-out) is free.
+    #[arg(long)]
+    semirelaxed: bool,
+    /// With --semirelaxed: where to write C2's free marginal (.npy).
+    #[arg(long)]
+    q_out: Option<PathBuf>,
     /// Where to write the coupling (.npy).
     #[arg(long)]
     plan_out: Option<PathBuf>,
@@ -96,7 +109,21 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
             "--epsilon applies to --solver entropic or proximal, not cg".into(),
         ));
     }
+    check_variant(&a)?;
+    let m = a.features.as_deref().map(read_matrix).transpose()?;
     let context = format!("gw between {} and {}", a.c1.display(), a.c2.display());
+    if m.is_some() || a.semirelaxed {
+        return gw_variant(
+            &a,
+            &c1,
+            &c2,
+            p.as_ref(),
+            q.as_ref(),
+            init.as_ref(),
+            m.as_ref(),
+            context,
+        );
+    }
     let start = Instant::now();
     let r = match a.solver {
         SolverArg::Cg => {
@@ -165,6 +192,184 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
             "{} iterations, {}, {:.3} ms ({}x{})",
             r.iterations,
             if r.converged {
+                "converged"
+            } else {
+                "iteration cap reached"
+            },
+            seconds * 1e3,
+            c1.nrows(),
+            c2.nrows()
+        );
+    }
+    Ok(())
+}
+
+/// The options of fused and semi-relaxed GW that do not fit together.
+fn check_variant(a: &GwArgs) -> Result<(), CliError> {
+    if a.alpha.is_some() && a.features.is_none() {
+        return Err(CliError::Usage(
+            "--alpha weighs the structure against --features (fused GW); give --features M.npy"
+                .into(),
+        ));
+    }
+    if a.q_out.is_some() && !a.semirelaxed {
+        return Err(CliError::Usage(
+            "--q-out writes the free marginal of --semirelaxed".into(),
+        ));
+    }
+    if a.semirelaxed && a.q.is_some() {
+        return Err(CliError::Usage(
+            "--semirelaxed leaves C2's marginal free: --q does not apply".into(),
+        ));
+    }
+    let variant = a.features.is_some() || a.semirelaxed;
+    if variant && a.solver == SolverArg::Proximal {
+        return Err(CliError::Usage(
+            "--features and --semirelaxed are solved by --solver cg (or entropic with --semirelaxed)"
+                .into(),
+        ));
+    }
+    if a.features.is_some() && !a.semirelaxed && a.solver == SolverArg::Entropic {
+        return Err(CliError::Usage(
+            "entropic fused GW is not available; use --solver cg, or --semirelaxed".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// `unioma gw` with `--features` (fused GW) or `--semirelaxed`.
+#[allow(clippy::too_many_arguments)]
+fn gw_variant(
+    a: &GwArgs,
+    c1: &Array2<f64>,
+    c2: &Array2<f64>,
+    p: Option<&Array1<f64>>,
+    q: Option<&Array1<f64>>,
+    init: Option<&Array2<f64>>,
+    m: Option<&Array2<f64>>,
+    context: String,
+) -> Result<(), CliError> {
+    let alpha = match (m, a.alpha) {
+        (None, _) => 1.0,
+        (Some(_), x) => x.unwrap_or(0.5),
+    };
+    let mut opts = GwOptions {
+        loss: a.loss,
+        symmetry: a.symmetric,
+        ..Default::default()
+    };
+    if let Some(k) = a.max_iter {
+        opts.max_iter = k;
+    }
+    let (pv, qv) = (p.map(|v| v.view()), q.map(|v| v.view()));
+    let (c1v, c2v, init) = (c1.view(), c2.view(), init.map(|t| t.view()));
+    let start = Instant::now();
+    // (value, linear term, GW term, plan, free marginal, iterations, converged)
+    let (value, linear, gw_term, plan, free, iterations, converged) = if a.semirelaxed {
+        let r = if a.solver == SolverArg::Entropic {
+            let mut eo = unioma_ot::SemirelaxedEntropicOptions {
+                loss: a.loss,
+                symmetry: a.symmetric,
+                epsilon: a.epsilon.unwrap_or(0.1),
+                ..Default::default()
+            };
+            if let Some(k) = a.max_iter {
+                eo.max_iter = k;
+            }
+            match m {
+                Some(m) => unioma_ot::entropic_semirelaxed_fused_gromov_wasserstein(
+                    m.view(),
+                    c1v,
+                    c2v,
+                    pv,
+                    alpha,
+                    init,
+                    &eo,
+                ),
+                None => unioma_ot::entropic_semirelaxed_gromov_wasserstein(c1v, c2v, pv, init, &eo),
+            }
+        } else {
+            let mut solver = GwSolver::new();
+            match m {
+                Some(m) => {
+                    solver.solve_semirelaxed_fused(m.view(), c1v, c2v, pv, alpha, init, &opts)
+                }
+                None => solver.solve_semirelaxed(c1v, c2v, pv, init, &opts),
+            }
+        }
+        .map_err(CliError::solver(context))?;
+        (
+            r.value,
+            r.linear_term,
+            r.gw_term,
+            r.plan,
+            Some(r.q),
+            r.iterations,
+            r.converged,
+        )
+    } else {
+        let m = m.expect("fused GW has a feature cost");
+        let r = unioma_ot::fused_gromov_wasserstein_from(
+            m.view(),
+            c1v,
+            c2v,
+            pv,
+            qv,
+            alpha,
+            init,
+            &opts,
+        )
+        .map_err(CliError::solver(context))?;
+        (
+            r.value,
+            r.linear_term,
+            r.gw_term,
+            r.plan,
+            None,
+            r.iterations,
+            r.converged,
+        )
+    };
+    let seconds = start.elapsed().as_secs_f64();
+    if let Some(path) = &a.plan_out {
+        write_array(path, &plan)?;
+    }
+    if let (Some(path), Some(q)) = (&a.q_out, &free) {
+        write_array(path, q)?;
+    }
+    let kind = match (a.semirelaxed, m.is_some()) {
+        (true, true) => "semi-relaxed fused GW",
+        (true, false) => "semi-relaxed GW",
+        _ => "fused GW",
+    };
+    if a.json {
+        let out = json!({
+            "value": value,
+            "problem": kind,
+            "alpha": alpha,
+            "linear_term": linear,
+            "gw_term": gw_term,
+            "iterations": iterations,
+            "converged": converged,
+            "seconds": seconds,
+            "solver": format!("{:?}", a.solver).to_lowercase(),
+            "loss": format!("{:?}", a.loss).to_lowercase(),
+            "n1": c1.nrows(),
+            "n2": c2.nrows(),
+        });
+        println!("{out}");
+    } else {
+        println!("{kind} = {value:.12e}");
+        if m.is_some() {
+            println!(
+                "  (1 - alpha) <M, T> = {:.6e}, alpha GW(T) = {:.6e}, alpha = {alpha}",
+                (1.0 - alpha) * linear,
+                alpha * gw_term
+            );
+        }
+        println!(
+            "{iterations} iterations, {}, {:.3} ms ({}x{})",
+            if converged {
                 "converged"
             } else {
                 "iteration cap reached"

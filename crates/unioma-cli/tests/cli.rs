@@ -850,3 +850,66 @@ fn data_import_arrays_from_npy_and_csv() {
     ]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown modality kind 'audio'"));
 }
+
+#[test]
+fn gw_fused_and_semirelaxed_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let (c1, c2) = (data("e16_C1.npy"), data("e16_C2.npy"));
+    let n1 = ndarray_npy::read_npy::<_, ndarray::Array2<f64>>(&c1)
+        .unwrap()
+        .nrows();
+    let n2 = ndarray_npy::read_npy::<_, ndarray::Array2<f64>>(&c2)
+        .unwrap()
+        .nrows();
+    let m = dir.path().join("m.npy");
+    let feats = ndarray::Array2::from_shape_fn((n1, n2), |(i, j)| {
+        ((i as f64 * 0.37).sin() - (j as f64 * 0.21).cos()).abs()
+    });
+    ndarray_npy::write_npy(&m, &feats).unwrap();
+    let base = ["gw", "--c1", s(&c1), "--c2", s(&c2), "--json"];
+    let plain = json_of(&unioma(&base))["gw"].as_f64().unwrap();
+    let fused = |alpha: &str| {
+        let mut a = base.to_vec();
+        a.extend(["--features", s(&m), "--alpha", alpha]);
+        json_of(&unioma(&a))
+    };
+    // alpha = 1 is GW; the value splits into its weighted terms.
+    assert_eq!(fused("1")["value"].as_f64().unwrap(), plain);
+    let f = fused("0.3");
+    let (v, lin, gw) = (
+        f["value"].as_f64().unwrap(),
+        f["linear_term"].as_f64().unwrap(),
+        f["gw_term"].as_f64().unwrap(),
+    );
+    assert!((v - (0.7 * lin + 0.3 * gw)).abs() <= 1e-12, "{f}");
+    // Semi-relaxed: never above GW's plan's value when started from it, C2's marginal free.
+    let plan = dir.path().join("t.npy");
+    let mut a = base.to_vec();
+    a.extend(["--plan-out", s(&plan)]);
+    json_of(&unioma(&a));
+    let q = dir.path().join("q.npy");
+    let mut a = base.to_vec();
+    a.extend(["--semirelaxed", "--init", s(&plan), "--q-out", s(&q)]);
+    let sr = json_of(&unioma(&a));
+    assert!(sr["value"].as_f64().unwrap() <= plain + 1e-12, "{sr}");
+    let qv: ndarray::Array1<f64> = ndarray_npy::read_npy(&q).unwrap();
+    assert!((qv.sum() - 1.0).abs() < 1e-12 && qv.len() == n2);
+    // Options that do not fit together are refused, naming them.
+    for (extra, needle) in [
+        (vec!["--alpha", "0.5"], "--features"),
+        (vec!["--q-out", s(&q)], "--semirelaxed"),
+        (vec!["--features", s(&m), "--alpha", "1.5"], "alpha"),
+        (
+            vec!["--features", s(&m), "--solver", "entropic"],
+            "not available",
+        ),
+        (vec!["--semirelaxed", "--q", s(&q)], "--q"),
+    ] {
+        let mut a = base.to_vec();
+        a.extend(extra);
+        let out = unioma(&a);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{a:?}: {err}");
+        assert!(err.contains(needle), "{a:?}: {err}");
+    }
+}
