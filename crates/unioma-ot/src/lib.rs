@@ -10,6 +10,8 @@
 //! - [`semirelaxed`]: semi-relaxed GW (only the first marginal fixed), by conditional gradient
 //!   and by entropic mirror descent, fused or not;
 //! - [`entropic`]: entropic and proximal-point GW with a log-domain Sinkhorn;
+//! - [`lowrank`]: low-rank GW between point clouds (coupling and squared-Euclidean costs kept
+//!   factorised: memory and time per iteration linear in the number of points);
 //! - [`barycenter`]: weighted GW barycenters of structures of different sizes;
 //! - [`grad`]: GW value and gradients with the coupling held fixed;
 //! - [`batch`]: many independent problems across threads.
@@ -29,6 +31,26 @@
 //! let r = gromov_wasserstein(c1.view(), c2.view(), None, None, &GwOptions::default()).unwrap();
 //! assert!(r.value.abs() < 1e-12);
 //! ```
+//!
+//! Low-rank GW takes the point clouds themselves, and its memory grows linearly with them:
+//!
+//! ```
+//! use ndarray::Array2;
+//! use unioma_ot::{lowrank_gromov_wasserstein_samples, LowRankOptions};
+//! // 1000 points on a 2-d spiral against 800 on a 3-d helix.
+//! let xs = Array2::from_shape_fn((1000, 2), |(i, k)| {
+//!     let t = i as f64 / 100.0;
+//!     if k == 0 { t * t.cos() } else { t * t.sin() }
+//! });
+//! let xt = Array2::from_shape_fn((800, 3), |(i, k)| {
+//!     let t = i as f64 / 80.0;
+//!     [t.cos(), t.sin(), t / 3.0][k]
+//! });
+//! let opts = LowRankOptions { rank: Some(8), ..Default::default() };
+//! let r = lowrank_gromov_wasserstein_samples(xs.view(), xt.view(), None, None, &opts).unwrap();
+//! assert_eq!((r.q.dim(), r.r.dim()), ((1000, 8), (800, 8)));
+//! assert!(r.value.is_finite() && r.value >= 0.0);
+//! ```
 
 #![warn(missing_docs)]
 
@@ -41,6 +63,7 @@ pub mod grad;
 pub mod gw;
 mod linalg;
 pub mod loss;
+pub mod lowrank;
 pub mod lp;
 pub mod semirelaxed;
 mod validate;
@@ -61,6 +84,10 @@ pub use gw::{
     gromov_wasserstein, gromov_wasserstein_from, GwOptions, GwResult, GwSolver, Symmetry,
 };
 pub use loss::Loss;
+pub use lowrank::{
+    lowrank_gromov_wasserstein_samples, lowrank_gromov_wasserstein_samples_from, GammaInit,
+    LowRankGwResult, LowRankOptions, LowRankStart,
+};
 pub use semirelaxed::{
     entropic_semirelaxed_fused_gromov_wasserstein, entropic_semirelaxed_gromov_wasserstein,
     semirelaxed_fused_gromov_wasserstein, semirelaxed_gromov_wasserstein,
