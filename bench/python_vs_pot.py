@@ -5,7 +5,9 @@
      `unioma bench gw`); the time is the median over the instances;
   2. 1000 calls at N = 64 (20 distinct pairs, cycled: the per-call overhead counts);
   3. the 100 x 100 all-pairs GW matrix at N = 50 (4950 solves; POT in a Python loop, unioma
-     in one `gw_pairwise` call with 1 thread, then with every core).
+     in one `gw_pairwise` call with 1 thread, then with every core);
+  4. low-rank GW between point clouds at N = 10^3 and 10^4 (`--lowrank-sizes`), rank 10, one
+     run each, the factors checked equal to POT's.
 
 BLAS is pinned to one thread before NumPy loads, so POT and unioma's single calls each use one
 core. POT and unioma run in turn `--repeats` times on each workload and the fastest run of
@@ -66,6 +68,9 @@ def main():
     ap.add_argument("--instances", type=int, default=5)
     ap.add_argument("--calls", type=int, default=1000)
     ap.add_argument("--shapes", type=int, default=100)
+    ap.add_argument("--lowrank-sizes", default="1000,10000",
+                    help="points per cloud for low-rank GW (rank 10, one run each: POT takes "
+                    "seconds at 10^4)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     rng = np.random.default_rng(0)
@@ -154,6 +159,26 @@ def main():
     worst = max(worst, float((du - dp).max()))
     report(f"{s}x{s} all-pairs, N = 50, 1 thread", tp, tu1)
     report(f"{s}x{s} all-pairs, N = 50, {os.cpu_count()} threads", tp, tua)
+
+    # Low-rank GW: two Gaussian-blob clouds (2-d against 3-d), rank 10, POT's defaults and
+    # start (unioma draws POT's), so both run the same iterations; one run each.
+    for n in [int(v) for v in args.lowrank_sizes.split(",") if v]:
+        def blobs(d):
+            k = n // 3
+            c = np.zeros(d)
+            c[0] = 2.0
+            return np.vstack([rng.normal(size=(k, d)) * 0.3 + c,
+                              rng.normal(size=(n - k, d)) * 0.6 - c])
+        xs, xt = blobs(2), blobs(3)
+        tp, (qp, *_), tu, (qu, *_) = alternating(
+            lambda: ot.gromov.lowrank_gromov_wasserstein_samples(xs, xt, rank=10),
+            lambda: gromov.lowrank_gromov_wasserstein_samples(xs, xt, rank=10),
+            1,
+        )
+        # The same iterates: the factors agree to rounding (values are not compared: POT's
+        # log figure has another constant term, see the function's docstring).
+        assert np.allclose(qu, qp, rtol=1e-6, atol=1e-12), "low-rank factors differ from POT's"
+        report(f"low-rank GW, rank 10, N = {n}", tp, tu)
 
     ok = worst <= 1e-9
     print(f"largest unioma - POT value difference: {worst:.3e} ({'ok' if ok else 'ABOVE 1e-9'})")

@@ -329,6 +329,93 @@ fn entropic_srgw<'py>(
     Ok(semirelaxed_out(py, r))
 }
 
+type LowRankOut<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, numpy::PyArray1<f64>>,
+    f64,
+    f64,
+    f64,
+    usize,
+    bool,
+    usize,
+);
+
+/// Low-rank GW between point clouds (squared Euclidean costs kept factorised), from a seeded
+/// random start or from `(q0, r0, g0)`. Returns `(Q, R, g, value, value_quad, value_unscaled,
+/// iterations, converged, dykstra_unconverged)`.
+#[pyfunction]
+#[pyo3(signature = (xs, xt, a=None, b=None, rank=None, reg=0.0, alpha=1e-10, gamma_init="rescale", rescale_cost=true, stop_thr=1e-4, max_iter=1000, stop_thr_dykstra=1e-3, max_iter_dykstra=10_000, seed=49, q0=None, r0=None, g0=None))]
+#[allow(clippy::too_many_arguments)]
+fn lowrank_gw<'py>(
+    py: Python<'py>,
+    xs: &Bound<'py, PyAny>,
+    xt: &Bound<'py, PyAny>,
+    a: Option<&Bound<'py, PyAny>>,
+    b: Option<&Bound<'py, PyAny>>,
+    rank: Option<usize>,
+    reg: f64,
+    alpha: f64,
+    gamma_init: &str,
+    rescale_cost: bool,
+    stop_thr: f64,
+    max_iter: usize,
+    stop_thr_dykstra: f64,
+    max_iter_dykstra: usize,
+    seed: u64,
+    q0: Option<&Bound<'py, PyAny>>,
+    r0: Option<&Bound<'py, PyAny>>,
+    g0: Option<&Bound<'py, PyAny>>,
+) -> PyResult<LowRankOut<'py>> {
+    let opts = unioma_ot::LowRankOptions {
+        rank,
+        reg,
+        alpha,
+        gamma_init: gamma_init.parse().map_err(value_err)?,
+        rescale_cost,
+        stop_thr,
+        max_iter,
+        stop_thr_dykstra,
+        max_iter_dykstra,
+        seed,
+    };
+    let (xs, xt) = (input2("X_s", xs)?, input2("X_t", xt)?);
+    let (a, b) = (opt_input::<Ix1>("a", a)?, opt_input::<Ix1>("b", b)?);
+    let (q0, r0) = (opt_input::<Ix2>("Q0", q0)?, opt_input::<Ix2>("R0", r0)?);
+    let g0 = opt_input::<Ix1>("g0", g0)?;
+    let (xsv, xtv) = (xs.view(), xt.view());
+    let (av, bv) = (a.as_ref().map(|v| v.view()), b.as_ref().map(|v| v.view()));
+    let start = match (&q0, &r0, &g0) {
+        (Some(q), Some(r), Some(g)) => Some(unioma_ot::LowRankStart {
+            q: q.view(),
+            r: r.view(),
+            g: g.view(),
+        }),
+        (None, None, None) => None,
+        _ => {
+            return Err(PyValueError::new_err(
+                "a start needs all three of Q0, R0 and g0",
+            ))
+        }
+    };
+    let r = solve(py, || match start {
+        Some(s) => unioma_ot::lowrank_gromov_wasserstein_samples_from(xsv, xtv, av, bv, s, &opts),
+        None => unioma_ot::lowrank_gromov_wasserstein_samples(xsv, xtv, av, bv, &opts),
+    })?
+    .map_err(value_err)?;
+    Ok((
+        r.q.into_pyarray(py),
+        r.r.into_pyarray(py),
+        r.g.into_pyarray(py),
+        r.value,
+        r.value_quad,
+        r.value_unscaled,
+        r.iterations,
+        r.converged,
+        r.dykstra_unconverged,
+    ))
+}
+
 /// Entropic (PGD) or proximal-point (PPA) GW. Returns `(plan, value, iterations, converged)`.
 #[pyfunction]
 #[pyo3(signature = (c1, c2, p=None, q=None, loss="square_loss", epsilon=0.1, symmetric=None, solver="PGD", max_iter=1000, tol=1e-9, g0=None))]
@@ -862,6 +949,7 @@ fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fgw, m)?)?;
     m.add_function(wrap_pyfunction!(srgw, m)?)?;
     m.add_function(wrap_pyfunction!(entropic_srgw, m)?)?;
+    m.add_function(wrap_pyfunction!(lowrank_gw, m)?)?;
     m.add_function(wrap_pyfunction!(barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(consensus, m)?)?;
     m.add_function(wrap_pyfunction!(gw_pairwise, m)?)?;

@@ -36,6 +36,25 @@ def entropic_gw(
     tol: float = 1e-9,
     g0: Optional[_In] = None,
 ) -> Tuple[_F, float, int, bool]: ...
+def lowrank_gw(
+    xs: _In,
+    xt: _In,
+    a: Optional[_In] = None,
+    b: Optional[_In] = None,
+    rank: Optional[int] = None,
+    reg: float = 0.0,
+    alpha: float = 1e-10,
+    gamma_init: str = "rescale",
+    rescale_cost: bool = True,
+    stop_thr: float = 1e-4,
+    max_iter: int = 1000,
+    stop_thr_dykstra: float = 1e-3,
+    max_iter_dykstra: int = 10000,
+    seed: int = 49,
+    q0: Optional[_In] = None,
+    r0: Optional[_In] = None,
+    g0: Optional[_In] = None,
+) -> Tuple[_F, _F, _F, float, float, float, int, bool, int]: ...
 def barycenter(
     cs: Sequence[_In],
     ps: Optional[Sequence[_In]],

@@ -9,6 +9,7 @@ memory order, float32 converted once); the GIL is released during every solve.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -40,6 +41,7 @@ __all__ = [
     "entropic_semirelaxed_gromov_wasserstein2",
     "entropic_semirelaxed_fused_gromov_wasserstein",
     "entropic_semirelaxed_fused_gromov_wasserstein2",
+    "lowrank_gromov_wasserstein_samples",
     "gromov_barycenters",
     "gw_pairwise",
     "gw_batch",
@@ -470,18 +472,112 @@ def entropic_semirelaxed_fused_gromov_wasserstein2(M, C1, C2, p=None, loss_fun="
     return _finish(T, lg, "srfgw_dist", log, True)
 
 
+def _pot_lowrank_start(ns, nt, a, b, rank, seed_init):
+    """POT's random start of low-rank GW (`_init_lr_sinkhorn(init="random")`): the same draws
+    from `RandomState(seed_init)`, so the solve follows POT's iterates to rounding."""
+    rng = np.random.RandomState(seed_init) if seed_init is not None else np.random.RandomState()
+    g = np.abs(rng.randn(rank)) + 1
+    g = g / g.sum()
+    Q = np.abs(rng.randn(ns, rank)) + 1
+    Q = Q * (a / Q.sum(axis=1))[:, None]
+    R = np.abs(rng.randn(nt, rank)) + 1
+    R = R * (b / R.sum(axis=1))[:, None]
+    return Q, R, g
+
+
+def lowrank_gromov_wasserstein_samples(X_s, X_t, a=None, b=None, reg=0, rank=None, alpha=1e-10,
+                                       gamma_init="rescale", rescale_cost=True,
+                                       cost_factorized_Xs=None, cost_factorized_Xt=None,
+                                       stopThr=1e-4, numItermax=1000, stopThr_dykstra=1e-3,
+                                       numItermax_dykstra=10000, seed_init=49, warn=True,
+                                       warn_dykstra=False, log=False):
+    """Low-rank GW between the point clouds `X_s` (`ns x d1`) and `X_t` (`nt x d2`) with their
+    squared Euclidean distances as structures, as `ot.gromov.lowrank_gromov_wasserstein_samples`
+    (Scetbon, Peyré and Cuturi 2022). Returns `(Q, R, g)`, the plan being
+    `Q diag(1/g) R^T`, or `(Q, R, g, log)`.
+
+    The start is POT's random one from `seed_init`, so the result is POT's to rounding; memory
+    and time per iteration are linear in `ns + nt` for a fixed `rank` (nothing `ns x nt` is
+    formed). Unlike POT, a `rank` above `min(ns, nt)` is refused rather than lowered. `log`
+    holds `value` and `value_quad` (with the entropy term when `reg > 0`, without), the
+    square-loss GW objective of the returned plan `Q diag(1/g) R^T`: POT's figures differ from
+    them by up to about `stopThr_dykstra` in relative terms, because POT puts `a` and `b` in
+    the objective's constant term (the plan's marginals are within `stopThr_dykstra` of them)
+    and the `g` of the step before last in one factor. Also `value_unscaled` (`value_quad` on
+    the squared distances as given, without `rescale_cost`'s factors), `n_iter`, `converged`
+    and `dykstra_unconverged`; POT's `lazy_plan` is not built. `cost_factorized_Xs` /
+    `cost_factorized_Xt` are not supported.
+    """
+    fname = "lowrank_gromov_wasserstein_samples"
+    if cost_factorized_Xs is not None or cost_factorized_Xt is not None:
+        raise NotImplementedError(
+            f"{fname}: cost_factorized_Xs / cost_factorized_Xt are not supported; unioma "
+            "factorises the squared Euclidean costs of X_s and X_t itself"
+        )
+    xs, xt = as_float(X_s, "X_s", ndim=2), as_float(X_t, "X_t", ndim=2)
+    ns, nt = xs.shape[0], xt.shape[0]
+    a_ = opt_float(a, "a", ndim=1)
+    b_ = opt_float(b, "b", ndim=1)
+    if rank is None:
+        r = min(ns, nt)
+    else:
+        r = count(rank, "rank")
+        if r > min(ns, nt):
+            raise ValueError(f"rank must be in 1..={min(ns, nt)} (min(ns, nt)), got {r}")
+    if isinstance(gamma_init, str) and gamma_init not in ("rescale", "theory"):
+        raise NotImplementedError(f'Not implemented gamma_init="{gamma_init}"')
+    seed = None if seed_init is None else int(seed_init)
+    pa = np.full(ns, 1.0 / ns) if a_ is None else np.asarray(a_, dtype=np.float64)
+    pb = np.full(nt, 1.0 / nt) if b_ is None else np.asarray(b_, dtype=np.float64)
+    start = None
+    if pa.shape == (ns,) and pb.shape == (nt,) and ns > 0 and nt > 0:
+        start = _pot_lowrank_start(ns, nt, pa, pb, r, seed)
+    q0, r0, g0 = start if start is not None else (None, None, None)
+    Q, R, g, value, value_quad, value_unscaled, n_iter, converged, unconverged = (
+        _unioma.lowrank_gw(
+            xs, xt, a_, b_, r, real(reg, "reg"), real(alpha, "alpha"), str(gamma_init),
+            bool(rescale_cost), real(stopThr, "stopThr"), count(numItermax, "numItermax"),
+            real(stopThr_dykstra, "stopThr_dykstra"),
+            count(numItermax_dykstra, "numItermax_dykstra"), 49 if seed is None else seed,
+            q0, r0, g0,
+        )
+    )
+    if warn and not converged:
+        warnings.warn(
+            "Low Rank GW did not converge. You might want to increase the number of "
+            "iterations `numItermax` "
+        )
+    if warn_dykstra and unconverged:
+        warnings.warn(f"Dykstra did not converge in {unconverged} projection(s)")
+    Q, R, g = (plan_like(x, X_s) for x in (Q, R, g))
+    if not log:
+        return Q, R, g
+    lg = {
+        "value": _value_like(value, X_s, False),
+        "value_quad": _value_like(value_quad, X_s, False),
+        "value_unscaled": _value_like(value_unscaled, X_s, False),
+        "n_iter": n_iter,
+        "converged": converged,
+        "dykstra_unconverged": unconverged,
+    }
+    return Q, R, g, lg
+
+
+def _random_state(random_state: Any) -> np.random.RandomState:
+    """The stream POT draws from for `random_state` (None: NumPy's global one)."""
+    if random_state is None:
+        return np.random.mtrand._rand
+    if isinstance(random_state, (int, np.integer)) and not isinstance(random_state, bool):
+        return np.random.RandomState(random_state)
+    if isinstance(random_state, np.random.RandomState):
+        return random_state
+    raise ValueError(f"{random_state!r} cannot be used to seed a numpy.random.RandomState")
+
+
 def _pot_random_init(N: int, random_state: Any) -> np.ndarray:
     """POT's barycenter start for `init_C=None`: squared distances of `N` Gaussian points in
     the plane, divided by their maximum, from the same random stream."""
-    if random_state is None:
-        rng = np.random.mtrand._rand
-    elif isinstance(random_state, (int, np.integer)):
-        rng = np.random.RandomState(random_state)
-    elif isinstance(random_state, np.random.RandomState):
-        rng = random_state
-    else:
-        raise ValueError(f"{random_state!r} cannot be used to seed a numpy.random.RandomState")
-    x = rng.randn(N, 2)
+    x = _random_state(random_state).randn(N, 2)
     sq = (x * x).sum(axis=1)
     c = np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0)
     return c / c.max()
