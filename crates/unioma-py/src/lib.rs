@@ -5,6 +5,8 @@
 //! `unioma_kernels`, and maps their typed errors to `ValueError` with the Rust message. The
 //! POT-compatible argument handling lives in the Python layer (`python/unioma/gromov.py`).
 
+mod data;
+
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use ndarray::{Array2, ArrayView1, ArrayView2, ArrayView3, CowArray, Ix1, Ix2, Ix3};
@@ -564,7 +566,8 @@ fn barycenter<'py>(
 /// The consensus `C*` as the trainer builds it: the weighted barycenter of the input kernels
 /// (uniform marginals, warm-started couplings, `iters` outer iterations).
 #[pyfunction]
-#[pyo3(signature = (kernels, weights, size, iters=5, gw_max_iter=10_000, threads=None))]
+#[pyo3(signature = (kernels, weights, size, iters=5, gw_max_iter=10_000, threads=None, starts=None))]
+#[allow(clippy::too_many_arguments)]
 fn consensus<'py>(
     py: Python<'py>,
     kernels: Vec<Bound<'py, PyAny>>,
@@ -573,12 +576,35 @@ fn consensus<'py>(
     iters: usize,
     gw_max_iter: usize,
     threads: Option<usize>,
+    starts: Option<Vec<Option<Bound<'py, PyAny>>>>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let ks: Vec<Input<'py, Ix2>> = kernels
         .iter()
         .enumerate()
         .map(|(i, c)| input2(&format!("kernels[{i}]"), c))
         .collect::<PyResult<_>>()?;
+    // Each modality's first coupling (size x n_m), or `p qᵀ` where `None`.
+    let starts = starts.unwrap_or_default();
+    if !starts.is_empty() && starts.len() != ks.len() {
+        return Err(PyValueError::new_err(format!(
+            "starts has {} entries for {} kernels",
+            starts.len(),
+            ks.len()
+        )));
+    }
+    let starts: Vec<Option<Input<'py, Ix2>>> = starts
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            s.as_ref()
+                .map(|s| input2(&format!("starts[{i}]"), s))
+                .transpose()
+        })
+        .collect::<PyResult<_>>()?;
+    let start_views: Vec<Option<ArrayView2<'_, f64>>> = starts
+        .iter()
+        .map(|s| s.as_ref().map(|s| s.view()))
+        .collect();
     let inputs: Vec<BarycenterInput<'_>> = ks
         .iter()
         .map(|k| BarycenterInput {
@@ -601,7 +627,11 @@ fn consensus<'py>(
     let pool = thread_pool(threads)?;
     let r = solve(py, || {
         on(&pool, || {
-            unioma_ot::gw_barycenter(&inputs, &weights, size, None, &opts)
+            if start_views.is_empty() {
+                unioma_ot::gw_barycenter(&inputs, &weights, size, None, &opts)
+            } else {
+                unioma_ot::gw_barycenter_from(&inputs, &weights, size, None, &start_views, &opts)
+            }
         })
     })?
     .map_err(value_err)?;
@@ -820,6 +850,54 @@ fn rbf<'py>(
     Ok((k.into_pyarray(py), g))
 }
 
+/// `F Fᵀ` of the rows of `f` divided by its diagonal (`K_ij / sqrt(K_ii K_jj)`; 0 where a row
+/// is zero): the trainer's input kernel of TCK posterior features.
+#[pyfunction]
+fn unit_gram<'py>(py: Python<'py>, f: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let f = input2("F", f)?;
+    let fv = f.view();
+    let k = solve(py, || unioma_kernels::unit_diagonal(&fv.dot(&fv.t())))?;
+    Ok(k.into_pyarray(py))
+}
+
+/// The entropic OT plan of a cost matrix `(n1, n2)` with uniform marginals (log-domain
+/// Sinkhorn, `max_iter` sweeps at most; rows exact, columns within `tol` in L1): Pairwise-OT's
+/// plan. Returns `(plan, iterations, converged)`.
+#[pyfunction]
+#[pyo3(signature = (cost, eps, max_iter=1000, tol=1e-9))]
+fn entropic_plan<'py>(
+    py: Python<'py>,
+    cost: &Bound<'py, PyAny>,
+    eps: f64,
+    max_iter: usize,
+    tol: f64,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, usize, bool)> {
+    if !(eps.is_finite() && eps > 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "eps must be positive and finite, got {eps}"
+        )));
+    }
+    let c = input2("cost", cost)?;
+    let cv = c.view();
+    let (n1, n2) = cv.dim();
+    if n1 == 0 || n2 == 0 || cv.iter().any(|v| !v.is_finite()) {
+        return Err(PyValueError::new_err(format!(
+            "cost must be a non-empty finite matrix, got shape ({n1}, {n2})"
+        )));
+    }
+    let (plan, iterations, converged) = solve(py, || {
+        let flat: Vec<f64> = cv.iter().copied().collect();
+        let (a, b) = (vec![1.0 / n1 as f64; n1], vec![1.0 / n2 as f64; n2]);
+        let mut log_plan = vec![0.0; n1 * n2];
+        let mut s = unioma_ot::LogSinkhorn::new();
+        s.solve(&a, &b, &flat, eps, max_iter, tol, &mut log_plan);
+        let plan = Array2::from_shape_vec((n1, n2), log_plan.iter().map(|l| l.exp()).collect())
+            .expect("n1 x n2 values");
+        (plan, s.iterations, s.converged)
+    })?;
+    Ok((plan.into_pyarray(py), iterations, converged))
+}
+
 /// Linear CKA between two kernels of the same samples.
 #[pyfunction]
 fn cka(py: Python<'_>, k1: &Bound<'_, PyAny>, k2: &Bound<'_, PyAny>) -> PyResult<f64> {
@@ -956,6 +1034,11 @@ fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gw_batch, m)?)?;
     m.add_function(wrap_pyfunction!(fixed_plan_gradients, m)?)?;
     m.add_function(wrap_pyfunction!(rbf, m)?)?;
+    m.add_function(wrap_pyfunction!(unit_gram, m)?)?;
+    m.add_function(wrap_pyfunction!(entropic_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(data::standardize, m)?)?;
+    m.add_function(wrap_pyfunction!(data::pooled_pixels, m)?)?;
+    m.add_class::<data::DatasetHandle>()?;
     m.add_function(wrap_pyfunction!(cka, m)?)?;
     m.add_function(wrap_pyfunction!(knn_overlap, m)?)?;
     m.add_function(wrap_pyfunction!(_borrows, m)?)?;

@@ -124,16 +124,29 @@ def consensus(
     iters: int = 5,
     gw_max_iter: int = 10_000,
     threads: Optional[int] = None,
+    start: str = "product",
 ) -> np.ndarray:
     """The consensus `C*` of UniOMA's stage 1: the weighted GW barycenter (`size` points,
     default the first kernel's size) of the input kernels, uniform marginals, couplings
-    warm-started across the `iters` outer iterations, as `unioma_train::structure::consensus`."""
+    warm-started across the `iters` outer iterations. `start="pairing"` starts every coupling
+    at the pairing of samples (`I / N`; each kernel must have `size` points), as the trainer's
+    `structure.barycenter_couplings = "solved"` does; `"product"` at `p qᵀ`."""
     ks = [as_float(k, f"kernels[{i}]", ndim=2) for i, k in enumerate(kernels)]
     if not ks:
         raise ValueError("kernels is empty")
     w = [real(x, "weights") for x in weights]
     n = ks[0].shape[0] if size is None else count(size, "size")
+    if start not in ("product", "pairing"):
+        raise ValueError(f"unknown start '{start}' (expected 'product' or 'pairing')")
+    starts = None
+    if start == "pairing":
+        for i, k in enumerate(ks):
+            if k.shape[0] != n:
+                raise ValueError(
+                    f"start='pairing' needs every kernel to have size={n} points; kernels[{i}] has {k.shape[0]}"
+                )
+        starts = [np.eye(n) / n for _ in ks]
     return _unioma.consensus(
         ks, w, n, count(iters, "iters"), count(gw_max_iter, "gw_max_iter"),
-        None if threads is None else count(threads, "threads"),
+        None if threads is None else count(threads, "threads"), starts,
     )

@@ -1,4 +1,4 @@
-"""The UniOMA structural term for any PyTorch training loop (needs `torch`).
+"""The pieces of the structural term, for loops that assemble their own (`UniOMA` is all of it).
 
 `GWStructureLoss` builds the embedding kernel `K_z` as the Rust trainer does, solves the GW
 coupling between the consensus `C*` and `K_z` with the Rust solver on CPU (detached: only the
@@ -10,7 +10,8 @@ the optimal GW value wherever the optimal coupling is unique.
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+import functools
+from typing import Any, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -19,9 +20,9 @@ try:
 except ImportError as e:  # pragma: no cover - exercised only without torch
     raise ImportError("unioma.torch needs PyTorch: pip install torch") from e
 
-from . import _unioma
-from . import kernels as _kernels
-from ._arrays import count, real
+from .. import _unioma
+from .. import kernels as _kernels
+from .._arrays import count, real
 
 __all__ = [
     "GWStructureLoss",
@@ -32,16 +33,20 @@ __all__ = [
 ]
 
 
+@functools.lru_cache(maxsize=16)
+def _upper(n: int) -> Tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n, 1)
+
+
 def _median_off_diagonal(d2: torch.Tensor) -> float:
-    """The trainer's median: the element at position len // 2 of the sorted off-diagonal
-    entries (both triangles)."""
+    """The trainer's median: the element at position len // 2 of the sorted `N (N - 1) / 2`
+    entries above the diagonal (a selection on the host, no sort)."""
     n = d2.shape[0]
     if n < 2:
         return 1.0
-    mask = ~torch.eye(n, dtype=torch.bool, device=d2.device)
-    off = d2.detach()[mask].flatten()
-    k = off.numel() // 2
-    return float(torch.kthvalue(off.cpu().double(), k + 1).values)
+    upper = d2.detach().to("cpu", torch.float64).numpy()[_upper(n)]
+    k = upper.size // 2
+    return float(np.partition(upper, k)[k])
 
 
 def embedding_kernel(z: torch.Tensor, kernel: str = "rbf", gamma_max: float = 16.0) -> torch.Tensor:
@@ -144,10 +149,12 @@ def consensus(
     iters: int = 5,
     gw_max_iter: int = 10_000,
     threads: Optional[int] = None,
+    start: str = "product",
 ) -> torch.Tensor:
     """The consensus `C*`: the weighted GW barycenter of the input kernels (tensors or arrays),
     as the trainer's stage 1 (uniform marginals, warm-started couplings, `iters` outer
-    iterations). `weights` may be a tensor (e.g. learned modality weights; detached; a
+    iterations; `start="pairing"`: every coupling starts at the pairing of samples, as the
+    trainer's). `weights` may be a tensor (e.g. learned modality weights; detached; a
     float32/float16 tensor summing to 1 within 1e-5 is renormalised in float64).
     Returns a float64 CPU tensor."""
     ks = [_cpu64(k, f"kernels[{i}]") for i, k in enumerate(kernels)]
@@ -158,5 +165,7 @@ def consensus(
         if weights.dtype != torch.float64 and abs(float(w.sum()) - 1.0) < 1e-5:
             w = w / w.sum()
         weights = w.tolist()
-    c = _kernels.consensus(ks, weights, size=size, iters=iters, gw_max_iter=gw_max_iter, threads=threads)
+    c = _kernels.consensus(
+        ks, weights, size=size, iters=iters, gw_max_iter=gw_max_iter, threads=threads, start=start
+    )
     return torch.from_numpy(c)

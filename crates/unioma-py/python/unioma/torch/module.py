@@ -1,0 +1,432 @@
+"""`UniOMA`: the trainer's whole structural term as one torch module.
+
+Per batch, as `unioma train` does with `structure.prefetch = false`:
+
+1. the input kernels `K_x^m` of the batch (RBF with the median heuristic on the given
+   features, the unit-diagonal Gram matrix of TCK posterior features, or a given kernel);
+2. stage 1, the consensus `C*`: the GW barycenter of the `K_x^m` weighted by lambda (solved in
+   Rust from the pairing of samples, GIL released), or at couplings held at the pairing,
+   `C* = sum_m lambda_m K_x^m`;
+3. each embedding kernel `K_z^m` (unit rows, RBF with the capped median heuristic, in the
+   graph) and `d_m = GW(C*, K_z^m)` at a coupling held at the pairing of samples, or solved in
+   Rust and held fixed for the gradient;
+4. `loss = L_c + alpha_eff * (sum_m lambda_m d_m + tau sum_m lambda_m ln lambda_m)` with
+   `lambda = softmax(w)`; `alpha_eff` is `alpha` (`alpha_scale = "absolute"`) or fixed on the
+   first training step at `alpha L_c / sum_m lambda_m d_m` (`"relative"`).
+
+`w` is a buffer, not a parameter: the user's optimiser never sees it. Its update is Algorithm
+1's plain gradient step, taken when the loss's backward pass reaches `w`:
+`w -= lambda_lr / alpha_eff * dloss/dw` (per unit alpha, so lambda moves at the same speed
+whatever alpha is). So call `backward()` once per `forward()` in training mode; a loss that
+is scaled (gradient accumulation) scales lambda's step alike.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Union
+
+import numpy as np
+import torch
+
+from .. import _unioma
+from .._arrays import count, real
+from . import distributed
+from .structure import embedding_kernel, fixed_coupling_gw, solve_coupling
+
+__all__ = ["UniOMA", "UniOMAOutput", "INPUT_KERNELS"]
+
+#: How a modality's entry of `inputs` becomes its input kernel.
+INPUT_KERNELS = ("rbf", "tck", "precomputed")
+
+_CHOICES = {
+    "alpha_scale": ("relative", "absolute"),
+    "couplings": ("pairing", "solved"),
+    "coupling_start": ("pairing", "product"),
+    "barycenter_couplings": ("solved", "pairing"),
+    "embedding_kernel": ("rbf", "cosine"),
+}
+
+
+class UniOMAOutput(NamedTuple):
+    """What `UniOMA.forward` returns."""
+
+    #: `L_c + alpha_eff * structural`, in the graph.
+    loss: torch.Tensor
+    #: `sum_m lambda_m d_m (+ tau sum_m lambda_m ln lambda_m)`, per unit alpha, in the graph.
+    structural: torch.Tensor
+    #: `d_m` per modality (detached, float64, CPU).
+    gw: torch.Tensor
+    #: lambda used in this step (float64, CPU).
+    weights: torch.Tensor
+    #: The alpha the term is weighed with.
+    alpha_eff: float
+    #: The consensus `C*` of the (global) batch (float64, CPU).
+    cstar: torch.Tensor
+    #: The couplings held for the term (float64, CPU), one per modality.
+    plans: List[torch.Tensor]
+
+
+def _arrays(inputs: Sequence[Any]) -> List[Any]:
+    """Tensors and arrays as they are, anything else (nested lists) as a float64 array."""
+    return [x if isinstance(x, (torch.Tensor, np.ndarray)) else np.asarray(x, dtype=np.float64) for x in inputs]
+
+
+def _choice(key: str, value: Any) -> str:
+    if value not in _CHOICES[key]:
+        expected = " or ".join(f"'{c}'" for c in _CHOICES[key])
+        raise ValueError(f"unknown {key} '{value}' (expected {expected})")
+    return value
+
+
+class UniOMA(torch.nn.Module):
+    """The UniOMA structural term, with the trainer's keys and defaults (`docs/config.md`).
+
+    Args:
+        modalities: the modality names, in the order of `forward`'s lists.
+        input_kernels: per modality (a list in that order, or a dict by name) how its entry of
+            `inputs` becomes `K_x`: `"rbf"` (RBF, median heuristic, on features as given:
+            standardise them first, as `unioma.data` does), `"tck"` (unit-diagonal `F Fᵀ` of
+            TCK posterior features, `unioma.kernels.Tck.features`) or `"precomputed"` (an
+            `N x N` kernel of the global batch). Default: `"rbf"` for all.
+        alpha, alpha_scale: `objective.alpha` (0.1) and `objective.alpha_scale` (`relative`).
+        couplings: `structure.couplings`, `"pairing"` (default) or `"solved"`;
+            `coupling_start` is where solved couplings start (`"pairing"` or `"product"`).
+        barycenter_couplings, barycenter_iters: `structure.barycenter_couplings` (`solved`)
+            and `structure.barycenter_iters` (5).
+        gw_max_iter: `structure.gw_max_iter` (1000), the cap of every GW solve.
+        learn_lambda, lambda_lr, lambda_temperature: `objective.learn_lambda` (True),
+            `objective.lambda_lr` (10) and `objective.lambda_temperature` (0.05).
+        embedding_kernel, embedding_gamma_max: `structure.embedding_kernel` (`rbf`) and
+            `structure.embedding_gamma_max` (16).
+        threads: rayon threads of the barycenter (None: every core).
+        process_group: the `torch.distributed` group to gather the batch over (default: the
+            whole world when initialised).
+
+    >>> term = UniOMA(["vision", "force"], input_kernels=["rbf", "tck"])
+    >>> out = term([x_vision, f_force], [z_vision, z_force], contrastive)
+    >>> out.loss.backward()          # encoders' gradients; lambda steps here
+    >>> term.modality_weights()      # {'vision': 0.6, 'force': 0.4}
+    """
+
+    def __init__(
+        self,
+        modalities: Sequence[str],
+        input_kernels: Union[None, Sequence[str], Dict[str, str]] = None,
+        alpha: float = 0.1,
+        alpha_scale: str = "relative",
+        couplings: str = "pairing",
+        coupling_start: str = "pairing",
+        barycenter_couplings: str = "solved",
+        barycenter_iters: int = 5,
+        gw_max_iter: int = 1000,
+        learn_lambda: bool = True,
+        lambda_lr: float = 10.0,
+        lambda_temperature: float = 0.05,
+        embedding_kernel: str = "rbf",
+        embedding_gamma_max: float = 16.0,
+        threads: Optional[int] = None,
+        process_group: Any = None,
+    ) -> None:
+        super().__init__()
+        names = [str(m) for m in modalities]
+        if not names:
+            raise ValueError("modalities is empty")
+        if len(set(names)) != len(names):
+            raise ValueError(f"modalities has repeated names: {names}")
+        self.modalities = names
+        if input_kernels is None:
+            kinds = ["rbf"] * len(names)
+        elif isinstance(input_kernels, dict):
+            unknown = sorted(set(input_kernels) - set(names))
+            if unknown:
+                raise ValueError(f"input_kernels names unknown modalities {unknown} (modalities: {names})")
+            kinds = [input_kernels.get(m, "rbf") for m in names]
+        else:
+            kinds = list(input_kernels)
+            if len(kinds) != len(names):
+                raise ValueError(f"input_kernels has {len(kinds)} entries for {len(names)} modalities")
+        for m, k in zip(names, kinds):
+            if k not in INPUT_KERNELS:
+                raise ValueError(f"unknown input kernel '{k}' of modality '{m}' (expected one of {INPUT_KERNELS})")
+        self.input_kernels = kinds
+        self.alpha = real(alpha, "alpha")
+        if self.alpha < 0:
+            raise ValueError(f"alpha must be non-negative, got {alpha}")
+        self.alpha_scale = _choice("alpha_scale", alpha_scale)
+        self.couplings = _choice("couplings", couplings)
+        self.coupling_start = _choice("coupling_start", coupling_start)
+        self.barycenter_couplings = _choice("barycenter_couplings", barycenter_couplings)
+        self.barycenter_iters = count(barycenter_iters, "barycenter_iters")
+        self.gw_max_iter = count(gw_max_iter, "gw_max_iter")
+        self.learn_lambda = bool(learn_lambda)
+        self.lambda_lr = real(lambda_lr, "lambda_lr")
+        self.lambda_temperature = real(lambda_temperature, "lambda_temperature")
+        if self.lambda_temperature < 0:
+            raise ValueError(f"lambda_temperature must be non-negative, got {lambda_temperature}")
+        self.embedding_kernel = _choice("embedding_kernel", embedding_kernel)
+        self.embedding_gamma_max = real(embedding_gamma_max, "embedding_gamma_max")
+        if not self.embedding_gamma_max > 0:
+            raise ValueError(f"embedding_gamma_max must be positive, got {embedding_gamma_max}")
+        self.threads = None if threads is None else count(threads, "threads")
+        self.process_group = process_group
+        # The modality weights' logits and the relative alpha (NaN until the first step fixes
+        # it): buffers, so state_dict carries them and no optimiser touches them.
+        self.register_buffer("w", torch.zeros(len(names), dtype=torch.float64))
+        self.register_buffer("alpha_eff", torch.tensor(float("nan"), dtype=torch.float64))
+        #: The gradient of the last backward pass with respect to `w` (float64, CPU).
+        self.last_w_grad: Optional[torch.Tensor] = None
+        self._executor: Optional[ThreadPoolExecutor] = None
+        self._pending: Optional[tuple] = None
+
+    # -- lambda -----------------------------------------------------------------------------
+
+    def _lambda_of(self, w: torch.Tensor) -> torch.Tensor:
+        if self.learn_lambda:
+            return torch.softmax(w, dim=0)
+        return torch.full_like(w, 1.0 / w.numel())
+
+    def modality_weights(self) -> Dict[str, float]:
+        """lambda by modality name: the learned sensor importance."""
+        lam = self._lambda_of(self.w.detach().cpu())
+        return {m: float(v) for m, v in zip(self.modalities, lam)}
+
+    def extra_repr(self) -> str:
+        return (
+            f"modalities={self.modalities}, alpha={self.alpha} ({self.alpha_scale}), "
+            f"couplings={self.couplings}, barycenter_couplings={self.barycenter_couplings}"
+        )
+
+    # -- inputs -----------------------------------------------------------------------------
+
+    def _check_lists(self, inputs: Sequence[Any], embeddings: Sequence[Any]) -> None:
+        m = len(self.modalities)
+        for what, xs in (("inputs", inputs), ("embeddings", embeddings)):
+            if len(xs) != m:
+                raise ValueError(
+                    f"{what} has {len(xs)} entries but the module was built for {m} modalities {self.modalities}"
+                )
+        for name, z in zip(self.modalities, embeddings):
+            if not isinstance(z, torch.Tensor) or z.dim() != 2 or not z.is_floating_point():
+                what = tuple(z.shape) if isinstance(z, torch.Tensor) else type(z).__name__
+                raise ValueError(f"embeddings of '{name}' must be a float (N, d) tensor, got {what}")
+        rows = {name: z.shape[0] for name, z in zip(self.modalities, embeddings)}
+        if len(set(rows.values())) != 1:
+            raise ValueError(f"the modalities' embeddings have different batch sizes {rows}")
+        n = next(iter(rows.values()))
+        if n < 2:
+            raise ValueError(f"a batch needs at least 2 samples, got {n}")
+        for name, kind, x in zip(self.modalities, self.input_kernels, inputs):
+            shape = tuple(x.shape) if hasattr(x, "shape") else None
+            if shape is None or len(shape) != 2:
+                raise ValueError(f"inputs of '{name}' must be a 2-d array or tensor, got {shape}")
+            if kind != "precomputed" and shape[0] != n:
+                raise ValueError(f"inputs of '{name}' has {shape[0]} rows for a batch of {n} embeddings")
+
+    @staticmethod
+    def _host(x: Any) -> np.ndarray:
+        if isinstance(x, torch.Tensor):
+            return x.detach().to("cpu", torch.float64).numpy()
+        return np.asarray(x, dtype=np.float64)
+
+    def _kernel(self, name: str, kind: str, x: np.ndarray, n: int) -> np.ndarray:
+        if not np.isfinite(x).all():
+            raise ValueError(f"inputs of '{name}' hold NaN or infinite values")
+        if kind == "precomputed":
+            if x.shape != (n, n):
+                raise ValueError(f"the precomputed kernel of '{name}' must be {n} x {n} (the global batch), got {x.shape}")
+            return x
+        try:
+            if kind == "rbf":
+                return _unioma.rbf(x, None, False)[0]
+            return _unioma.unit_gram(x)
+        except ValueError as e:
+            raise ValueError(f"input kernel of '{name}': {e}") from None
+
+    def __getstate__(self) -> Dict[str, Any]:
+        # A background stage 1 does not copy or pickle; the copy computes its own.
+        state = self.__dict__.copy()
+        state["_executor"], state["_pending"] = None, None
+        return state
+
+    # -- stage 1 ----------------------------------------------------------------------------
+
+    def _agree(self, shapes: List[int]) -> None:
+        agreed = distributed.gather_ints(shapes, self.process_group)
+        if any(a != agreed[0] for a in agreed):
+            raise ValueError(
+                "the ranks' inputs or embeddings have different shapes "
+                f"(per rank: {agreed}); every rank must hold the same number of samples"
+            )
+
+    def _host_inputs(self, inputs: Sequence[Any], device: Any) -> List[np.ndarray]:
+        """Each modality's inputs of the global batch as float64 host arrays (gathered from
+        every rank under `torch.distributed`; a precomputed kernel is already global)."""
+        size, _ = distributed.world(self.process_group)
+        out = []
+        for kind, x in zip(self.input_kernels, inputs):
+            if size > 1 and kind != "precomputed":
+                t = torch.as_tensor(self._host(x), device=device)
+                x = distributed.all_gather(t, self.process_group)
+            out.append(self._host(x))
+        return out
+
+    def _stage1(self, hosts: List[np.ndarray], n: int, lam: torch.Tensor) -> np.ndarray:
+        """The input kernels of the global batch and their consensus `C*` at weights `lam`."""
+        kernels = [self._kernel(name, kind, x, n) for name, kind, x in zip(self.modalities, self.input_kernels, hosts)]
+        if self.barycenter_couplings == "pairing":
+            return sum(float(l) * k for l, k in zip(lam, kernels))
+        return _unioma.consensus(
+            kernels, [float(v) for v in lam / lam.sum()], n,
+            self.barycenter_iters, self.gw_max_iter, self.threads,
+            [np.eye(n) / n for _ in kernels],
+        )
+
+    def prefetch(self, inputs: Sequence[Any]) -> None:
+        """Starts stage 1 (input kernels and `C*`) of the batch `inputs` on a background thread,
+        at the current lambda; the next `forward` with these same input objects uses it. Call it
+        with the next batch before this step's `backward()`: the barycenter then runs beside the
+        backward pass and the optimiser (the Rust solver releases the GIL), as the trainer's
+        default `structure.prefetch = true` does, and `C*` uses lambda one step old."""
+        given, inputs = inputs, _arrays(inputs)
+        m = len(self.modalities)
+        if len(inputs) != m:
+            raise ValueError(f"inputs has {len(inputs)} entries but the module was built for {m} modalities {self.modalities}")
+        rows = set()
+        for name, kind, x in zip(self.modalities, self.input_kernels, inputs):
+            shape = tuple(x.shape) if hasattr(x, "shape") else None
+            if shape is None or len(shape) != 2:
+                raise ValueError(f"inputs of '{name}' must be a 2-d array or tensor, got {shape}")
+            if kind != "precomputed":
+                rows.add(shape[0])
+        if len(rows) > 1:
+            raise ValueError(f"the modalities' inputs have different batch sizes {sorted(rows)}")
+        size, _ = distributed.world(self.process_group)
+        if size > 1:
+            self._agree([v for x in inputs for v in x.shape])
+        device = next((x.device for x in inputs if isinstance(x, torch.Tensor)), "cpu")
+        hosts = self._host_inputs(inputs, device)
+        n = next(iter(rows)) * size if rows else hosts[0].shape[0]
+        lam = self._lambda_of(self.w.detach().cpu())
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="unioma-stage1")
+        self._pending = (list(given), self._executor.submit(self._stage1, hosts, n, lam))
+
+    # -- the term ---------------------------------------------------------------------------
+
+    def forward(
+        self,
+        inputs: Sequence[Any],
+        embeddings: Sequence[torch.Tensor],
+        contrastive_loss: Union[torch.Tensor, float],
+    ) -> UniOMAOutput:
+        """The loss of one batch and its parts.
+
+        Args:
+            inputs: per modality, the batch's input features (`(B, F)`: tensors or arrays) or,
+                for `"precomputed"`, its `N x N` input kernel of the global batch.
+            embeddings: per modality, the encoder's `(B, d)` output (not normalised: the module
+                normalises rows, in the graph).
+            contrastive_loss: `L_c` of the batch (a scalar tensor in the graph, or a number).
+
+        Under `torch.distributed`, `inputs` and `embeddings` are this rank's shard: they are
+        gathered (gradients flow back to the shard), so every rank computes the same term of
+        the global batch; a relative alpha is fixed from the ranks' mean `L_c`.
+        """
+        given, inputs = inputs, _arrays(inputs)
+        self._check_lists(inputs, embeddings)
+        group = self.process_group
+        size, _ = distributed.world(group)
+        if size > 1:
+            self._agree([v for z in embeddings for v in z.shape] + [v for x in inputs for v in x.shape])
+            embeddings = [distributed.all_gather(z, group) for z in embeddings]
+        for name, z in zip(self.modalities, embeddings):
+            if not bool(torch.isfinite(z.detach()).all()):
+                raise ValueError(f"embeddings of '{name}' hold NaN or infinite values")
+        lc = contrastive_loss
+        lc_value = float(lc.detach()) if isinstance(lc, torch.Tensor) else real(lc, "contrastive_loss")
+        if not math.isfinite(lc_value):
+            raise ValueError(f"contrastive_loss is not finite ({lc_value})")
+        n = embeddings[0].shape[0]
+
+        # lambda, in the graph of a copy of w whose gradient steps w.
+        learning = self.training and self.learn_lambda and torch.is_grad_enabled()
+        w_leaf = self.w.detach().clone().requires_grad_(learning)
+        lam = self._lambda_of(w_leaf)
+        lam_values = lam.detach().cpu()
+
+        # Stage 1: prefetched for these inputs, or computed here.
+        pending, self._pending = self._pending, None
+        if pending is not None and len(pending[0]) == len(given) and all(a is b for a, b in zip(pending[0], given)):
+            cstar = pending[1].result()
+        else:
+            cstar = self._stage1(self._host_inputs(inputs, embeddings[0].device), n, lam_values)
+
+        # Stage 2.
+        ds, plans = [], []
+        for z in embeddings:
+            k = embedding_kernel(z, self.embedding_kernel, self.embedding_gamma_max)
+            c = torch.as_tensor(cstar, device=z.device, dtype=k.dtype)
+            if self.couplings == "pairing":
+                # At T = I / N the square loss is the mean squared entrywise difference.
+                ds.append((c - k).square().mean())
+                plans.append(torch.eye(n, dtype=torch.float64) / n)
+            else:
+                g0 = np.eye(n) / n if self.coupling_start == "pairing" else None
+                plan = solve_coupling(c, k, self.gw_max_iter, g0)
+                t = torch.as_tensor(plan, device=z.device, dtype=k.dtype)
+                ds.append(fixed_coupling_gw(c, k, t))
+                plans.append(torch.from_numpy(plan))
+        dtype, device = embeddings[0].dtype, embeddings[0].device
+        d = torch.stack([x.to(dtype) for x in ds])
+        d_values = d.detach().to("cpu", torch.float64)
+        weighted = float((lam_values * d_values).sum())
+        structural = (lam.to(device=device, dtype=dtype) * d).sum()
+        if self.learn_lambda and self.lambda_temperature > 0:
+            neg_entropy = (torch.softmax(w_leaf, 0) * torch.log_softmax(w_leaf, 0)).sum()
+            structural = structural + self.lambda_temperature * neg_entropy.to(device=device, dtype=dtype)
+
+        alpha_eff = self._alpha_for(lc_value, weighted, size, group)
+        loss = structural * alpha_eff
+        loss = loss + (lc if isinstance(lc, torch.Tensor) else lc_value)
+        if learning and alpha_eff > 0:
+            w_leaf.register_hook(self._lambda_step(alpha_eff))
+        return UniOMAOutput(
+            loss=loss,
+            structural=structural,
+            gw=d_values,
+            weights=lam_values.clone(),
+            alpha_eff=alpha_eff,
+            cstar=torch.as_tensor(np.asarray(cstar, dtype=np.float64)),
+            plans=plans,
+        )
+
+    def _alpha_for(self, lc: float, weighted: float, size: int, group: Any) -> float:
+        if self.alpha_scale == "absolute":
+            return self.alpha
+        a = float(self.alpha_eff)
+        if math.isfinite(a):
+            return a
+        if size > 1:
+            t = torch.tensor([lc], dtype=torch.float64)
+            torch.distributed.all_reduce(t, group=group)
+            lc = float(t) / size
+        if not (math.isfinite(weighted) and weighted > 0):
+            raise ValueError(
+                "alpha_scale='relative' needs a positive GW term on the first step to scale by, "
+                f"got {weighted} (contrastive {lc})"
+            )
+        a = self.alpha * lc / weighted
+        if self.training:
+            self.alpha_eff.fill_(a)
+        return a
+
+    def _lambda_step(self, alpha_eff: float):
+        def step(grad: torch.Tensor) -> None:
+            g = grad.detach().to("cpu", torch.float64)
+            self.last_w_grad = g
+            with torch.no_grad():
+                self.w.sub_((self.lambda_lr / alpha_eff) * g.to(self.w.device))
+
+        return step

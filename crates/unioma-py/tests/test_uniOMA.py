@@ -1,0 +1,262 @@
+"""unioma.torch.UniOMA: the trainer's values on the same batch (fixtures written by the Rust
+side, crates/unioma-train/tests/torch_parity.rs), resuming from state_dict, refusals, and two
+gloo processes against one."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from unioma.torch import UniOMA  # noqa: E402
+
+PARITY = pathlib.Path(__file__).resolve().parents[2] / "unioma-train" / "tests" / "fixtures" / "torch_parity"
+CASES = sorted(p.stem for p in PARITY.glob("*.json"))
+RTOL = 1e-6
+
+
+def load(name):
+    return json.loads((PARITY / f"{name}.json").read_text())
+
+
+def module_of(fx, **kw):
+    c = fx["config"]
+    return UniOMA(
+        fx["modalities"],
+        input_kernels=fx["input_kinds"],
+        alpha=c["alpha"],
+        alpha_scale=c["alpha_scale"],
+        couplings=c["couplings"],
+        barycenter_couplings=c["barycenter_couplings"],
+        barycenter_iters=c["barycenter_iters"],
+        gw_max_iter=c["gw_max_iter"],
+        lambda_lr=c["lambda_lr"],
+        lambda_temperature=c["lambda_temperature"],
+        embedding_kernel=c["embedding_kernel"],
+        embedding_gamma_max=c["embedding_gamma_max"],
+        threads=1,
+        **kw,
+    )
+
+
+def close(got, want, what):
+    got, want = np.asarray(got, dtype=np.float64), np.asarray(want, dtype=np.float64)
+    scale = max(float(np.abs(want).max()), 1e-300)
+    err = float(np.abs(got - want).max()) / scale
+    assert err <= RTOL, f"{what}: relative error {err:.3e}"
+
+
+def test_the_fixtures_are_there():
+    assert len(CASES) >= 5, f"no parity fixtures under {PARITY}"
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_loss_parts_and_gradients_are_the_trainers(name):
+    fx = load(name)
+    term = module_of(fx)
+    term.w.copy_(torch.tensor(fx["w"], dtype=torch.float64))
+    z = [torch.tensor(e, dtype=torch.float64, requires_grad=True) for e in fx["embeddings"]]
+    lc = torch.tensor(fx["contrastive"], dtype=torch.float64)
+    out = term(fx["features"], z, lc)
+    close(out.cstar, fx["cstar"], "C*")
+    close(out.gw, fx["d"], "d_m")
+    close(out.weights, fx["lambda"], "lambda")
+    close(out.alpha_eff, fx["alpha_eff"], "alpha_eff")
+    close(float(out.loss), fx["loss"], "loss")
+    out.loss.backward()
+    for m, (zm, g) in enumerate(zip(z, fx["grad_embeddings"])):
+        close(zm.grad, g, f"d loss / d z[{m}]")
+    close(term.last_w_grad, fx["grad_w"], "d loss / d w")
+    close(term.w, fx["w_next"], "w after lambda's step")
+
+
+def test_precomputed_kernels_give_the_same_term():
+    fx = load("solved_solved")
+    term = module_of(fx)
+    term.input_kernels = ["precomputed"] * 3
+    term.w.copy_(torch.tensor(fx["w"], dtype=torch.float64))
+    z = [torch.tensor(e, dtype=torch.float64) for e in fx["embeddings"]]
+    out = term(fx["input_kernels"], z, fx["contrastive"])
+    close(float(out.loss), fx["loss"], "loss")
+
+
+def random_batch(seed, n=24, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    x = [torch.randn(n, d, generator=g, dtype=dtype) for d in (5, 3)]
+    z = [xi @ torch.randn(xi.shape[1], 4, generator=g, dtype=dtype) + 0.3 * torch.randn(n, 4, generator=g, dtype=dtype) for xi in x]
+    return x, z
+
+
+def test_a_resumed_module_continues_exactly():
+    steps = [random_batch(s) for s in range(4)]
+
+    def run(term, batches):
+        out = []
+        for x, z in batches:
+            z = [zi.clone().requires_grad_() for zi in z]
+            o = term(x, z, torch.tensor(3.0, dtype=torch.float64))
+            o.loss.backward()
+            out.append(float(o.loss.detach()))
+        return out
+
+    whole = UniOMA(["a", "b"], threads=1)
+    losses = run(whole, steps)
+    first = UniOMA(["a", "b"], threads=1)
+    run(first, steps[:2])
+    state = first.state_dict()
+    assert set(state) == {"w", "alpha_eff"}
+    resumed = UniOMA(["a", "b"], threads=1)
+    resumed.load_state_dict(state)
+    assert run(resumed, steps[2:]) == losses[2:]
+    assert torch.equal(resumed.w, whole.w)
+    # lambda moved, and alpha was fixed once.
+    assert not torch.equal(whole.w, torch.zeros(2, dtype=torch.float64))
+    assert float(whole.alpha_eff) == float(resumed.alpha_eff)
+
+
+def test_a_prefetched_stage1_uses_lambda_one_step_old_as_the_trainer():
+    import copy
+
+    batches = [random_batch(s) for s in range(3)]
+    term = UniOMA(["a", "b"], threads=1)
+    term.prefetch(batches[0][0])
+    seen = [term.w.clone()]  # the w each prefetch saw
+    for i, (x, z) in enumerate(batches):
+        o = term(x, [zi.clone().requires_grad_() for zi in z], 3.0)
+        want = term._stage1(term._host_inputs(x, "cpu"), 24, term._lambda_of(seen[i]))
+        np.testing.assert_allclose(o.cstar.numpy(), want, rtol=0, atol=1e-12)
+        if i + 1 < len(batches):
+            term.prefetch(batches[i + 1][0])  # before this step's lambda update
+            seen.append(term.w.clone())
+        o.loss.backward()
+    assert not torch.equal(seen[0], term.w)
+    # A prefetch of other inputs is not used; the module still copies.
+    x, z = batches[0]
+    term.prefetch(batches[1][0])
+    o = term(x, z, 3.0)
+    want = term._stage1(term._host_inputs(x, "cpu"), 24, term._lambda_of(term.w))
+    np.testing.assert_allclose(o.cstar.numpy(), want, rtol=0, atol=1e-12)
+    copy.deepcopy(term)
+
+
+def test_eval_mode_leaves_lambda_and_alpha_alone():
+    x, z = random_batch(0)
+    term = UniOMA(["a", "b"], threads=1).eval()
+    o = term(x, [zi.requires_grad_() for zi in z], 3.0)
+    o.loss.backward()
+    assert torch.equal(term.w, torch.zeros(2, dtype=torch.float64))
+    assert torch.isnan(term.alpha_eff)
+    assert o.alpha_eff > 0
+
+
+def test_lambda_favours_the_modality_that_matches_the_consensus():
+    # Modality b's embeddings are noise: its d_m is the larger, so its weight falls.
+    g = torch.Generator().manual_seed(3)
+    x = [torch.randn(32, 4, generator=g, dtype=torch.float64) for _ in range(2)]
+    x[1] = x[0] + 0.05 * torch.randn(32, 4, generator=g, dtype=torch.float64)
+    term = UniOMA(["a", "b"], threads=1)
+    for _ in range(5):
+        z = [x[0].clone().requires_grad_(), torch.randn(32, 4, generator=g, dtype=torch.float64).requires_grad_()]
+        term(x, z, 3.0).loss.backward()
+    w = term.modality_weights()
+    assert w["a"] > w["b"], w
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [
+        (lambda x, z: (x[:1], z[:1]), "built for 2 modalities"),
+        (lambda x, z: (x, [z[0], z[1][:10]]), "different batch sizes"),
+        (lambda x, z: (x, [z[0], z[1] * float("nan")]), "embeddings of 'b' hold NaN"),
+        (lambda x, z: ([x[0], x[1] * float("inf")], z), "inputs of 'b' hold NaN or infinite"),
+        (lambda x, z: ([x[0][:5], x[1]], z), "inputs of 'a' has 5 rows"),
+        (lambda x, z: ([x[0], x[1][0]], z), "inputs of 'b' must be a 2-d"),
+        (lambda x, z: (x, [z[0], z[1][0]]), "embeddings of 'b' must be a float"),
+        (lambda x, z: ([x[0], torch.ones(24, 3)], z), "input kernel of 'b'"),
+    ],
+)
+def test_bad_input_is_refused_by_name(change, match):
+    x, z = random_batch(1)
+    term = UniOMA(["a", "b"], threads=1)
+    x, z = change(x, z)
+    with pytest.raises(ValueError, match=match):
+        term(x, z, 3.0)
+
+
+def test_bad_options_and_contrastive_loss_are_refused():
+    with pytest.raises(ValueError, match="unknown couplings 'exact'"):
+        UniOMA(["a"], couplings="exact")
+    with pytest.raises(ValueError, match="repeated names"):
+        UniOMA(["a", "a"])
+    with pytest.raises(ValueError, match="unknown modalities"):
+        UniOMA(["a"], input_kernels={"b": "tck"})
+    with pytest.raises(ValueError, match="unknown input kernel"):
+        UniOMA(["a"], input_kernels=["cosine"])
+    x, z = random_batch(2)
+    with pytest.raises(ValueError, match="contrastive_loss is not finite"):
+        UniOMA(["a", "b"])(x, z, float("nan"))
+    term = UniOMA(["a", "b"], input_kernels=["precomputed", "rbf"])
+    with pytest.raises(ValueError, match="must be 24 x 24"):
+        term([torch.eye(23), x[1]], z, 3.0)
+
+
+def test_float32_embeddings_give_a_float32_loss_near_the_float64_one():
+    fx = load("pairing_solved")
+    t64, t32 = module_of(fx), module_of(fx)
+    for t in (t64, t32):
+        t.w.copy_(torch.tensor(fx["w"], dtype=torch.float64))
+    l64 = t64(fx["features"], [torch.tensor(e, dtype=torch.float64) for e in fx["embeddings"]], 2.5).loss
+    l32 = t32(fx["features"], [torch.tensor(e, dtype=torch.float32) for e in fx["embeddings"]], 2.5).loss
+    assert l32.dtype == torch.float32
+    assert abs(float(l32) - float(l64)) <= 1e-5 * abs(float(l64))
+
+
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built")
+@pytest.mark.parametrize("couplings", ["pairing", "solved"])
+def test_two_gloo_processes_give_the_one_process_loss_and_gradients(tmp_path, couplings):
+    script = pathlib.Path(__file__).with_name("ddp_parity.py")
+    r = subprocess.run(
+        [sys.executable, str(script), str(tmp_path), couplings],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    one = torch.load(tmp_path / "world1_rank0.pt")
+    for rank in range(2):
+        two = torch.load(tmp_path / f"world2_rank{rank}.pt")
+        for key in one:
+            a, b = one[key], two[key]
+            err = float((a - b).abs().max()) / max(float(a.abs().max()), 1e-300)
+            assert err <= 1e-6, f"rank {rank} {key}: relative error {err:.3e}"
+
+
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built")
+def test_ranks_with_different_batch_sizes_are_refused_on_every_rank(tmp_path):
+    script = pathlib.Path(__file__).with_name("ddp_parity.py")
+    r = subprocess.run([sys.executable, str(script), str(tmp_path), "mismatch"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for rank in range(2):
+        message = (tmp_path / f"mismatch_rank{rank}.txt").read_text()
+        assert "different shapes" in message and "same number of samples" in message, message
+
+
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built")
+def test_the_example_trains_end_to_end_in_two_processes():
+    example = pathlib.Path(__file__).resolve().parents[1] / "examples" / "train_uniOMA.py"
+    data = pathlib.Path(__file__).resolve().parent / "fixtures" / "gap-small"
+    r = subprocess.run(
+        [sys.executable, str(example), "--data", str(data), "--batch", "16", "--epochs", "2",
+         "--ddp", "2", "--seeds", "0,1", "--json"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    runs = [json.loads(line) for line in r.stdout.splitlines()]
+    assert [x["seed"] for x in runs] == [0, 1]
+    for x in runs:
+        assert x["world"] == 2 and x["steps"] == 2 * (84 // 16)
+        assert 0 <= x["cluster_probe"] <= 100
+        assert abs(sum(x["lambda"].values()) - 1) < 1e-9 and set(x["lambda"]) == {"clustered", "plain_1", "plain_2", "noise"}
