@@ -1,0 +1,144 @@
+"""The cost of `unioma.torch.UniOMA` in a PyTorch step: B = 128, M = 3 vector modalities, MLP
+encoders (two hidden layers of `--hidden`, embedding 16), a pairwise InfoNCE loss, AdamW, on
+the CPU.
+
+Three steps on the same batches and weights:
+  plain    the contrastive step alone;
+  unioma   + UniOMA at the trainer's defaults (pairing couplings, solved barycenter);
+  prefetch the same with the next batch's stage 1 started before backward (`UniOMA.prefetch`),
+           as the trainer's default `structure.prefetch = true`;
+  pot      + the same term written with POT (what a user would write today):
+           ot.gromov.gromov_barycenters for C* (5 iterations, lambda weights) and
+           ot.gromov.gromov_wasserstein per modality, the GW value at that fixed plan in torch.
+
+Prints per-step medians and the ratios against plain and pot.
+
+    python bench/uniOMA_torch_step.py [--steps 30] [--batch 128] [--hidden 64]
+        [--torch-threads T] [--threads T] [--json]
+"""
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import ot
+import torch
+import torch.nn.functional as F
+
+from unioma import kernels
+from unioma.torch import UniOMA, embedding_kernel, fixed_coupling_gw
+
+DIMS = (32, 24, 16)
+
+
+def data(n, seed):
+    rng = np.random.default_rng(seed)
+    latent = rng.normal(size=(n, 4))
+    xs = [np.tanh(latent @ rng.normal(size=(4, d))) + 0.2 * rng.normal(size=(n, d)) for d in DIMS]
+    return [torch.tensor((x - x.mean(0)) / x.std(0), dtype=torch.float32) for x in xs]
+
+
+def encoders(hidden):
+    torch.manual_seed(0)
+    return torch.nn.ModuleList(
+        torch.nn.Sequential(
+            torch.nn.Linear(d, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, hidden), torch.nn.ReLU(),
+            torch.nn.Linear(hidden, 16),
+        )
+        for d in DIMS
+    )
+
+
+def contrastive(zs):
+    zn = [F.normalize(z, dim=1) for z in zs]
+    labels = torch.arange(zn[0].shape[0])
+    pairs = [(a, b) for a in range(len(zn)) for b in range(a + 1, len(zn))]
+    return sum(F.cross_entropy(zn[a] @ zn[b].T / 0.07, labels) for a, b in pairs) / len(pairs)
+
+
+class PotTerm:
+    """The structural term with POT: barycenter, solved couplings, fixed-plan value."""
+
+    def __init__(self, m):
+        self.lam = np.full(m, 1.0 / m)
+        self.alpha = None
+
+    def __call__(self, xs, zs, lc):
+        ks = [kernels.rbf(x.numpy().astype(np.float64))[0] for x in xs]
+        n = ks[0].shape[0]
+        p = ot.unif(n)
+        cstar = ot.gromov.gromov_barycenters(
+            n, ks, [p] * len(ks), p, list(self.lam), loss_fun="square_loss", max_iter=5, tol=1e-9,
+            random_state=0,
+        )
+        ds = []
+        for z in zs:
+            k = embedding_kernel(z)
+            kn = k.detach().double().numpy()
+            plan = ot.gromov.gromov_wasserstein(cstar, 0.5 * (kn + kn.T), p, p, "square_loss")
+            c = torch.as_tensor(cstar, dtype=k.dtype)
+            ds.append(fixed_coupling_gw(c, k, torch.as_tensor(plan, dtype=k.dtype)))
+        s = sum(float(l) * d for l, d in zip(self.lam, ds))
+        if self.alpha is None:
+            self.alpha = 0.1 * float(lc.detach()) / float(s.detach())
+        return lc + self.alpha * s
+
+
+def run(kind, batches, steps, hidden, threads):
+    enc = encoders(hidden)
+    opt = torch.optim.AdamW(enc.parameters(), lr=1e-3)
+    term = PotTerm(3) if kind == "pot" else UniOMA(["a", "b", "c"], threads=threads) if kind != "plain" else None
+    times = []
+    for s in range(steps):
+        xs = batches[s % len(batches)]
+        t = time.perf_counter()
+        zs = [e(x) for e, x in zip(enc, xs)]
+        lc = contrastive(zs)
+        if kind in ("unioma", "prefetch"):
+            loss = term(xs, zs, lc).loss
+            if kind == "prefetch":
+                term.prefetch(batches[(s + 1) % len(batches)])
+        elif kind == "pot":
+            loss = term(xs, zs, lc)
+        else:
+            loss = lc
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times[2:])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--hidden", type=int, default=64, help="hidden width of the MLP encoders (two layers)")
+    ap.add_argument("--torch-threads", type=int, default=None, help="torch's intra-op threads (default: torch's)")
+    ap.add_argument("--threads", type=int, default=None, help="threads of the barycenter solves (default: every core)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    if a.torch_threads:
+        torch.set_num_threads(a.torch_threads)
+    batches = [data(a.batch, s) for s in range(4)]
+    kinds = ("plain", "unioma", "prefetch", "pot")
+    run("plain", batches, 10, a.hidden, a.threads)  # warm-up: torch's first steps are slow
+    r = {k: run(k, batches, a.steps, a.hidden, a.threads) for k in kinds}
+    for k in ("unioma", "prefetch"):
+        r[f"{k}_over_plain"] = r[k] / r["plain"]
+        r[f"pot_over_{k}"] = r["pot"] / r[k]
+    if a.json:
+        print(json.dumps(r))
+        return
+    print(f"B = {a.batch}, M = 3, MLP hidden {a.hidden}, torch threads {torch.get_num_threads()}, "
+          f"barycenter threads {a.threads or 'all'}, median of {a.steps - 2} steps")
+    for k in kinds:
+        print(f"  {k:8s} {1e3 * r[k]:8.2f} ms/step")
+    for k in ("unioma", "prefetch"):
+        print(f"  {k} / plain {r[k + '_over_plain']:.2f}x   pot / {k} {r['pot_over_' + k]:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
