@@ -61,6 +61,7 @@ pub struct LogSinkhorn {
     g: Vec<f64>,
     cost_t: Vec<f64>,
     row: Vec<f64>,
+    kernel: Vec<f64>,
     /// Iterations of the last solve.
     pub iterations: usize,
     /// Whether the last solve met its tolerance.
@@ -135,6 +136,112 @@ impl LogSinkhorn {
         for i in 0..n1 {
             for j in 0..n2 {
                 log_plan[i * n2 + j] = (self.f[i] + self.g[j] - cost[i * n2 + j]) / eps;
+            }
+        }
+    }
+}
+
+/// Scaling vectors beyond these bounds are absorbed into the potentials.
+const ABSORB: f64 = 1e100;
+
+impl LogSinkhorn {
+    /// [`LogSinkhorn::solve`] with the same sweeps and stopping rule, on scaling vectors: the
+    /// current potentials are absorbed into one kernel `K = exp((f_i + g_j - M_ij) / eps)`
+    /// (`n1 n2` exponentials per call instead of per sweep), each sweep is two products with
+    /// `K`, and scalings beyond `1e±100` are absorbed back into the potentials (Schmitzer
+    /// 2019). Where the kernel underflows a whole row or column (potentials far from the
+    /// solution at a small `eps`), the call falls back to the log-domain sweeps. Same plan to
+    /// the tolerance; this is what entropic GW runs.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_scaled(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        cost: &[f64],
+        eps: f64,
+        max_iter: usize,
+        tol: f64,
+        log_plan: &mut [f64],
+    ) {
+        let (n1, n2) = (a.len(), b.len());
+        if self.f.len() != n1 || self.g.len() != n2 {
+            self.f = vec![0.0; n1];
+            self.g = vec![0.0; n2];
+        }
+        let (f0, g0) = (self.f.clone(), self.g.clone());
+        let inv = 1.0 / eps;
+        self.kernel.resize(n1 * n2, 0.0);
+        let absorb_kernel = |k: &mut [f64], f: &[f64], g: &[f64]| {
+            for i in 0..n1 {
+                let row = &mut k[i * n2..(i + 1) * n2];
+                let c = &cost[i * n2..(i + 1) * n2];
+                for ((kij, &cij), &gj) in row.iter_mut().zip(c).zip(g) {
+                    *kij = ((f[i] + gj - cij) * inv).exp();
+                }
+            }
+        };
+        absorb_kernel(&mut self.kernel, &self.f, &self.g);
+        let (mut u, mut v) = (vec![1.0; n1], vec![1.0; n2]);
+        let mut ktu = vec![0.0; n2];
+        self.converged = false;
+        self.iterations = 0;
+        let mut failed = false;
+        for _ in 0..max_iter {
+            self.iterations += 1;
+            ktu.iter_mut().for_each(|x| *x = 0.0);
+            for (i, &ui) in u.iter().enumerate() {
+                let row = &self.kernel[i * n2..(i + 1) * n2];
+                for (acc, &kij) in ktu.iter_mut().zip(row) {
+                    *acc += ui * kij;
+                }
+            }
+            for ((vj, &bj), &s) in v.iter_mut().zip(b).zip(&ktu) {
+                *vj = bj / s;
+            }
+            let mut err = 0.0;
+            for (i, (ui, &ai)) in u.iter_mut().zip(a).enumerate() {
+                let row = &self.kernel[i * n2..(i + 1) * n2];
+                let s: f64 = row.iter().zip(&v).map(|(k, v)| k * v).sum();
+                err += (*ui * s - ai).abs();
+                *ui = ai / s;
+            }
+            let ok = |x: &f64| x.is_finite() && *x > 0.0;
+            if !(u.iter().all(ok) && v.iter().all(ok)) {
+                failed = true;
+                break;
+            }
+            if err < tol {
+                self.converged = true;
+                break;
+            }
+            let out = |x: &f64| !(1.0 / ABSORB..=ABSORB).contains(x);
+            if u.iter().any(out) || v.iter().any(out) {
+                for (f, ui) in self.f.iter_mut().zip(&u) {
+                    *f += eps * ui.ln();
+                }
+                for (g, vj) in self.g.iter_mut().zip(&v) {
+                    *g += eps * vj.ln();
+                }
+                u.iter_mut().for_each(|x| *x = 1.0);
+                v.iter_mut().for_each(|x| *x = 1.0);
+                absorb_kernel(&mut self.kernel, &self.f, &self.g);
+            }
+        }
+        if failed {
+            self.f = f0;
+            self.g = g0;
+            self.solve(a, b, cost, eps, max_iter, tol, log_plan);
+            return;
+        }
+        for (f, ui) in self.f.iter_mut().zip(&u) {
+            *f += eps * ui.ln();
+        }
+        for (g, vj) in self.g.iter_mut().zip(&v) {
+            *g += eps * vj.ln();
+        }
+        for i in 0..n1 {
+            for j in 0..n2 {
+                log_plan[i * n2 + j] = (self.f[i] + self.g[j] - cost[i * n2 + j]) * inv;
             }
         }
     }
@@ -220,7 +327,7 @@ pub fn entropic_gromov_wasserstein(
                 .zip(&log_t)
                 .for_each(|(c, l)| *c -= opts.epsilon * l);
         }
-        sinkhorn.solve(
+        sinkhorn.solve_scaled(
             &s.p,
             &s.q,
             &cost,
@@ -313,5 +420,82 @@ pub(crate) fn round_to_couplings(t: &mut [f64], p: &[f64], q: &[f64]) {
                 .zip(&dc)
                 .for_each(|(v, d)| *v += f * d);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cost(n1: usize, n2: usize, scale: f64) -> Vec<f64> {
+        (0..n1 * n2)
+            .map(|k| {
+                let (i, j) = ((k / n2) as f64, (k % n2) as f64);
+                scale * ((i * 0.37 - j * 0.21).sin() + 1.0) * (1.0 + 0.1 * (i + j).cos())
+            })
+            .collect()
+    }
+
+    fn plans(n1: usize, n2: usize, scale: f64, eps: f64) -> (Vec<f64>, Vec<f64>, LogSinkhorn) {
+        let (a, b) = (vec![1.0 / n1 as f64; n1], vec![1.0 / n2 as f64; n2]);
+        let c = cost(n1, n2, scale);
+        let (mut lp, mut ls) = (vec![0.0; n1 * n2], vec![0.0; n1 * n2]);
+        let mut log = LogSinkhorn::new();
+        log.solve(&a, &b, &c, eps, 50_000, 1e-12, &mut lp);
+        let mut scaled = LogSinkhorn::new();
+        scaled.solve_scaled(&a, &b, &c, eps, 50_000, 1e-12, &mut ls);
+        assert_eq!(log.converged, scaled.converged);
+        // The same sweeps: the counts differ only by round-off near the threshold.
+        assert!(
+            log.iterations.abs_diff(scaled.iterations) <= 2,
+            "{} vs {}",
+            log.iterations,
+            scaled.iterations
+        );
+        (lp, ls, scaled)
+    }
+
+    #[test]
+    fn the_scaled_sweeps_give_the_log_domain_plan() {
+        // Moderate epsilon; a small one, where the scalings are absorbed on the way; a cold
+        // start at a tiny one, where the first kernel underflows whole rows (the fallback).
+        for (scale, eps) in [(1.0, 0.1), (1.0, 0.01), (50.0, 0.01)] {
+            let (lp, ls, s) = plans(17, 23, scale, eps);
+            assert!(s.converged, "scale {scale}, eps {eps}");
+            let diff = lp
+                .iter()
+                .zip(&ls)
+                .map(|(x, y)| (x.exp() - y.exp()).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                diff < 1e-10,
+                "scale {scale}, eps {eps}: plans differ by {diff}"
+            );
+            let rows: Vec<f64> = ls
+                .chunks(23)
+                .map(|r| r.iter().map(|l| l.exp()).sum())
+                .collect();
+            assert!(
+                rows.iter().all(|r| (r - 1.0 / 17.0).abs() < 1e-12),
+                "{rows:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn warm_potentials_carry_over_between_scaled_solves() {
+        let (n1, n2) = (12, 9);
+        let (a, b) = (vec![1.0 / n1 as f64; n1], vec![1.0 / n2 as f64; n2]);
+        let c = cost(n1, n2, 1.0);
+        let mut s = LogSinkhorn::new();
+        let mut lp = vec![0.0; n1 * n2];
+        s.solve_scaled(&a, &b, &c, 0.05, 5000, 1e-12, &mut lp);
+        let cold = s.iterations;
+        s.solve_scaled(&a, &b, &c, 0.05, 5000, 1e-12, &mut lp);
+        assert!(
+            s.converged && s.iterations < cold,
+            "{} vs {cold}",
+            s.iterations
+        );
     }
 }
