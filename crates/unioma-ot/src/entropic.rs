@@ -35,7 +35,9 @@ pub struct EntropicOptions {
     pub tol: f64,
     /// Sinkhorn iteration cap per outer step.
     pub sinkhorn_max_iter: usize,
-    /// Sinkhorn stops when the L1 error of the row marginal falls below this.
+    /// Sinkhorn stops when the L1 error of the row marginal falls below this (1e-9: stricter
+    /// than POT's 1e-9 on the L2 error of the column marginal; the returned plan is rounded
+    /// onto the couplings either way).
     pub sinkhorn_tol: f64,
 }
 
@@ -49,7 +51,7 @@ impl Default for EntropicOptions {
             max_iter: 1000,
             tol: 1e-9,
             sinkhorn_max_iter: 2_000,
-            sinkhorn_tol: 1e-10,
+            sinkhorn_tol: 1e-9,
         }
     }
 }
@@ -144,6 +146,14 @@ impl LogSinkhorn {
 /// Scaling vectors beyond these bounds are absorbed into the potentials.
 const ABSORB: f64 = 1e100;
 
+/// Where a scaled solve writes its result.
+enum Output<'a> {
+    /// `log T`.
+    Log(&'a mut [f64]),
+    /// `T`.
+    Plan(&'a mut [f64]),
+}
+
 impl LogSinkhorn {
     /// [`LogSinkhorn::solve`] with the same sweeps and stopping rule, on scaling vectors: the
     /// current potentials are absorbed into one kernel `K = exp((f_i + g_j - M_ij) / eps)`
@@ -151,7 +161,7 @@ impl LogSinkhorn {
     /// `K`, and scalings beyond `1e±100` are absorbed back into the potentials (Schmitzer
     /// 2019). Where the kernel underflows a whole row or column (potentials far from the
     /// solution at a small `eps`), the call falls back to the log-domain sweeps. Same plan to
-    /// the tolerance; this is what entropic GW runs.
+    /// the tolerance. Writes `log T` into `log_plan`.
     #[allow(clippy::too_many_arguments)]
     pub fn solve_scaled(
         &mut self,
@@ -162,6 +172,36 @@ impl LogSinkhorn {
         max_iter: usize,
         tol: f64,
         log_plan: &mut [f64],
+    ) {
+        self.scaled(a, b, cost, eps, max_iter, tol, Output::Log(log_plan));
+    }
+
+    /// [`LogSinkhorn::solve_scaled`] writing the plan `T = diag(u) K diag(v)` itself (no
+    /// exponential per entry at the end): what entropic GW's projected gradient runs.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_scaled_plan(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        cost: &[f64],
+        eps: f64,
+        max_iter: usize,
+        tol: f64,
+        plan: &mut [f64],
+    ) {
+        self.scaled(a, b, cost, eps, max_iter, tol, Output::Plan(plan));
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn scaled(
+        &mut self,
+        a: &[f64],
+        b: &[f64],
+        cost: &[f64],
+        eps: f64,
+        max_iter: usize,
+        tol: f64,
+        out: Output<'_>,
     ) {
         let (n1, n2) = (a.len(), b.len());
         if self.f.len() != n1 || self.g.len() != n2 {
@@ -216,12 +256,7 @@ impl LogSinkhorn {
             }
             let out = |x: &f64| !(1.0 / ABSORB..=ABSORB).contains(x);
             if u.iter().any(out) || v.iter().any(out) {
-                for (f, ui) in self.f.iter_mut().zip(&u) {
-                    *f += eps * ui.ln();
-                }
-                for (g, vj) in self.g.iter_mut().zip(&v) {
-                    *g += eps * vj.ln();
-                }
+                self.absorb(&u, &v, eps);
                 u.iter_mut().for_each(|x| *x = 1.0);
                 v.iter_mut().for_each(|x| *x = 1.0);
                 absorb_kernel(&mut self.kernel, &self.f, &self.g);
@@ -230,19 +265,45 @@ impl LogSinkhorn {
         if failed {
             self.f = f0;
             self.g = g0;
-            self.solve(a, b, cost, eps, max_iter, tol, log_plan);
+            match out {
+                Output::Log(log_plan) => self.solve(a, b, cost, eps, max_iter, tol, log_plan),
+                Output::Plan(plan) => {
+                    self.solve(a, b, cost, eps, max_iter, tol, plan);
+                    plan.iter_mut().for_each(|l| *l = l.exp());
+                }
+            }
             return;
         }
-        for (f, ui) in self.f.iter_mut().zip(&u) {
+        match out {
+            Output::Plan(plan) => {
+                // T_ij = u_i K_ij v_j, before the scalings move into the potentials.
+                for (i, ui) in u.iter().enumerate() {
+                    let row = &mut plan[i * n2..(i + 1) * n2];
+                    let k = &self.kernel[i * n2..(i + 1) * n2];
+                    for ((t, &kij), &vj) in row.iter_mut().zip(k).zip(&v) {
+                        *t = ui * kij * vj;
+                    }
+                }
+                self.absorb(&u, &v, eps);
+            }
+            Output::Log(log_plan) => {
+                self.absorb(&u, &v, eps);
+                for i in 0..n1 {
+                    for j in 0..n2 {
+                        log_plan[i * n2 + j] = (self.f[i] + self.g[j] - cost[i * n2 + j]) * inv;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Moves the scalings `u`, `v` into the potentials.
+    fn absorb(&mut self, u: &[f64], v: &[f64], eps: f64) {
+        for (f, ui) in self.f.iter_mut().zip(u) {
             *f += eps * ui.ln();
         }
-        for (g, vj) in self.g.iter_mut().zip(&v) {
+        for (g, vj) in self.g.iter_mut().zip(v) {
             *g += eps * vj.ln();
-        }
-        for i in 0..n1 {
-            for j in 0..n2 {
-                log_plan[i * n2 + j] = (self.f[i] + self.g[j] - cost[i * n2 + j]) * inv;
-            }
         }
     }
 }
@@ -305,9 +366,19 @@ pub fn entropic_gromov_wasserstein(
         Some(t0) => s.check_plan(t0)?,
         None => (0..nn).map(|k| s.p[k / n2] * s.q[k % n2]).collect(),
     };
-    let mut log_t: Vec<f64> = t.iter().map(|v| v.max(f64::MIN_POSITIVE).ln()).collect();
-    let (mut a, mut ap, mut tmp, mut cost) =
-        (vec![0.0; nn], vec![0.0; nn], vec![0.0; nn], vec![0.0; nn]);
+    // `log T`: the proximal scheme's cost and result (projected gradient writes `T` itself).
+    let mut log_t: Vec<f64> = if opts.scheme == EntropicScheme::ProximalPoint {
+        t.iter().map(|v| v.max(f64::MIN_POSITIVE).ln()).collect()
+    } else {
+        Vec::new()
+    };
+    let (mut a, mut ap, mut tmp, mut cost, mut next) = (
+        vec![0.0; nn],
+        vec![0.0; nn],
+        vec![0.0; nn],
+        vec![0.0; nn],
+        vec![0.0; nn],
+    );
     let mut sinkhorn = LogSinkhorn::new();
     let mut converged = false;
     let mut it = 0;
@@ -327,20 +398,36 @@ pub fn entropic_gromov_wasserstein(
                 .zip(&log_t)
                 .for_each(|(c, l)| *c -= opts.epsilon * l);
         }
-        sinkhorn.solve_scaled(
-            &s.p,
-            &s.q,
-            &cost,
-            opts.epsilon,
-            opts.sinkhorn_max_iter,
-            opts.sinkhorn_tol,
-            &mut log_t,
-        );
         let mut diff = 0.0;
-        for (tv, &l) in t.iter_mut().zip(&log_t) {
-            let nv = l.exp();
-            diff += (nv - *tv) * (nv - *tv);
-            *tv = nv;
+        if opts.scheme == EntropicScheme::ProximalPoint {
+            sinkhorn.solve_scaled(
+                &s.p,
+                &s.q,
+                &cost,
+                opts.epsilon,
+                opts.sinkhorn_max_iter,
+                opts.sinkhorn_tol,
+                &mut log_t,
+            );
+            for (tv, &l) in t.iter_mut().zip(&log_t) {
+                let nv = l.exp();
+                diff += (nv - *tv) * (nv - *tv);
+                *tv = nv;
+            }
+        } else {
+            sinkhorn.solve_scaled_plan(
+                &s.p,
+                &s.q,
+                &cost,
+                opts.epsilon,
+                opts.sinkhorn_max_iter,
+                opts.sinkhorn_tol,
+                &mut next,
+            );
+            for (tv, &nv) in t.iter_mut().zip(&next) {
+                diff += (nv - *tv) * (nv - *tv);
+                *tv = nv;
+            }
         }
         if !t.iter().all(|v| v.is_finite()) {
             let reach = cost
@@ -479,6 +566,21 @@ mod tests {
                 rows.iter().all(|r| (r - 1.0 / 17.0).abs() < 1e-12),
                 "{rows:?}"
             );
+        }
+    }
+
+    #[test]
+    fn the_plan_output_is_the_exponential_of_the_log_output() {
+        for (scale, eps) in [(1.0, 0.1), (50.0, 0.01)] {
+            let (n1, n2) = (11, 7);
+            let (a, b) = (vec![1.0 / n1 as f64; n1], vec![1.0 / n2 as f64; n2]);
+            let c = cost(n1, n2, scale);
+            let (mut log, mut plan) = (vec![0.0; n1 * n2], vec![0.0; n1 * n2]);
+            LogSinkhorn::new().solve_scaled(&a, &b, &c, eps, 5000, 1e-12, &mut log);
+            LogSinkhorn::new().solve_scaled_plan(&a, &b, &c, eps, 5000, 1e-12, &mut plan);
+            for (l, t) in log.iter().zip(&plan) {
+                assert!((l.exp() - t).abs() <= 1e-15, "{} vs {t}", l.exp());
+            }
         }
     }
 
