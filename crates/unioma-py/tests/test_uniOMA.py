@@ -66,7 +66,7 @@ def test_loss_parts_and_gradients_are_the_trainers(name):
     close(out.gw, fx["d"], "d_m")
     close(out.weights, fx["lambda"], "lambda")
     close(out.alpha_eff, fx["alpha_eff"], "alpha_eff")
-    close(float(out.loss), fx["loss"], "loss")
+    close(float(out.loss.detach()), fx["loss"], "loss")
     out.loss.backward()
     for m, (zm, g) in enumerate(zip(z, fx["grad_embeddings"])):
         close(zm.grad, g, f"d loss / d z[{m}]")
@@ -81,7 +81,7 @@ def test_precomputed_kernels_give_the_same_term():
     term.w.copy_(torch.tensor(fx["w"], dtype=torch.float64))
     z = [torch.tensor(e, dtype=torch.float64) for e in fx["embeddings"]]
     out = term(fx["input_kernels"], z, fx["contrastive"])
-    close(float(out.loss), fx["loss"], "loss")
+    close(float(out.loss.detach()), fx["loss"], "loss")
 
 
 def random_batch(seed, n=24, dtype=torch.float64):

@@ -14,7 +14,7 @@ from typing import Any, List, Optional, Sequence, Tuple
 import torch
 import torch.distributed as dist
 
-__all__ = ["all_gather", "gather_ints", "world"]
+__all__ = ["all_gather", "collective_device", "gather_ints", "world"]
 
 
 def world(group: Any = None) -> Tuple[int, int]:
@@ -42,10 +42,18 @@ class _AllGather(torch.autograd.Function):
         return grad[lo : lo + ctx.rows], None
 
 
+def collective_device(group: Any = None) -> torch.device:
+    """Where small tensors for collectives live: the current CUDA device under NCCL (which
+    takes only CUDA tensors), else the CPU."""
+    if world(group)[0] > 1 and dist.get_backend(group) == "nccl":
+        return torch.device("cuda", torch.cuda.current_device())
+    return torch.device("cpu")
+
+
 def gather_ints(values: Sequence[int], group: Any = None) -> List[List[int]]:
     """Every rank's `values` (the same count on every rank), in rank order."""
     size, _ = world(group)
-    mine = torch.tensor(list(values), dtype=torch.int64)
+    mine = torch.tensor(list(values), dtype=torch.int64, device=collective_device(group))
     if size == 1:
         return [mine.tolist()]
     parts = [torch.zeros_like(mine) for _ in range(size)]

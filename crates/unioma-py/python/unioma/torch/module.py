@@ -305,8 +305,8 @@ class UniOMA(torch.nn.Module):
         size, _ = distributed.world(self.process_group)
         if size > 1:
             self._agree([v for x in inputs for v in x.shape])
-        device = next((x.device for x in inputs if isinstance(x, torch.Tensor)), "cpu")
-        hosts = self._host_inputs(inputs, device)
+        device = next((x.device for x in inputs if isinstance(x, torch.Tensor)), None)
+        hosts = self._host_inputs(inputs, device or distributed.collective_device(self.process_group))
         n = next(iter(rows)) * size if rows else hosts[0].shape[0]
         lam = self._lambda_of(self.w.detach().cpu())
         if self._executor is None:
@@ -409,7 +409,7 @@ class UniOMA(torch.nn.Module):
         if math.isfinite(a):
             return a
         if size > 1:
-            t = torch.tensor([lc], dtype=torch.float64)
+            t = torch.tensor([lc], dtype=torch.float64, device=distributed.collective_device(group))
             torch.distributed.all_reduce(t, group=group)
             lc = float(t) / size
         if not (math.isfinite(weighted) and weighted > 0):
