@@ -9,10 +9,12 @@
 //! - [`fused`]: fused GW, structures and a feature cost `M` together;
 //! - [`semirelaxed`]: semi-relaxed GW (only the first marginal fixed), by conditional gradient
 //!   and by entropic mirror descent, fused or not;
-//! - [`entropic`]: entropic and proximal-point GW with a log-domain Sinkhorn;
+//! - [`entropic`]: entropic and proximal-point GW on a stabilised Sinkhorn;
 //! - [`lowrank`]: low-rank GW between point clouds (coupling and squared-Euclidean costs kept
 //!   factorised: memory and time per iteration linear in the number of points);
 //! - [`barycenter`]: weighted GW barycenters of structures of different sizes;
+//! - [`fused_barycenter`]: fused GW barycenters of attributed structures (structure and node
+//!   features);
 //! - [`grad`]: GW value and gradients with the coupling held fixed;
 //! - [`batch`]: many independent problems across threads.
 //!
@@ -59,6 +61,7 @@ pub mod batch;
 pub mod entropic;
 pub mod error;
 pub mod fused;
+pub mod fused_barycenter;
 pub mod grad;
 pub mod gw;
 mod linalg;
@@ -79,6 +82,9 @@ pub use batch::{
 pub use entropic::{entropic_gromov_wasserstein, EntropicOptions, EntropicScheme, LogSinkhorn};
 pub use error::{OtError, Result};
 pub use fused::{fused_gromov_wasserstein, fused_gromov_wasserstein_from, FusedGwResult};
+pub use fused_barycenter::{
+    fgw_barycenter, FusedBarycenterOptions, FusedBarycenterResult, FusedInput, FusedStop,
+};
 pub use grad::{fixed_plan_gradients, gw_value, plan_permutation, FixedPlanGradients};
 pub use gw::{
     gromov_wasserstein, gromov_wasserstein_from, GwOptions, GwResult, GwSolver, Symmetry,

@@ -563,6 +563,130 @@ fn barycenter<'py>(
     ))
 }
 
+type FusedBarycenterOut<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Vec<Bound<'py, PyArray2<f64>>>,
+    Vec<f64>,
+    Vec<(f64, f64)>,
+    Vec<f64>,
+    usize,
+    bool,
+);
+
+/// The fused GW barycenter of attributed structures from `(init_c, init_x)`, POT's rounds and
+/// rules. Returns `(X, C, couplings, values, errors, losses, rounds, converged)`.
+#[pyfunction]
+#[pyo3(signature = (cs, ys, ps, weights, p, init_c, init_x, alpha=0.5, loss="square_loss", symmetric=Some(true), max_iter=100, tol=1e-9, stop="barycenter", warm=false, fixed_structure=false, fixed_features=false))]
+#[allow(clippy::too_many_arguments)]
+fn fgw_barycenter<'py>(
+    py: Python<'py>,
+    cs: Vec<Bound<'py, PyAny>>,
+    ys: Vec<Bound<'py, PyAny>>,
+    ps: Option<Vec<Bound<'py, PyAny>>>,
+    weights: Vec<f64>,
+    p: Option<&Bound<'py, PyAny>>,
+    init_c: &Bound<'py, PyAny>,
+    init_x: &Bound<'py, PyAny>,
+    alpha: f64,
+    loss: &str,
+    symmetric: Option<bool>,
+    max_iter: usize,
+    tol: f64,
+    stop: &str,
+    warm: bool,
+    fixed_structure: bool,
+    fixed_features: bool,
+) -> PyResult<FusedBarycenterOut<'py>> {
+    if cs.len() != ys.len() {
+        return Err(PyValueError::new_err(format!(
+            "{} structures Cs for {} feature matrices Ys",
+            cs.len(),
+            ys.len()
+        )));
+    }
+    let stop = match stop {
+        "barycenter" => unioma_ot::FusedStop::Barycenter,
+        "loss" => unioma_ot::FusedStop::Loss,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown stop criterion '{other}' (expected 'barycenter' or 'loss')"
+            )))
+        }
+    };
+    let cs: Vec<Input<'py, Ix2>> = cs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| input2(&format!("Cs[{i}]"), c))
+        .collect::<PyResult<_>>()?;
+    let ys: Vec<Input<'py, Ix2>> = ys
+        .iter()
+        .enumerate()
+        .map(|(i, y)| input2(&format!("Ys[{i}]"), y))
+        .collect::<PyResult<_>>()?;
+    let ps: Option<Vec<Input<'py, Ix1>>> = ps
+        .map(|ps| {
+            ps.iter()
+                .enumerate()
+                .map(|(i, p)| input::<Ix1>(&format!("ps[{i}]"), p))
+                .collect::<PyResult<_>>()
+        })
+        .transpose()?;
+    if ps.as_ref().is_some_and(|ps| ps.len() != cs.len()) {
+        return Err(PyValueError::new_err(format!(
+            "ps has {} marginals for {} structures",
+            ps.as_ref().map_or(0, |p| p.len()),
+            cs.len()
+        )));
+    }
+    let p = opt_input::<Ix1>("p", p)?;
+    let (c0, x0) = (input2("init_C", init_c)?, input2("init_X", init_x)?);
+    let inputs: Vec<unioma_ot::FusedInput<'_>> = cs
+        .iter()
+        .zip(&ys)
+        .enumerate()
+        .map(|(i, (c, y))| unioma_ot::FusedInput {
+            c: c.view(),
+            y: y.view(),
+            p: ps.as_ref().map(|ps| ps[i].view()),
+        })
+        .collect();
+    let opts = unioma_ot::FusedBarycenterOptions {
+        alpha,
+        max_iter,
+        tol,
+        stop,
+        warm,
+        fixed_structure,
+        fixed_features,
+        gw: GwOptions {
+            loss: loss_of(loss)?,
+            symmetry: symmetry_of(symmetric),
+            ..GwOptions::default()
+        },
+    };
+    let (pv, c0v, x0v) = (p.as_ref().map(|a| a.view()), c0.view(), x0.view());
+    let r = solve(py, || {
+        unioma_ot::fgw_barycenter(&inputs, &weights, pv, c0v, x0v, &opts)
+    })?
+    .map_err(value_err)?;
+    let couplings = r
+        .couplings
+        .into_iter()
+        .map(|t| t.into_pyarray(py))
+        .collect();
+    Ok((
+        r.x.into_pyarray(py),
+        r.c.into_pyarray(py),
+        couplings,
+        r.values,
+        r.errors,
+        r.losses,
+        r.iterations,
+        r.converged,
+    ))
+}
+
 /// The consensus `C*` as the trainer builds it: the weighted barycenter of the input kernels
 /// (uniform marginals, warm-started couplings, `iters` outer iterations).
 #[pyfunction]
@@ -1030,6 +1154,7 @@ fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(lowrank_gw, m)?)?;
     m.add_function(wrap_pyfunction!(barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(consensus, m)?)?;
+    m.add_function(wrap_pyfunction!(fgw_barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(gw_pairwise, m)?)?;
     m.add_function(wrap_pyfunction!(gw_batch, m)?)?;
     m.add_function(wrap_pyfunction!(fixed_plan_gradients, m)?)?;

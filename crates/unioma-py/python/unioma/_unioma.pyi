@@ -67,6 +67,24 @@ def barycenter(
     warm: bool = False,
     threads: Optional[int] = None,
 ) -> Tuple[_F, float, List[float], List[_F], int, bool]: ...
+def fgw_barycenter(
+    cs: Sequence[_In],
+    ys: Sequence[_In],
+    ps: Optional[Sequence[_In]],
+    weights: Sequence[float],
+    p: Optional[_In],
+    init_c: _In,
+    init_x: _In,
+    alpha: float = 0.5,
+    loss: str = "square_loss",
+    symmetric: Optional[bool] = True,
+    max_iter: int = 100,
+    tol: float = 1e-9,
+    stop: str = "barycenter",
+    warm: bool = False,
+    fixed_structure: bool = False,
+    fixed_features: bool = False,
+) -> Tuple[_F, _F, List[_F], List[float], List[Tuple[float, float]], List[float], int, bool]: ...
 def consensus(
     kernels: Sequence[_In],
     weights: Sequence[float],

@@ -27,6 +27,7 @@ from ._arrays import (
 )
 
 __all__ = [
+    "fgw_barycenters",
     "gromov_wasserstein",
     "gromov_wasserstein2",
     "entropic_gromov_wasserstein",
@@ -670,6 +671,108 @@ def gromov_barycenters(
         "converged": converged,
     }
     return C, lg
+
+
+def _sq_distances(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    xx, yy = (x * x).sum(axis=1), (y * y).sum(axis=1)
+    return np.maximum(xx[:, None] + yy[None, :] - 2.0 * x @ y.T, 0.0)
+
+
+def fgw_barycenters(
+    N: int,
+    Ys: Sequence[ArrayLike],
+    Cs: Sequence[ArrayLike],
+    ps: Optional[Sequence[ArrayLike]] = None,
+    lambdas: Optional[Sequence[float]] = None,
+    alpha: float = 0.5,
+    fixed_structure: bool = False,
+    fixed_features: bool = False,
+    p: Optional[ArrayLike] = None,
+    loss_fun: str = "square_loss",
+    armijo: bool = False,
+    symmetric: bool = True,
+    max_iter: Union[int, float] = 100,
+    tol: float = 1e-9,
+    stop_criterion: str = "barycenter",
+    warmstartT: bool = False,
+    verbose: bool = False,
+    log: bool = False,
+    init_C: Optional[ArrayLike] = None,
+    init_X: Optional[ArrayLike] = None,
+    random_state: Any = None,
+    **kwargs: Any,
+):
+    """The fused GW barycenter `(X, C)` of the attributed structures `(Ys[s], Cs[s], ps[s])`
+    with `N` nodes, as `ot.gromov.fgw_barycenters` (Vayer et al. 2019): POT's rounds (fused
+    couplings from `p p_sᵀ`, or warm with `warmstartT=True`, at most `max_iter` Frank–Wolfe
+    iterations each with POT's tolerances; then the feature and structure updates), its
+    stopping rules and its starts (`init_C=None`: POT's random structure from `random_state`,
+    `init_X=None`: zeros), so from the same start the result is POT's to rounding. Returns
+    `(X, C)` or `(X, C, log)` with `log["T"]`, `log["p"]`, `log["Ms"]` and `err_feature` /
+    `err_structure` (or `loss` / `err_rel_loss` with `stop_criterion="loss"`); POT's
+    per-round couplings `Ts_iter` are not kept."""
+    no_extra("fgw_barycenters", kwargs)
+    if stop_criterion not in ["barycenter", "loss"]:
+        raise ValueError(
+            f"Unknown `stop_criterion='{stop_criterion}'`. Use one of: {{'barycenter', 'loss'}}."
+        )
+    if armijo:
+        raise NotImplementedError("fgw_barycenters: armijo=True is not supported")
+    if verbose:
+        raise NotImplementedError("fgw_barycenters: verbose=True is not supported")
+    loss = check_loss(loss_fun)
+    N = count(N, "N")
+    if len(Cs) == 0 or len(Ys) == 0:
+        raise ValueError("Cs and Ys must not be empty")
+    if isinstance(Cs[0], list) or isinstance(Ys[0], list):
+        raise ValueError(
+            "Deprecated feature in POT 0.9.4: structures Cs[i] and/or features Ys[i] are lists and "
+            "should be arrays from a supported backend (e.g numpy)."
+        )
+    cs = [as_float(c, f"Cs[{i}]", ndim=2) for i, c in enumerate(Cs)]
+    ys = [as_float(y, f"Ys[{i}]", ndim=2) for i, y in enumerate(Ys)]
+    pss = None
+    if ps is not None:
+        if len(ps) > 0 and isinstance(ps[0], list):
+            raise ValueError(
+                "Deprecated feature in POT 0.9.4: weights ps[i] are lists and should be arrays "
+                "from a supported backend (e.g numpy)."
+            )
+        pss = [as_float(x, f"ps[{i}]", ndim=1) for i, x in enumerate(ps)]
+    pb = None if p is None else as_float(p, "p", ndim=1)
+    S = len(cs)
+    weights = [1.0 / S] * S if lambdas is None else [real(w, "lambdas") for w in lambdas]
+    if fixed_structure and init_C is None:
+        raise ValueError("If C is fixed it must be provided in init_C")
+    if fixed_features and init_X is None:
+        raise ValueError("If X is fixed it must be provided in init_X")
+    if init_C is None:
+        x = _random_state(random_state).randn(N, 2)
+        C0 = _sq_distances(x, x)
+    else:
+        C0 = as_float(init_C, "init_C", ndim=2)
+    X0 = np.zeros((N, ys[0].shape[1])) if init_X is None else as_float(init_X, "init_X", ndim=2)
+    X, C, T, _values, errors, losses, _n_iter, _converged = _unioma.fgw_barycenter(
+        cs, ys, pss, weights, pb, np.ascontiguousarray(C0), np.ascontiguousarray(X0),
+        real(alpha, "alpha"), loss, check_symmetric(symmetric), count(max_iter, "max_iter"),
+        real(tol, "tol"), stop_criterion, bool(warmstartT), bool(fixed_structure),
+        bool(fixed_features),
+    )
+    if not log:
+        return X, C
+    lg: Dict[str, Any] = {
+        "T": T,
+        "p": np.full(N, 1.0 / N) if pb is None else pb,
+        "Ms": [_sq_distances(X, y) for y in ys],
+    }
+    if stop_criterion == "barycenter":
+        lg["err_feature"] = [e[0] for e in errors]
+        lg["err_structure"] = [e[1] for e in errors]
+    else:
+        prev = [1e15] + losses[:-1]
+        lg["loss"] = list(losses)
+        lg["err_rel_loss"] = [abs(c - q) / q if q != 0 else float("nan") for c, q in zip(losses, prev)]
+    return X, C, lg
 
 
 def gw_pairwise(
