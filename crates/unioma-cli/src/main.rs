@@ -12,6 +12,7 @@ mod error;
 mod examples;
 mod experiment;
 mod kernel;
+mod lowrank;
 mod solve;
 mod train;
 
@@ -37,6 +38,8 @@ enum Command {
     Gw(solve::GwArgs),
     /// Weighted GW barycenter of several structure matrices.
     Barycenter(solve::BarycenterArgs),
+    /// Low-rank GW between two point clouds (memory linear in the points).
+    LowrankGw(lowrank::LowRankArgs),
     /// Datasets: generate (built-in, structural-gap, MuJoCo), import, inspect, preview, baseline.
     Data {
         #[command(subcommand)]
@@ -115,6 +118,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Gw(a) => solve::gw(a),
         Command::Barycenter(a) => solve::barycenter(a),
+        Command::LowrankGw(a) => lowrank::lowrank_gw(a),
         Command::Kernel(a) => kernel::kernel(a),
         Command::Data { which } => data::run(which),
         Command::Demo(a) => solve::demo(a),

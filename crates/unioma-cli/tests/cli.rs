@@ -913,3 +913,71 @@ fn gw_fused_and_semirelaxed_from_the_command_line() {
         assert!(err.contains(needle), "{a:?}: {err}");
     }
 }
+
+#[test]
+fn lowrank_gw_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cloud = |n: usize, d: usize, k: f64| {
+        ndarray::Array2::from_shape_fn((n, d), |(i, j)| {
+            ((i as f64 * 0.73 + j as f64 * 1.3 + k).sin() * 2.0).tanh()
+        })
+    };
+    let (xs, xt) = (dir.path().join("xs.npy"), dir.path().join("xt.npy"));
+    ndarray_npy::write_npy(&xs, &cloud(300, 2, 0.0)).unwrap();
+    ndarray_npy::write_npy(&xt, &cloud(200, 3, 0.5)).unwrap();
+    let prefix = dir.path().join("lr");
+    let out = json_of(&unioma(&[
+        "lowrank-gw",
+        "--xs",
+        s(&xs),
+        "--xt",
+        s(&xt),
+        "--rank",
+        "4",
+        "--stop-thr",
+        "0",
+        "--max-iter",
+        "30",
+        "--factors-out",
+        s(&prefix),
+        "--json",
+    ]));
+    assert_eq!(out["iterations"].as_u64(), Some(30), "{out}");
+    assert!(out["value"].as_f64().unwrap().is_finite(), "{out}");
+    // The factors: Q diag(1/g) Rᵀ is a coupling of the uniform weights, to Dykstra's default
+    // threshold (1e-3 on the L1 errors of the marginals).
+    let read = |suffix: &str| -> ndarray::ArrayD<f64> {
+        ndarray_npy::read_npy(dir.path().join(format!("lr{suffix}"))).unwrap()
+    };
+    let (q, r, g) = (read("_Q.npy"), read("_R.npy"), read("_g.npy"));
+    assert_eq!(
+        (q.shape(), r.shape(), g.shape()),
+        (&[300, 4][..], &[200, 4][..], &[4][..])
+    );
+    let q = q.into_dimensionality::<ndarray::Ix2>().unwrap();
+    let r = r.into_dimensionality::<ndarray::Ix2>().unwrap();
+    let g = g.into_dimensionality::<ndarray::Ix1>().unwrap();
+    let plan = (&q / &g).dot(&r.t());
+    let rows = plan.sum_axis(ndarray::Axis(1));
+    let l1: f64 = rows.iter().map(|v| (v - 1.0 / 300.0).abs()).sum();
+    assert!(l1 <= 1e-3 && (plan.sum() - 1.0).abs() <= 1e-3, "{l1}");
+    // Bad input is refused by name.
+    let v = dir.path().join("v.npy");
+    ndarray_npy::write_npy(&v, &ndarray::Array1::<f64>::ones(5)).unwrap();
+    for (args, needle) in [
+        (vec!["--xs", s(&v), "--xt", s(&xt)], "2-D array"),
+        (vec!["--xs", s(&xs), "--xt", s(&xt), "--rank", "0"], "rank"),
+        (
+            vec!["--xs", s(&xs), "--xt", s(&xt), "--rank", "201"],
+            "rank",
+        ),
+        (vec!["--xs", s(&xs), "--xt", s(&xt), "--reg", "-1"], "reg"),
+    ] {
+        let mut a = vec!["lowrank-gw"];
+        a.extend(args);
+        let out = unioma(&a);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{a:?}: {err}");
+        assert!(err.contains(needle), "{a:?}: {err}");
+    }
+}
