@@ -24,6 +24,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import warnings  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 
@@ -71,6 +72,10 @@ def main():
     ap.add_argument("--lowrank-sizes", default="1000,10000",
                     help="points per cloud for low-rank GW (rank 10, one run each: POT takes "
                     "seconds at 10^4)")
+    ap.add_argument("--entropic-sizes", default="64,128,256",
+                    help="sizes of the entropic GW rows (epsilon 0.1 and 0.01; empty: none)")
+    ap.add_argument("--barycenter-sizes", default="128",
+                    help="sizes of the barycenter rows (M = 3 and 6) and fused barycenter rows (M = 3)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     rng = np.random.default_rng(0)
@@ -128,6 +133,42 @@ def main():
                 tus.append(tu)
                 worst = max(worst, vu - vp)
             report(f"{name}, N = {n}", statistics.median(tps), statistics.median(tus))
+
+    # Entropic GW (PGD, POT's defaults) at epsilon 0.1 and 0.01: values are reported by the
+    # solvers' own stopping rules, not held to the exact solvers' bar.
+    for eps in (0.1, 0.01):
+        for n in [int(v) for v in args.entropic_sizes.split(",") if v]:
+            a, b = cloud(rng, n), cloud(rng, n, d=3)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # POT's Sinkhorn warns when it hits its cap
+                tp, _, tu, _ = alternating(
+                    lambda: float(ot.gromov.entropic_gromov_wasserstein2(a, b, epsilon=eps)),
+                    lambda: float(gromov.entropic_gromov_wasserstein2(a, b, epsilon=eps)),
+                    args.repeats,
+                )
+            report(f"entropic GW eps {eps}, N = {n}", tp, tu)
+
+    # Barycenters: 10 outer iterations from POT's random start; fused: points as features.
+    for n in [int(v) for v in args.barycenter_sizes.split(",") if v]:
+        for m in (3, 6):
+            cs = [cloud(rng, n, d=2 + i % 3) for i in range(m)]
+            kw = dict(lambdas=[1 / m] * m, max_iter=10, random_state=0)
+            tp, _, tu, _ = alternating(
+                lambda: ot.gromov.gromov_barycenters(n, cs, **kw),
+                lambda: gromov.gromov_barycenters(n, cs, threads=1, **kw),
+                args.repeats,
+            )
+            report(f"barycenter M = {m}, N = {n}", tp, tu)
+        ys = [rng.uniform(size=(n, 3)) for _ in range(3)]
+        cs = [np.sqrt(((y[:, None] - y[None]) ** 2).sum(-1)) for y in ys]
+        kw = dict(lambdas=[1 / 3] * 3, max_iter=10, random_state=0)
+        tp, (xp, cp), tu, (xu, cu) = alternating(
+            lambda: ot.gromov.fgw_barycenters(n, ys, cs, **kw),
+            lambda: gromov.fgw_barycenters(n, ys, cs, **kw),
+            args.repeats,
+        )
+        assert np.allclose(cu, cp, rtol=0, atol=1e-9), "fused barycenter differs from POT's"
+        report(f"fused barycenter M = 3, N = {n}", tp, tu)
 
     pairs = [(cloud(rng, 64), cloud(rng, 64)) for _ in range(20)]
     k = args.calls
