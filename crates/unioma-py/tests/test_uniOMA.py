@@ -212,7 +212,8 @@ def test_float32_embeddings_give_a_float32_loss_near_the_float64_one():
     l64 = t64(fx["features"], [torch.tensor(e, dtype=torch.float64) for e in fx["embeddings"]], 2.5).loss
     l32 = t32(fx["features"], [torch.tensor(e, dtype=torch.float32) for e in fx["embeddings"]], 2.5).loss
     assert l32.dtype == torch.float32
-    assert abs(float(l32) - float(l64)) <= 1e-5 * abs(float(l64))
+    l32, l64 = float(l32.detach()), float(l64.detach())
+    assert abs(l32 - l64) <= 1e-5 * abs(l64)
 
 
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built")
