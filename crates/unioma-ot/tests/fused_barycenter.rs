@@ -1,12 +1,13 @@
 //! The fused GW barycenter against POT 0.9.7's `fgw_barycenters` from the same start (cases
 //! made by `tests/fixtures/make_fgw_barycenter_fixtures.py`), and its refusals.
 
-use std::path::PathBuf;
-
 use ndarray::{array, Array1, Array2};
-use ndarray_npy::read_npy;
 use serde_json::Value;
 use unioma_ot::*;
+
+mod pot;
+
+use pot::{expected, mat, vec1};
 
 const CASES: [&str; 4] = [
     "fgw_bary_3x_12",
@@ -14,18 +15,6 @@ const CASES: [&str; 4] = [
     "fgw_bary_3x_8_kl",
     "fgw_bary_2x_10_fixed_structure",
 ];
-
-fn dir(case: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/pot")
-        .join(case)
-}
-fn mat(case: &str, name: &str) -> Array2<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
-fn vec1(case: &str, name: &str) -> Array1<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
 
 struct Case {
     cs: Vec<Array2<f64>>,
@@ -35,9 +24,7 @@ struct Case {
 }
 
 fn load(case: &str) -> Case {
-    let e: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir(case).join("expected.json")).unwrap())
-            .unwrap();
+    let e: Value = expected(case);
     let s = e["inputs"].as_u64().unwrap() as usize;
     Case {
         cs: (0..s).map(|i| mat(case, &format!("Cs_{i}.npy"))).collect(),

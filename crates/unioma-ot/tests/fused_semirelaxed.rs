@@ -1,28 +1,16 @@
 //! Fused and semi-relaxed GW against POT 0.9.7 (cases made by
 //! `tests/fixtures/make_fused_fixtures.py`, stored in `tests/fixtures/pot`).
 
-use std::path::PathBuf;
-
-use ndarray::{Array1, Array2, Axis};
-use ndarray_npy::read_npy;
+use ndarray::{Array1, Axis};
 use serde_json::Value;
 use unioma_ot::*;
 
-fn dir(case: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/pot")
-        .join(case)
-}
-fn mat(case: &str, name: &str) -> Array2<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
-fn vec1(case: &str, name: &str) -> Array1<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
+mod pot;
+
+use pot::{expected, mat, vec1};
+
 fn runs(case: &str) -> Vec<Value> {
-    let e: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir(case).join("expected.json")).unwrap())
-            .unwrap();
+    let e: Value = expected(case);
     e["runs"].as_array().expect("runs").clone()
 }
 fn loss_of(run: &Value) -> Loss {

@@ -4,10 +4,7 @@
 //!
 //! The figures each test measures are printed (`cargo test -- --nocapture` shows them).
 
-use std::path::PathBuf;
-
 use ndarray::{array, s, Array1, Array2, ArrayView2, Axis};
-use ndarray_npy::read_npy;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 use rand::{Rng, SeedableRng};
@@ -15,21 +12,9 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 use unioma_ot::*;
 
-fn dir(case: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/pot")
-        .join(case)
-}
-fn mat(case: &str, name: &str) -> Array2<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
-fn vec1(case: &str, name: &str) -> Array1<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
-fn expected(case: &str) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(dir(case).join("expected.json")).unwrap())
-        .unwrap()
-}
+mod pot;
+
+use pot::{dir, expected, mat, vec1};
 
 /// The low-rank cases, sorted.
 fn cases() -> Vec<String> {

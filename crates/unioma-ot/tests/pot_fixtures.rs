@@ -1,27 +1,11 @@
 //! The POT 0.9.7 reference cases (computed with POT 0.9.7, stored in `tests/fixtures/pot`).
 
-use std::path::PathBuf;
-
 use ndarray::{Array1, Array2};
-use ndarray_npy::read_npy;
-use serde_json::Value;
 use unioma_ot::*;
 
-fn dir(case: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/pot")
-        .join(case)
-}
-fn mat(case: &str, name: &str) -> Array2<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
-fn vec1(case: &str, name: &str) -> Array1<f64> {
-    read_npy(dir(case).join(name)).unwrap_or_else(|e| panic!("{case}/{name}: {e}"))
-}
-fn expected(case: &str) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(dir(case).join("expected.json")).unwrap())
-        .unwrap()
-}
+mod pot;
+
+use pot::{expected, mat, vec1};
 
 fn max_marginal_error(plan: &Array2<f64>, p: &Array1<f64>, q: &Array1<f64>) -> f64 {
     let rows = plan.sum_axis(ndarray::Axis(1));
