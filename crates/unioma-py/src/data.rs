@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use unioma_data::TargetData;
 
-use super::{input, solve, value_err, Input};
+use super::{input, inputs, solve, value_err, Input};
 
 /// An opened dataset folder (the Python class `unioma.data.Dataset` wraps it).
 #[pyclass(module = "unioma._unioma", name = "DatasetHandle", frozen)]
@@ -68,11 +68,7 @@ pub(crate) fn standardize<'py>(
     xs: Vec<Bound<'py, PyAny>>,
 ) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
     let train: Input<'py, Ix2> = input("train", train)?;
-    let xs: Vec<Input<'py, Ix2>> = xs
-        .iter()
-        .enumerate()
-        .map(|(i, x)| input(&format!("xs[{i}]"), x))
-        .collect::<PyResult<_>>()?;
+    let xs: Vec<Input<'py, Ix2>> = inputs("xs", &xs)?;
     let tv = train.view();
     let views: Vec<_> = xs.iter().map(|x| x.view()).collect();
     let out = solve(py, || -> unioma_kernels::Result<Vec<Array2<f64>>> {

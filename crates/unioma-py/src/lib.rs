@@ -67,6 +67,32 @@ fn input2<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Input<'py, Ix2>>
     input::<Ix2>(name, obj)
 }
 
+/// Each of `objs` as an array named `name[i]` in errors.
+fn inputs<'py, D: ndarray::Dimension>(
+    name: &str,
+    objs: &[Bound<'py, PyAny>],
+) -> PyResult<Vec<Input<'py, D>>> {
+    objs.iter()
+        .enumerate()
+        .map(|(i, o)| input::<D>(&format!("{name}[{i}]"), o))
+        .collect()
+}
+
+/// The marginals `ps` of `count` structures (`None`: all uniform), one per structure.
+fn marginals<'py>(
+    ps: Option<&[Bound<'py, PyAny>]>,
+    count: usize,
+) -> PyResult<Option<Vec<Input<'py, Ix1>>>> {
+    let Some(ps) = ps else { return Ok(None) };
+    if ps.len() != count {
+        return Err(PyValueError::new_err(format!(
+            "ps has {} marginals for {count} structures",
+            ps.len()
+        )));
+    }
+    inputs("ps", ps).map(Some)
+}
+
 fn opt_input<'py, D: ndarray::Dimension>(
     name: &str,
     obj: Option<&Bound<'py, PyAny>>,
@@ -497,28 +523,8 @@ fn barycenter<'py>(
     usize,
     bool,
 )> {
-    let cs: Vec<Input<'py, Ix2>> = cs
-        .iter()
-        .enumerate()
-        .map(|(i, c)| input2(&format!("Cs[{i}]"), c))
-        .collect::<PyResult<_>>()?;
-    let ps: Option<Vec<Input<'py, Ix1>>> = ps
-        .map(|ps| {
-            ps.iter()
-                .enumerate()
-                .map(|(i, p)| input::<Ix1>(&format!("ps[{i}]"), p))
-                .collect::<PyResult<_>>()
-        })
-        .transpose()?;
-    if let Some(ps) = &ps {
-        if ps.len() != cs.len() {
-            return Err(PyValueError::new_err(format!(
-                "ps has {} marginals for {} structures",
-                ps.len(),
-                cs.len()
-            )));
-        }
-    }
+    let cs: Vec<Input<'py, Ix2>> = inputs("Cs", &cs)?;
+    let ps = marginals(ps.as_deref(), cs.len())?;
     let init = opt_input::<Ix2>("init_C", init)?;
     let inputs: Vec<BarycenterInput<'_>> = cs
         .iter()
@@ -614,31 +620,9 @@ fn fgw_barycenter<'py>(
             )))
         }
     };
-    let cs: Vec<Input<'py, Ix2>> = cs
-        .iter()
-        .enumerate()
-        .map(|(i, c)| input2(&format!("Cs[{i}]"), c))
-        .collect::<PyResult<_>>()?;
-    let ys: Vec<Input<'py, Ix2>> = ys
-        .iter()
-        .enumerate()
-        .map(|(i, y)| input2(&format!("Ys[{i}]"), y))
-        .collect::<PyResult<_>>()?;
-    let ps: Option<Vec<Input<'py, Ix1>>> = ps
-        .map(|ps| {
-            ps.iter()
-                .enumerate()
-                .map(|(i, p)| input::<Ix1>(&format!("ps[{i}]"), p))
-                .collect::<PyResult<_>>()
-        })
-        .transpose()?;
-    if ps.as_ref().is_some_and(|ps| ps.len() != cs.len()) {
-        return Err(PyValueError::new_err(format!(
-            "ps has {} marginals for {} structures",
-            ps.as_ref().map_or(0, |p| p.len()),
-            cs.len()
-        )));
-    }
+    let cs: Vec<Input<'py, Ix2>> = inputs("Cs", &cs)?;
+    let ys: Vec<Input<'py, Ix2>> = inputs("Ys", &ys)?;
+    let ps = marginals(ps.as_deref(), cs.len())?;
     let p = opt_input::<Ix1>("p", p)?;
     let (c0, x0) = (input2("init_C", init_c)?, input2("init_X", init_x)?);
     let inputs: Vec<unioma_ot::FusedInput<'_>> = cs
@@ -702,11 +686,7 @@ fn consensus<'py>(
     threads: Option<usize>,
     starts: Option<Vec<Option<Bound<'py, PyAny>>>>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let ks: Vec<Input<'py, Ix2>> = kernels
-        .iter()
-        .enumerate()
-        .map(|(i, c)| input2(&format!("kernels[{i}]"), c))
-        .collect::<PyResult<_>>()?;
+    let ks: Vec<Input<'py, Ix2>> = inputs("kernels", &kernels)?;
     // Each modality's first coupling (size x n_m), or `p qᵀ` where `None`.
     let starts = starts.unwrap_or_default();
     if !starts.is_empty() && starts.len() != ks.len() {
@@ -806,11 +786,7 @@ fn gw_pairwise<'py>(
     threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
-    let cs: Vec<Input<'py, Ix2>> = cs
-        .iter()
-        .enumerate()
-        .map(|(i, c)| input2(&format!("Cs[{i}]"), c))
-        .collect::<PyResult<_>>()?;
+    let cs: Vec<Input<'py, Ix2>> = inputs("Cs", &cs)?;
     let n = cs.len();
     for (i, c) in cs.iter().enumerate() {
         let (r, k) = c.view().dim();

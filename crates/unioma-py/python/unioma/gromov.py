@@ -575,13 +575,52 @@ def _random_state(random_state: Any) -> np.random.RandomState:
     raise ValueError(f"{random_state!r} cannot be used to seed a numpy.random.RandomState")
 
 
-def _pot_random_init(N: int, random_state: Any) -> np.ndarray:
-    """POT's barycenter start for `init_C=None`: squared distances of `N` Gaussian points in
-    the plane, divided by their maximum, from the same random stream."""
+def _sq_distances(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances between the rows of `x` and `y` (POT's `ot.dist`)."""
+    xx, yy = (x * x).sum(axis=1), (y * y).sum(axis=1)
+    return np.maximum(xx[:, None] + yy[None, :] - 2.0 * x @ y.T, 0.0)
+
+
+def _pot_random_structure(N: int, random_state: Any) -> np.ndarray:
+    """POT's random barycenter structure: squared distances of `N` Gaussian points in the
+    plane, from the same random stream."""
     x = _random_state(random_state).randn(N, 2)
-    sq = (x * x).sum(axis=1)
-    c = np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0)
+    return _sq_distances(x, x)
+
+
+def _pot_random_init(N: int, random_state: Any) -> np.ndarray:
+    """`gromov_barycenters`' start for `init_C=None`: POT's random structure divided by its
+    maximum."""
+    c = _pot_random_structure(N, random_state)
     return c / c.max()
+
+
+def _barycenter_options(fname: str, stop_criterion: str, armijo: bool, verbose: bool) -> None:
+    """The options the barycenters share: POT's stopping rules, no Armijo search, no prints."""
+    if stop_criterion not in ["barycenter", "loss"]:
+        raise ValueError(
+            f"Unknown `stop_criterion='{stop_criterion}'`. Use one of: {{'barycenter', 'loss'}}."
+        )
+    if armijo:
+        raise NotImplementedError(f"{fname}: armijo=True is not supported")
+    if verbose:
+        raise NotImplementedError(f"{fname}: verbose=True is not supported")
+
+
+def _input_marginals(ps: Optional[Sequence[ArrayLike]]) -> Optional[List[np.ndarray]]:
+    """The inputs' marginals `ps` of a barycenter as 1-d arrays (`None`: uniform)."""
+    if ps is None:
+        return None
+    if len(ps) > 0 and isinstance(ps[0], list):
+        raise ValueError(
+            "Deprecated feature in POT 0.9.4: weights ps[i] are lists and should be arrays "
+            "from a supported backend (e.g numpy)."
+        )
+    return [as_float(x, f"ps[{i}]", ndim=1) for i, x in enumerate(ps)]
+
+
+def _barycenter_weights(lambdas: Optional[Sequence[float]], count_: int) -> List[float]:
+    return [1.0 / count_] * count_ if lambdas is None else [real(w, "lambdas") for w in lambdas]
 
 
 def gromov_barycenters(
@@ -612,14 +651,7 @@ def gromov_barycenters(
     (couplings at the returned `C`), `log["p"]`, `log["gw_dists"]`, `log["objective"]`,
     `log["n_iter"]`, `log["converged"]`. `threads` (unioma's) spreads the inputs' couplings."""
     no_extra("gromov_barycenters", kwargs)
-    if stop_criterion not in ["barycenter", "loss"]:
-        raise ValueError(
-            f"Unknown `stop_criterion='{stop_criterion}'`. Use one of: {{'barycenter', 'loss'}}."
-        )
-    if armijo:
-        raise NotImplementedError("gromov_barycenters: armijo=True is not supported")
-    if verbose:
-        raise NotImplementedError("gromov_barycenters: verbose=True is not supported")
+    _barycenter_options("gromov_barycenters", stop_criterion, armijo, verbose)
     check_symmetric(symmetric)
     loss = check_loss(loss_fun)
     N = count(N, "N")
@@ -631,22 +663,14 @@ def gromov_barycenters(
             "from a supported backend (e.g numpy)."
         )
     cs = [as_float(c, f"Cs[{i}]") for i, c in enumerate(Cs)]
-    pss = None
-    if ps is not None:
-        if len(ps) > 0 and isinstance(ps[0], list):
-            raise ValueError(
-                "Deprecated feature in POT 0.9.4: weights ps[i] are lists and should be arrays "
-                "from a supported backend (e.g numpy)."
-            )
-        pss = [as_float(x, f"ps[{i}]") for i, x in enumerate(ps)]
+    pss = _input_marginals(ps)
     if p is not None:
         pb = as_float(p, "p", ndim=1)
         if pb.shape != (N,) or not np.allclose(pb, 1.0 / N, rtol=0, atol=1e-12):
             raise NotImplementedError(
                 "gromov_barycenters: only the uniform barycenter marginal p is supported"
             )
-    S = len(cs)
-    weights = [1.0 / S] * S if lambdas is None else [real(w, "lambdas") for w in lambdas]
+    weights = _barycenter_weights(lambdas, len(cs))
     init = _pot_random_init(N, random_state) if init_C is None else as_float(init_C, "init_C")
     C, objective, values, couplings, n_iter, converged = _unioma.barycenter(
         cs,
@@ -671,11 +695,6 @@ def gromov_barycenters(
         "converged": converged,
     }
     return C, lg
-
-
-def _sq_distances(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    xx, yy = (x * x).sum(axis=1), (y * y).sum(axis=1)
-    return np.maximum(xx[:, None] + yy[None, :] - 2.0 * x @ y.T, 0.0)
 
 
 def fgw_barycenters(
@@ -712,14 +731,7 @@ def fgw_barycenters(
     `err_structure` (or `loss` / `err_rel_loss` with `stop_criterion="loss"`); POT's
     per-round couplings `Ts_iter` are not kept."""
     no_extra("fgw_barycenters", kwargs)
-    if stop_criterion not in ["barycenter", "loss"]:
-        raise ValueError(
-            f"Unknown `stop_criterion='{stop_criterion}'`. Use one of: {{'barycenter', 'loss'}}."
-        )
-    if armijo:
-        raise NotImplementedError("fgw_barycenters: armijo=True is not supported")
-    if verbose:
-        raise NotImplementedError("fgw_barycenters: verbose=True is not supported")
+    _barycenter_options("fgw_barycenters", stop_criterion, armijo, verbose)
     loss = check_loss(loss_fun)
     N = count(N, "N")
     if len(Cs) == 0 or len(Ys) == 0:
@@ -731,24 +743,15 @@ def fgw_barycenters(
         )
     cs = [as_float(c, f"Cs[{i}]", ndim=2) for i, c in enumerate(Cs)]
     ys = [as_float(y, f"Ys[{i}]", ndim=2) for i, y in enumerate(Ys)]
-    pss = None
-    if ps is not None:
-        if len(ps) > 0 and isinstance(ps[0], list):
-            raise ValueError(
-                "Deprecated feature in POT 0.9.4: weights ps[i] are lists and should be arrays "
-                "from a supported backend (e.g numpy)."
-            )
-        pss = [as_float(x, f"ps[{i}]", ndim=1) for i, x in enumerate(ps)]
+    pss = _input_marginals(ps)
     pb = None if p is None else as_float(p, "p", ndim=1)
-    S = len(cs)
-    weights = [1.0 / S] * S if lambdas is None else [real(w, "lambdas") for w in lambdas]
+    weights = _barycenter_weights(lambdas, len(cs))
     if fixed_structure and init_C is None:
         raise ValueError("If C is fixed it must be provided in init_C")
     if fixed_features and init_X is None:
         raise ValueError("If X is fixed it must be provided in init_X")
     if init_C is None:
-        x = _random_state(random_state).randn(N, 2)
-        C0 = _sq_distances(x, x)
+        C0 = _pot_random_structure(N, random_state)
     else:
         C0 = as_float(init_C, "init_C", ndim=2)
     X0 = np.zeros((N, ys[0].shape[1])) if init_X is None else as_float(init_X, "init_X", ndim=2)
