@@ -200,13 +200,30 @@ class UniOMA(torch.nn.Module):
 
     # -- inputs -----------------------------------------------------------------------------
 
-    def _check_lists(self, inputs: Sequence[Any], embeddings: Sequence[Any]) -> None:
+    def _input_rows(self, inputs: Sequence[Any]) -> Dict[str, int]:
+        """Checks one 2-d entry per modality; the rows of each that is not a precomputed
+        kernel, by modality."""
         m = len(self.modalities)
-        for what, xs in (("inputs", inputs), ("embeddings", embeddings)):
-            if len(xs) != m:
-                raise ValueError(
-                    f"{what} has {len(xs)} entries but the module was built for {m} modalities {self.modalities}"
-                )
+        if len(inputs) != m:
+            raise ValueError(
+                f"inputs has {len(inputs)} entries but the module was built for {m} modalities {self.modalities}"
+            )
+        rows = {}
+        for name, kind, x in zip(self.modalities, self.input_kernels, inputs):
+            shape = tuple(x.shape) if hasattr(x, "shape") else None
+            if shape is None or len(shape) != 2:
+                raise ValueError(f"inputs of '{name}' must be a 2-d array or tensor, got {shape}")
+            if kind != "precomputed":
+                rows[name] = shape[0]
+        return rows
+
+    def _check_lists(self, inputs: Sequence[Any], embeddings: Sequence[Any]) -> None:
+        input_rows = self._input_rows(inputs)
+        m = len(self.modalities)
+        if len(embeddings) != m:
+            raise ValueError(
+                f"embeddings has {len(embeddings)} entries but the module was built for {m} modalities {self.modalities}"
+            )
         for name, z in zip(self.modalities, embeddings):
             if not isinstance(z, torch.Tensor) or z.dim() != 2 or not z.is_floating_point():
                 what = tuple(z.shape) if isinstance(z, torch.Tensor) else type(z).__name__
@@ -217,12 +234,9 @@ class UniOMA(torch.nn.Module):
         n = next(iter(rows.values()))
         if n < 2:
             raise ValueError(f"a batch needs at least 2 samples, got {n}")
-        for name, kind, x in zip(self.modalities, self.input_kernels, inputs):
-            shape = tuple(x.shape) if hasattr(x, "shape") else None
-            if shape is None or len(shape) != 2:
-                raise ValueError(f"inputs of '{name}' must be a 2-d array or tensor, got {shape}")
-            if kind != "precomputed" and shape[0] != n:
-                raise ValueError(f"inputs of '{name}' has {shape[0]} rows for a batch of {n} embeddings")
+        for name, r in input_rows.items():
+            if r != n:
+                raise ValueError(f"inputs of '{name}' has {r} rows for a batch of {n} embeddings")
 
     @staticmethod
     def _host(x: Any) -> np.ndarray:
@@ -290,16 +304,7 @@ class UniOMA(torch.nn.Module):
         backward pass and the optimiser (the Rust solver releases the GIL), as the trainer's
         default `structure.prefetch = true` does, and `C*` uses lambda one step old."""
         given, inputs = inputs, _arrays(inputs)
-        m = len(self.modalities)
-        if len(inputs) != m:
-            raise ValueError(f"inputs has {len(inputs)} entries but the module was built for {m} modalities {self.modalities}")
-        rows = set()
-        for name, kind, x in zip(self.modalities, self.input_kernels, inputs):
-            shape = tuple(x.shape) if hasattr(x, "shape") else None
-            if shape is None or len(shape) != 2:
-                raise ValueError(f"inputs of '{name}' must be a 2-d array or tensor, got {shape}")
-            if kind != "precomputed":
-                rows.add(shape[0])
+        rows = set(self._input_rows(inputs).values())
         if len(rows) > 1:
             raise ValueError(f"the modalities' inputs have different batch sizes {sorted(rows)}")
         size, _ = distributed.world(self.process_group)
