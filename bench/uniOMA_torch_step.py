@@ -2,18 +2,22 @@
 encoders (two hidden layers of `--hidden`, embedding 16), a pairwise InfoNCE loss, AdamW, on
 the CPU.
 
-Three steps on the same batches and weights:
+Steps on the same batches and weights:
   plain    the contrastive step alone;
   unioma   + UniOMA at the trainer's defaults (pairing couplings, solved barycenter);
   prefetch the same with the next batch's stage 1 started before backward (`UniOMA.prefetch`),
            as the trainer's default `structure.prefetch = true`;
+  graph, graph-prefetch (--compare-graph) the same two with stage 2 as torch expressions
+           (`UniOMA.host_terms = False`, as for embeddings on a GPU);
   pot      + the same term written with POT (what a user would write today):
            ot.gromov.gromov_barycenters for C* (5 iterations, lambda weights) and
            ot.gromov.gromov_wasserstein per modality, the GW value at that fixed plan in torch.
 
-Prints per-step medians and the ratios against plain and pot.
+Each kind keeps its own encoders and optimiser and runs in blocks taken in turn (`--rounds`),
+so that a drift of the machine's speed meets every kind alike. Prints per-step medians and the
+ratios against plain and pot.
 
-    python bench/uniOMA_torch_step.py [--steps 30] [--batch 128] [--hidden 64]
+    python bench/uniOMA_torch_step.py [--steps 30] [--rounds 5] [--batch 128] [--hidden 64]
         [--torch-threads T] [--threads T] [--json]
 """
 
@@ -86,29 +90,41 @@ class PotTerm:
         return lc + self.alpha * s
 
 
-def run(kind, batches, steps, hidden, threads):
-    enc = encoders(hidden)
-    opt = torch.optim.AdamW(enc.parameters(), lr=1e-3)
-    term = PotTerm(3) if kind == "pot" else UniOMA(["a", "b", "c"], threads=threads) if kind != "plain" else None
-    times = []
-    for s in range(steps):
-        xs = batches[s % len(batches)]
-        t = time.perf_counter()
-        zs = [e(x) for e, x in zip(enc, xs)]
-        lc = contrastive(zs)
-        if kind in ("unioma", "prefetch"):
-            loss = term(xs, zs, lc).loss
-            if kind == "prefetch":
-                term.prefetch(batches[(s + 1) % len(batches)])
-        elif kind == "pot":
-            loss = term(xs, zs, lc)
-        else:
-            loss = lc
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times[2:])
+class Runner:
+    """One kind of step with its own encoders, optimiser and term, stepped in blocks."""
+
+    def __init__(self, kind, batches, hidden, threads):
+        self.kind, self.batches, self.s = kind, batches, 0
+        self.enc = encoders(hidden)
+        self.opt = torch.optim.AdamW(self.enc.parameters(), lr=1e-3)
+        self.term = None
+        if kind == "pot":
+            self.term = PotTerm(3)
+        elif kind != "plain":
+            self.term = UniOMA(["a", "b", "c"], threads=threads)
+            self.term.host_terms = not kind.startswith("graph")
+        self.times = []
+
+    def steps(self, count):
+        b = self.batches
+        for _ in range(count):
+            xs = b[self.s % len(b)]
+            t = time.perf_counter()
+            zs = [e(x) for e, x in zip(self.enc, xs)]
+            lc = contrastive(zs)
+            if self.kind == "pot":
+                loss = self.term(xs, zs, lc)
+            elif self.term is not None:
+                loss = self.term(xs, zs, lc).loss
+                if self.kind.endswith("prefetch"):
+                    self.term.prefetch(b[(self.s + 1) % len(b)])
+            else:
+                loss = lc
+            self.opt.zero_grad()
+            loss.backward()
+            self.opt.step()
+            self.times.append(time.perf_counter() - t)
+            self.s += 1
 
 
 def main():
@@ -118,25 +134,39 @@ def main():
     ap.add_argument("--hidden", type=int, default=64, help="hidden width of the MLP encoders (two layers)")
     ap.add_argument("--torch-threads", type=int, default=None, help="torch's intra-op threads (default: torch's)")
     ap.add_argument("--threads", type=int, default=None, help="threads of the barycenter solves (default: every core)")
+    ap.add_argument("--rounds", type=int, default=5, help="blocks of steps per kind, interleaved")
+    ap.add_argument("--compare-graph", action="store_true",
+                    help="also the term as torch expressions (UniOMA.host_terms = False: graph, graph-prefetch)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     if a.torch_threads:
         torch.set_num_threads(a.torch_threads)
     batches = [data(a.batch, s) for s in range(4)]
     kinds = ("plain", "unioma", "prefetch", "pot")
-    run("plain", batches, 10, a.hidden, a.threads)  # warm-up: torch's first steps are slow
-    r = {k: run(k, batches, a.steps, a.hidden, a.threads) for k in kinds}
-    for k in ("unioma", "prefetch"):
+    if a.compare_graph:
+        kinds += ("graph", "graph-prefetch")
+    runners = {k: Runner(k, batches, a.hidden, a.threads) for k in kinds}
+    for r in runners.values():
+        r.steps(5)  # warm-up: torch's first steps are slow
+        r.times.clear()
+    # Blocks of each kind in turn, so that a drift of the machine's speed meets every kind.
+    block = max(1, a.steps // a.rounds)
+    for _ in range(a.rounds):
+        for k in kinds:
+            runners[k].steps(block if k != "pot" else max(1, block // 4))
+    r = {k: statistics.median(runners[k].times) for k in kinds}
+    measured = [k for k in kinds if k not in ("plain", "pot")]
+    for k in measured:
         r[f"{k}_over_plain"] = r[k] / r["plain"]
         r[f"pot_over_{k}"] = r["pot"] / r[k]
     if a.json:
         print(json.dumps(r))
         return
     print(f"B = {a.batch}, M = 3, MLP hidden {a.hidden}, torch threads {torch.get_num_threads()}, "
-          f"barycenter threads {a.threads or 'all'}, median of {a.steps - 2} steps")
+          f"barycenter threads {a.threads or 'all'}, median of {a.steps} steps per kind in {a.rounds} interleaved blocks")
     for k in kinds:
         print(f"  {k:8s} {1e3 * r[k]:8.2f} ms/step")
-    for k in ("unioma", "prefetch"):
+    for k in measured:
         print(f"  {k} / plain {r[k + '_over_plain']:.2f}x   pot / {k} {r['pot_over_' + k]:.1f}x")
 
 

@@ -8,6 +8,8 @@
 //! - [`tck`]: the Time Series Cluster Kernel for series with missing values;
 //! - [`images`]: pixel features for the image RBF, optionally through a pretrained encoder
 //!   read from a local safetensors file;
+//! - [`embedding`]: the embedding kernel `K_z` and the GW term against a consensus at a fixed
+//!   coupling, with its gradient in closed form;
 //! - [`metrics`]: linear CKA, k-NN overlap, GW between kernels, the trace term.
 //!
 //! Formulas, defaults and the reference test values: `docs/kernels.md` in the repository.
@@ -23,6 +25,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod embedding;
 pub mod error;
 pub mod images;
 pub mod metrics;

@@ -960,6 +960,139 @@ fn unit_gram<'py>(py: Python<'py>, f: &Bound<'py, PyAny>) -> PyResult<Bound<'py,
     Ok(k.into_pyarray(py))
 }
 
+/// Grads and plans of [`embedding_gw_terms`].
+type TermsOut<'py> = (
+    Vec<f64>,
+    Vec<Bound<'py, PyArray2<f64>>>,
+    Option<Vec<Bound<'py, PyArray2<f64>>>>,
+);
+
+/// The GW terms `d_m = GW(C*, K_z^m)` of each modality's raw embeddings `zs[m]` (`(N, d_m)`)
+/// against the consensus `cstar` (`N x N`), each with `∂d_m/∂z_m` in closed form, the couplings
+/// held fixed: at the pairing of samples (`couplings="pairing"`), or solved by exact GW
+/// (uniform marginals, `C*` symmetrised, from the pairing with `start="pairing"`, else from
+/// `p qᵀ`) and held. One call for all modalities, on rayon's threads without the GIL: the
+/// training step's `K_z` forward and backward. `names` label the modalities in errors. Returns
+/// `(values, grads, plans)`, `plans` `None` at the pairing.
+#[pyfunction]
+#[pyo3(signature = (cstar, zs, names, kernel="rbf", gamma_max=16.0, couplings="pairing", start="pairing", max_iter=1000))]
+#[allow(clippy::too_many_arguments)]
+fn embedding_gw_terms<'py>(
+    py: Python<'py>,
+    cstar: &Bound<'py, PyAny>,
+    zs: Vec<Bound<'py, PyAny>>,
+    names: Vec<String>,
+    kernel: &str,
+    gamma_max: f64,
+    couplings: &str,
+    start: &str,
+    max_iter: usize,
+) -> PyResult<TermsOut<'py>> {
+    use unioma_kernels::embedding::{fixed_plan_term, Kernel};
+    let kernel = match kernel {
+        "rbf" => Kernel::Rbf { gamma_max },
+        "cosine" => Kernel::Cosine,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown embedding kernel '{other}' (expected 'rbf' or 'cosine')"
+            )))
+        }
+    };
+    let solved = match couplings {
+        "pairing" => false,
+        "solved" => true,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown couplings '{other}' (expected 'pairing' or 'solved')"
+            )))
+        }
+    };
+    let from_pairing = match start {
+        "pairing" => true,
+        "product" => false,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown coupling start '{other}' (expected 'pairing' or 'product')"
+            )))
+        }
+    };
+    if names.len() != zs.len() {
+        return Err(PyValueError::new_err(format!(
+            "{} names for {} embeddings",
+            names.len(),
+            zs.len()
+        )));
+    }
+    let c = input2("cstar", cstar)?;
+    let zs = inputs::<Ix2>("zs", &zs)?;
+    let (cv, zv): (_, Vec<_>) = (c.view(), zs.iter().map(|z| z.view()).collect());
+    let opts = gw_options("square_loss", Some(true), max_iter, 1e-9, 1e-9)?;
+    let terms = solve(py, || {
+        use unioma_kernels::embedding::{unit_rows, UnitKernel};
+        // Checked once here rather than named as every modality's error below.
+        if cv.nrows() != cv.ncols() || cv.iter().any(|v| !v.is_finite()) {
+            return Err(format!(
+                "cstar must be a square matrix of finite values, got shape {:?}",
+                cv.shape()
+            ));
+        }
+        let sym = solved.then(|| (&cv + &cv.t()) * 0.5);
+        let term = |(z, name): (&ArrayView2<'_, f64>, &String)| -> Result<_, String> {
+            let at = |e: &dyn std::fmt::Display| format!("embeddings of '{name}': {e}");
+            if let Some(((i, j), v)) = z.indexed_iter().find(|(_, v)| !v.is_finite()) {
+                return Err(format!(
+                    "embeddings of '{name}' hold NaN or infinite values ({v} at [{i}, {j}])"
+                ));
+            }
+            let plan = match &sym {
+                Some(sym) => {
+                    let n = sym.nrows();
+                    let k = UnitKernel::of(unit_rows(*z).0.view(), kernel);
+                    let start = from_pairing.then(|| Array2::<f64>::eye(n) / n as f64);
+                    let r = unioma_ot::gromov_wasserstein_from(
+                        sym.view(),
+                        k.kernel().view(),
+                        None,
+                        None,
+                        start
+                            .as_ref()
+                            .filter(|_| k.kernel().nrows() == n)
+                            .map(|s| s.view()),
+                        &opts,
+                    )
+                    .map_err(|e| at(&e))?;
+                    Some(r.plan)
+                }
+                _ => None,
+            };
+            let t = fixed_plan_term(cv, *z, plan.as_ref().map(|p| p.view()), kernel)
+                .map_err(|e| at(&e))?;
+            Ok((t.value, t.grad, plan))
+        };
+        // Small batches run here: handing a 0.1 ms job to rayon's sleeping workers costs
+        // about as much as the job (solved couplings and large batches are worth it).
+        if solved || cv.nrows() >= 512 {
+            zv.par_iter()
+                .zip(names.par_iter())
+                .map(term)
+                .collect::<Result<Vec<_>, String>>()
+        } else {
+            zv.iter().zip(names.iter()).map(term).collect()
+        }
+    })?
+    .map_err(PyValueError::new_err)?;
+    let values = terms.iter().map(|t| t.0).collect();
+    let mut grads = Vec::with_capacity(terms.len());
+    let mut plans = solved.then(|| Vec::with_capacity(terms.len()));
+    for (_, g, p) in terms {
+        grads.push(g.into_pyarray(py));
+        if let (Some(ps), Some(p)) = (plans.as_mut(), p) {
+            ps.push(p.into_pyarray(py));
+        }
+    }
+    Ok((values, grads, plans))
+}
+
 /// The entropic OT plan of a cost matrix `(n1, n2)` with uniform marginals (log-domain
 /// Sinkhorn, `max_iter` sweeps at most; rows exact, columns within `tol` in L1): Pairwise-OT's
 /// plan. Returns `(plan, iterations, converged)`.
@@ -1137,6 +1270,7 @@ fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rbf, m)?)?;
     m.add_function(wrap_pyfunction!(unit_gram, m)?)?;
     m.add_function(wrap_pyfunction!(entropic_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(embedding_gw_terms, m)?)?;
     m.add_function(wrap_pyfunction!(data::standardize, m)?)?;
     m.add_function(wrap_pyfunction!(data::pooled_pixels, m)?)?;
     m.add_class::<data::DatasetHandle>()?;

@@ -54,10 +54,12 @@ def test_the_fixtures_are_there():
     assert len(CASES) >= 5, f"no parity fixtures under {PARITY}"
 
 
+@pytest.mark.parametrize("host", [True, False], ids=["host-terms", "torch-graph"])
 @pytest.mark.parametrize("name", CASES)
-def test_loss_parts_and_gradients_are_the_trainers(name):
+def test_loss_parts_and_gradients_are_the_trainers(name, host):
     fx = load(name)
     term = module_of(fx)
+    term.host_terms = host
     term.w.copy_(torch.tensor(fx["w"], dtype=torch.float64))
     z = [torch.tensor(e, dtype=torch.float64, requires_grad=True) for e in fx["embeddings"]]
     lc = torch.tensor(fx["contrastive"], dtype=torch.float64)
@@ -89,6 +91,35 @@ def random_batch(seed, n=24, dtype=torch.float64):
     x = [torch.randn(n, d, generator=g, dtype=dtype) for d in (5, 3)]
     z = [xi @ torch.randn(xi.shape[1], 4, generator=g, dtype=dtype) + 0.3 * torch.randn(n, 4, generator=g, dtype=dtype) for xi in x]
     return x, z
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "cosine"])
+@pytest.mark.parametrize("couplings", ["pairing", "solved"])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_host_terms_equal_the_torch_graph(kernel, couplings, dtype):
+    # Stage 2 in one Rust call against the same term as torch expressions: loss, d_m, plans,
+    # the embeddings' gradients and lambda's step, on two steps (the second at a learned w).
+    results = []
+    for host in (True, False):
+        term = UniOMA(["a", "b"], couplings=couplings, embedding_kernel=kernel, threads=1)
+        term.host_terms = host
+        got = []
+        for s in range(2):
+            x, z = random_batch(10 + s, dtype=dtype)
+            z = [zi.clone().requires_grad_() for zi in z]
+            o = term(x, z, torch.tensor(3.0, dtype=dtype))
+            o.loss.backward()
+            got.append((float(o.loss.detach()), o.gw.numpy(), [p.numpy() for p in o.plans], [zi.grad.double().numpy() for zi in z], term.w.numpy().copy()))
+        results.append(got)
+    tol = 1e-10 if dtype == torch.float64 else 2e-5
+    for (lh, dh, ph, gh, wh), (lt, dt, pt, gt, wt) in zip(*results):
+        assert abs(lh - lt) <= tol * abs(lt)
+        np.testing.assert_allclose(dh, dt, rtol=tol)
+        for a, b in zip(ph, pt):
+            np.testing.assert_allclose(a, b, atol=1e-12)
+        for a, b in zip(gh, gt):
+            np.testing.assert_allclose(a, b, rtol=0, atol=tol * np.abs(b).max())
+        np.testing.assert_allclose(wh, wt, rtol=0, atol=tol)
 
 
 def test_a_resumed_module_continues_exactly():
@@ -179,9 +210,11 @@ def test_lambda_favours_the_modality_that_matches_the_consensus():
         (lambda x, z: ([x[0], torch.ones(24, 3)], z), "input kernel of 'b'"),
     ],
 )
-def test_bad_input_is_refused_by_name(change, match):
+@pytest.mark.parametrize("host", [True, False], ids=["host-terms", "torch-graph"])
+def test_bad_input_is_refused_by_name(change, match, host):
     x, z = random_batch(1)
     term = UniOMA(["a", "b"], threads=1)
+    term.host_terms = host
     x, z = change(x, z)
     with pytest.raises(ValueError, match=match):
         term(x, z, 3.0)

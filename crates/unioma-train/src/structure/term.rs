@@ -6,7 +6,7 @@ use ndarray::Array2;
 use rayon::prelude::*;
 
 use super::couplings::{pairing_columns, pairing_coupling, uneven_rows, Plan};
-use super::embedding::UnitKernel;
+use super::embedding::unit_kernel;
 use super::StructureOptions;
 use crate::config::{CouplingInit, Couplings};
 use crate::error::{Result, TrainError};
@@ -71,7 +71,7 @@ pub(super) fn host_term(
     opts: &StructureOptions,
 ) -> std::result::Result<HostTerm, unioma_ot::OtError> {
     let n = cstar.nrows();
-    let k = UnitKernel::of(
+    let k = unit_kernel(
         zn.view(),
         opts.config.embedding_kernel,
         opts.config.embedding_gamma_max,
@@ -86,7 +86,7 @@ pub(super) fn host_term(
             };
             let r = unioma_ot::gromov_wasserstein_from(
                 cstar.view(),
-                k.k.view(),
+                k.kernel().view(),
                 None,
                 None,
                 start.as_ref().map(|s| s.view()),
@@ -101,16 +101,17 @@ pub(super) fn host_term(
             (Plan::Assigned { col, mass, cols }, None)
         }
     };
-    let q = 1.0 / k.k.nrows() as f64;
+    let kz = k.kernel();
+    let q = 1.0 / kz.nrows() as f64;
     let pull = plan.pull_back(cstar);
     // Square loss at a plan with marginals p, q: sum C*² p p + sum K² q q - 2 <K, G>.
     let value = value.unwrap_or_else(|| {
         let c_term: f64 = cstar.iter().map(|c| c * c).sum::<f64>() / (n * n) as f64;
-        let kk: f64 = k.k.iter().map(|v| v * v).sum();
-        let kg: f64 = k.k.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
+        let kk: f64 = kz.iter().map(|v| v * v).sum();
+        let kg: f64 = kz.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
         c_term + q * q * kk - 2.0 * kg
     });
-    let grad = k.gradient(zn.view(), &pull, q);
+    let grad = k.gradient(zn.view(), &pull, &vec![q; kz.nrows()]);
     let offset = value - (zn * &grad).sum();
     Ok(HostTerm {
         value,

@@ -3,7 +3,7 @@ use ndarray::{Array2, Axis};
 use unioma_kernels::rbf_kernel;
 
 use super::couplings::{pull_back, push_forward, row_assignment};
-use super::embedding::UnitKernel;
+use super::embedding::unit_kernel;
 use super::*;
 use crate::config::{BarycenterCouplings, CouplingInit, Couplings, EmbeddingKernel};
 use crate::host::values;
@@ -166,16 +166,22 @@ fn check_term_and_gradient(kernel: EmbeddingKernel, couplings: Couplings, rows: 
         / &z0
             .map_axis(Axis(1), |r| r.dot(&r).sqrt())
             .insert_axis(Axis(1));
-    let uk = UnitKernel::of(zn0.view(), kernel, o.config.embedding_gamma_max);
+    let uk = unit_kernel(zn0.view(), kernel, o.config.embedding_gamma_max);
     let plan = match couplings {
         Couplings::Solved { .. } => {
-            unioma_ot::gromov_wasserstein(cstar.view(), uk.k.view(), None, None, &o.gw_options())
-                .unwrap()
-                .plan
+            unioma_ot::gromov_wasserstein(
+                cstar.view(),
+                uk.kernel().view(),
+                None,
+                None,
+                &o.gw_options(),
+            )
+            .unwrap()
+            .plan
         }
         Couplings::Pairing => pairing_coupling(n, &rows).unwrap(),
     };
-    let gamma = uk.rbf.as_ref().map(|r| r.1);
+    let gamma = uk.gamma();
     let exact = term_at(&z0, &cstar, &plan, gamma);
     // f32 devices: the embeddings round at ~6e-8 before the host takes them.
     let exact_tol = precision(1e-12, 1e-6).1;

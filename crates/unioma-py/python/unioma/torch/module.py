@@ -7,9 +7,10 @@ Per batch, as `unioma train` does with `structure.prefetch = false`:
 2. stage 1, the consensus `C*`: the GW barycenter of the `K_x^m` weighted by lambda (solved in
    Rust from the pairing of samples, GIL released), or at couplings held at the pairing,
    `C* = sum_m lambda_m K_x^m`;
-3. each embedding kernel `K_z^m` (unit rows, RBF with the capped median heuristic, in the
-   graph) and `d_m = GW(C*, K_z^m)` at a coupling held at the pairing of samples, or solved in
-   Rust and held fixed for the gradient;
+3. each embedding kernel `K_z^m` (unit rows, RBF with the capped median heuristic) and
+   `d_m = GW(C*, K_z^m)` at a coupling held at the pairing of samples, or solved in Rust and
+   held fixed for the gradient: for CPU embeddings in one Rust call with the gradients in
+   closed form (one node of the graph), on other devices as torch expressions there;
 4. `loss = L_c + alpha_eff * (sum_m lambda_m d_m + tau sum_m lambda_m ln lambda_m)` with
    `lambda = softmax(w)`; `alpha_eff` is `alpha` (`alpha_scale = "absolute"`) or fixed on the
    first training step at `alpha L_c / sum_m lambda_m d_m` (`"relative"`).
@@ -66,6 +67,56 @@ class UniOMAOutput(NamedTuple):
     cstar: torch.Tensor
     #: The couplings held for the term (float64, CPU), one per modality.
     plans: List[torch.Tensor]
+
+
+class _HostStructural(torch.autograd.Function):
+    """`sum_m lambda_m d_m (+ tau sum_m lambda_m ln lambda_m)` of CPU embeddings as one node
+    of the graph: every `d_m` in one Rust call (`K_z`, the value and `∂d_m/∂z_m` in closed
+    form, couplings held, as the trainer's `host_term`), lambda and its entropy on the host.
+    The same term as the torch expressions, without their `N x N` operations forward and back
+    and a dozen small nodes. Inputs: `w` (the logits, a leaf whose gradient steps lambda), the
+    consensus, the options, a dict that receives the values and plans, then the embeddings."""
+
+    @staticmethod
+    def forward(ctx, w, cstar, spec, sink, *zs):  # type: ignore[override]
+        names, kernel, gamma_max, couplings, start, max_iter, learn, tau = spec
+        arrays = [
+            z.detach().numpy() if z.dtype in (torch.float32, torch.float64) else z.detach().double().numpy()
+            for z in zs
+        ]
+        values, grads, plans = _unioma.embedding_gw_terms(
+            cstar, arrays, names, kernel, gamma_max, couplings, start, max_iter
+        )
+        d = np.asarray(values)
+        if learn:
+            logits = w.detach().double().cpu().numpy()
+            log_lam = logits - logits.max()
+            log_lam -= np.log(np.exp(log_lam).sum())
+            lam = np.exp(log_lam)
+        else:
+            lam = np.full(len(zs), 1.0 / len(zs))
+        total = float(lam @ d)
+        # dS/dlambda: d, plus the entropy's tau (ln lambda + 1) (the 1 cancels in softmax's
+        # Jacobian).
+        slope = d.copy()
+        if learn and tau > 0:
+            total += tau * float(lam @ log_lam)
+            slope += tau * log_lam
+        ctx.lam, ctx.slope, ctx.learn, ctx.w_device = lam, slope, learn, w.device
+        ctx.grads = [torch.from_numpy(g).to(z.dtype) for g, z in zip(grads, zs)]
+        sink["values"], sink["plans"] = d, plans
+        return torch.tensor(total, dtype=zs[0].dtype)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):  # type: ignore[override]
+        g = float(grad)
+        lam = ctx.lam
+        grad_w = None
+        if ctx.learn and ctx.needs_input_grad[0]:
+            # Softmax's Jacobian: dS/dw_k = lambda_k (s_k - sum_j lambda_j s_j).
+            grad_w = torch.from_numpy(g * lam * (ctx.slope - lam @ ctx.slope)).to(ctx.w_device)
+        return (grad_w, None, None, None, *[(g * float(l)) * gz for l, gz in zip(lam, ctx.grads)])
 
 
 def _arrays(inputs: Sequence[Any]) -> List[Any]:
@@ -179,6 +230,9 @@ class UniOMA(torch.nn.Module):
         self.last_w_grad: Optional[torch.Tensor] = None
         self._executor: Optional[ThreadPoolExecutor] = None
         self._pending: Optional[tuple] = None
+        #: Stage 2 of CPU embeddings in one Rust call per step (`False`: as torch expressions,
+        #: as for embeddings on another device; the two agree to round-off).
+        self.host_terms = True
 
     # -- lambda -----------------------------------------------------------------------------
 
@@ -346,9 +400,12 @@ class UniOMA(torch.nn.Module):
         if size > 1:
             self._agree([v for z in embeddings for v in z.shape] + [v for x in inputs for v in x.shape])
             embeddings = [distributed.all_gather(z, group) for z in embeddings]
-        for name, z in zip(self.modalities, embeddings):
-            if not bool(torch.isfinite(z.detach()).all()):
-                raise ValueError(f"embeddings of '{name}' hold NaN or infinite values")
+        # On the CPU the Rust call of stage 2 checks the values (one pass fewer).
+        on_host = self.host_terms and all(z.device.type == "cpu" for z in embeddings)
+        if not on_host:
+            for name, z in zip(self.modalities, embeddings):
+                if not bool(torch.isfinite(z.detach()).all()):
+                    raise ValueError(f"embeddings of '{name}' hold NaN or infinite values")
         lc = contrastive_loss
         lc_value = float(lc.detach()) if isinstance(lc, torch.Tensor) else real(lc, "contrastive_loss")
         if not math.isfinite(lc_value):
@@ -358,8 +415,7 @@ class UniOMA(torch.nn.Module):
         # lambda, in the graph of a copy of w whose gradient steps w.
         learning = self.training and self.learn_lambda and torch.is_grad_enabled()
         w_leaf = self.w.detach().clone().requires_grad_(learning)
-        lam = self._lambda_of(w_leaf)
-        lam_values = lam.detach().cpu()
+        lam_values = self._lambda_of(self.w.detach()).cpu()
 
         # Stage 1: prefetched for these inputs, or computed here.
         pending, self._pending = self._pending, None
@@ -369,28 +425,28 @@ class UniOMA(torch.nn.Module):
             cstar = self._stage1(self._host_inputs(inputs, embeddings[0].device), n, lam_values)
 
         # Stage 2.
-        ds, plans = [], []
-        for z in embeddings:
-            k = embedding_kernel(z, self.embedding_kernel, self.embedding_gamma_max)
-            c = torch.as_tensor(cstar, device=z.device, dtype=k.dtype)
-            if self.couplings == "pairing":
-                # At T = I / N the square loss is the mean squared entrywise difference.
-                ds.append((c - k).square().mean())
-                plans.append(torch.eye(n, dtype=torch.float64) / n)
+        if on_host:
+            sink: Dict[str, Any] = {}
+            tau = self.lambda_temperature if self.learn_lambda else 0.0
+            spec = (
+                self.modalities, self.embedding_kernel, self.embedding_gamma_max,
+                self.couplings, self.coupling_start, self.gw_max_iter, self.learn_lambda, tau,
+            )
+            structural = _HostStructural.apply(w_leaf, np.asarray(cstar, dtype=np.float64), spec, sink, *embeddings)
+            if sink["plans"] is None:
+                plans = [torch.eye(n, dtype=torch.float64) / n for _ in embeddings]
             else:
-                g0 = np.eye(n) / n if self.coupling_start == "pairing" else None
-                plan = solve_coupling(c, k, self.gw_max_iter, g0)
-                t = torch.as_tensor(plan, device=z.device, dtype=k.dtype)
-                ds.append(fixed_coupling_gw(c, k, t))
-                plans.append(torch.from_numpy(plan))
-        dtype, device = embeddings[0].dtype, embeddings[0].device
-        d = torch.stack([x.to(dtype) for x in ds])
-        d_values = d.detach().to("cpu", torch.float64)
+                plans = [torch.from_numpy(p) for p in sink["plans"]]
+            d_values = torch.from_numpy(sink["values"])
+        else:
+            d, plans = self._graph_terms(cstar, embeddings, n)
+            d_values = d.detach().to("cpu", torch.float64)
+            dtype, device = embeddings[0].dtype, embeddings[0].device
+            structural = (self._lambda_of(w_leaf).to(device=device, dtype=dtype) * d).sum()
+            if self.learn_lambda and self.lambda_temperature > 0:
+                neg_entropy = (torch.softmax(w_leaf, 0) * torch.log_softmax(w_leaf, 0)).sum()
+                structural = structural + self.lambda_temperature * neg_entropy.to(device=device, dtype=dtype)
         weighted = float((lam_values * d_values).sum())
-        structural = (lam.to(device=device, dtype=dtype) * d).sum()
-        if self.learn_lambda and self.lambda_temperature > 0:
-            neg_entropy = (torch.softmax(w_leaf, 0) * torch.log_softmax(w_leaf, 0)).sum()
-            structural = structural + self.lambda_temperature * neg_entropy.to(device=device, dtype=dtype)
 
         alpha_eff = self._alpha_for(lc_value, weighted, size, group)
         loss = structural * alpha_eff
@@ -406,6 +462,25 @@ class UniOMA(torch.nn.Module):
             cstar=torch.as_tensor(np.asarray(cstar, dtype=np.float64)),
             plans=plans,
         )
+
+    def _graph_terms(self, cstar: Any, embeddings: Sequence[torch.Tensor], n: int):
+        """`d_m` as torch expressions of `K_z^m` on the embeddings' device (a GPU's, say)."""
+        ds, plans = [], []
+        for z in embeddings:
+            k = embedding_kernel(z, self.embedding_kernel, self.embedding_gamma_max)
+            c = torch.as_tensor(cstar, device=z.device, dtype=k.dtype)
+            if self.couplings == "pairing":
+                # At T = I / N the square loss is the mean squared entrywise difference.
+                ds.append((c - k).square().mean())
+                plans.append(torch.eye(n, dtype=torch.float64) / n)
+            else:
+                g0 = np.eye(n) / n if self.coupling_start == "pairing" else None
+                plan = solve_coupling(c, k, self.gw_max_iter, g0)
+                t = torch.as_tensor(plan, device=z.device, dtype=k.dtype)
+                ds.append(fixed_coupling_gw(c, k, t))
+                plans.append(torch.from_numpy(plan))
+        dtype = embeddings[0].dtype
+        return torch.stack([x.to(dtype) for x in ds]), plans
 
     def _alpha_for(self, lc: float, weighted: float, size: int, group: Any) -> float:
         if self.alpha_scale == "absolute":

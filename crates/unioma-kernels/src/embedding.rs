@@ -1,0 +1,435 @@
+//! The embedding kernel `K_z` of an encoder's outputs and the square-loss GW term
+//! `d = GW(C*, K_z)` at a coupling held fixed, with its gradient with respect to the raw
+//! embeddings in closed form: what a training step needs from `K_z`, in one pass on the host
+//! instead of an autodiff graph of `N x N` operations.
+//!
+//! Rows are L2-normalised (`zn = z / max(|z|, 1e-12)`); `K_z` is RBF on
+//! `d² = max(2 - 2 znᵢ·znⱼ, 0)` with `gamma = min(1 / median(d²), gamma_max)` (the median of the
+//! `N (N - 1) / 2` pairwise values, held constant in the gradient), or `(1 + cos) / 2`.
+//!
+//! ```
+//! use ndarray::array;
+//! use unioma_kernels::embedding::{fixed_plan_term, Kernel};
+//! let z = array![[1.0, 0.0], [0.0, 2.0], [1.0, 1.0]];
+//! let cstar = array![[1.0, 0.2, 0.5], [0.2, 1.0, 0.5], [0.5, 0.5, 1.0]];
+//! let t = fixed_plan_term(cstar.view(), z.view(), None, Kernel::Cosine).unwrap();
+//! assert!(t.value >= 0.0 && t.grad.dim() == (3, 2));
+//! ```
+
+use ndarray::{Array2, ArrayView2, Axis};
+
+use crate::error::{check_finite, KernelError, Result};
+
+/// Below this norm a row is divided by it instead (torch's `clamp_min(1e-12)`).
+pub const MIN_NORM: f64 = 1e-12;
+
+/// Which `K_z`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Kernel {
+    /// RBF on unit rows, median-heuristic gamma capped at `gamma_max`.
+    ///
+    /// Why the cap: freshly initialised encoders map all samples to nearly one direction, so
+    /// the median distance is tiny and the median heuristic's gamma huge; the GW term's
+    /// gradient grows with gamma and then swamps the contrastive loss.
+    Rbf {
+        /// The largest gamma (the trainer's `structure.embedding_gamma_max`, 16).
+        gamma_max: f64,
+    },
+    /// `(1 + cos) / 2`.
+    Cosine,
+}
+
+impl Kernel {
+    fn check(self) -> Result<()> {
+        match self {
+            Kernel::Rbf { gamma_max } if !(gamma_max.is_finite() && gamma_max > 0.0) => {
+                Err(KernelError::InvalidOption {
+                    name: "gamma_max",
+                    reason: format!("must be positive and finite, got {gamma_max}"),
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Unit rows `zn` of `z` and the norms they were divided by (clamped at [`MIN_NORM`]).
+pub fn unit_rows(z: ArrayView2<'_, f64>) -> (Array2<f64>, Vec<f64>) {
+    let norms: Vec<f64> = z
+        .rows()
+        .into_iter()
+        .map(|r| r.dot(&r).sqrt().max(MIN_NORM))
+        .collect();
+    let mut zn = z.to_owned();
+    for (mut row, &s) in zn.rows_mut().into_iter().zip(&norms) {
+        row /= s;
+    }
+    (zn, norms)
+}
+
+/// The gradient with respect to `z` of a function of `zn = unit_rows(z)`, given its gradient
+/// `g` with respect to `zn`: `(g - zn (zn·g)) / |z|` per row (`g / MIN_NORM` where the norm
+/// was clamped: there `zn` is `z` scaled, not projected).
+pub fn unit_rows_backward(
+    zn: ArrayView2<'_, f64>,
+    norms: &[f64],
+    g: ArrayView2<'_, f64>,
+) -> Array2<f64> {
+    let mut out = g.to_owned();
+    for ((mut o, u), &s) in out.rows_mut().into_iter().zip(zn.rows()).zip(norms) {
+        if s > MIN_NORM {
+            let radial = u.dot(&o);
+            o.scaled_add(-radial, &u);
+        }
+        o /= s;
+    }
+    out
+}
+
+/// `f` of the upper triangle (with the diagonal) of a row-major `n x n` matrix, mirrored.
+fn mirrored(g: &[f64], n: usize, f: impl Fn(f64) -> f64) -> Array2<f64> {
+    let mut out = Array2::zeros((n, n));
+    let o = out.as_slice_mut().expect("standard layout");
+    for i in 0..n {
+        for j in i..n {
+            o[i * n + j] = f(g[i * n + j]);
+        }
+        for j in 0..i {
+            o[i * n + j] = o[j * n + i];
+        }
+    }
+    out
+}
+
+/// An embedding kernel with what its gradient needs.
+#[derive(Debug, Clone)]
+pub struct UnitKernel {
+    k: Array2<f64>,
+    /// The RBF's clamped squared distances and gamma (`None`: the cosine kernel).
+    rbf: Option<(Array2<f64>, f64)>,
+}
+
+impl UnitKernel {
+    /// `K_z` of unit-row embeddings `zn` (`N x d`), built from the upper triangle of
+    /// `zn znᵀ` and mirrored, so exactly symmetric.
+    pub fn of(zn: ArrayView2<'_, f64>, kernel: Kernel) -> Self {
+        let n = zn.nrows();
+        let gram = zn.dot(&zn.t());
+        let g = gram.as_slice().expect("standard layout");
+        let gamma_max = match kernel {
+            Kernel::Cosine => {
+                return UnitKernel {
+                    k: mirrored(g, n, |g| (g + 1.0) / 2.0),
+                    rbf: None,
+                }
+            }
+            Kernel::Rbf { gamma_max } => gamma_max,
+        };
+        let d2 = mirrored(g, n, |g| (2.0 - 2.0 * g).max(0.0));
+        let ds = d2.as_slice().expect("standard layout");
+        let mut upper: Vec<f64> = (0..n)
+            .flat_map(|i| (i + 1..n).map(move |j| ds[i * n + j]))
+            .collect();
+        let med = if upper.is_empty() {
+            1.0
+        } else {
+            let mid = upper.len() / 2;
+            *upper.select_nth_unstable_by(mid, f64::total_cmp).1
+        };
+        let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
+        let k = mirrored(ds, n, |d| (-gamma * d).exp());
+        UnitKernel {
+            k,
+            rbf: Some((d2, gamma)),
+        }
+    }
+
+    /// `K_z`.
+    pub fn kernel(&self) -> &Array2<f64> {
+        &self.k
+    }
+
+    /// Consumes `self` for `K_z`.
+    pub fn into_kernel(self) -> Array2<f64> {
+        self.k
+    }
+
+    /// The RBF's gamma (`None` for the cosine kernel).
+    pub fn gamma(&self) -> Option<f64> {
+        self.rbf.as_ref().map(|(_, g)| *g)
+    }
+
+    /// `∂d/∂zn` of `d = Σ_ij K_ij² q_i q_j - 2 <K, P> + c` at a fixed plan with column
+    /// marginals `q` (`P = Tᵀ C* T`), gamma held: `2 A zn` with
+    /// `A_ij = (∂K_ij/∂G_ij) (2 q_i q_j K_ij - P_ij - P_ji)` for the Gram matrix
+    /// `G = zn znᵀ`. The diagonal is left out: its gradient is radial, which the
+    /// normalisation's backward removes; `d²`'s clamp at 0 passes no gradient where two
+    /// embeddings coincide.
+    pub fn gradient(&self, zn: ArrayView2<'_, f64>, pull: &Array2<f64>, q: &[f64]) -> Array2<f64> {
+        let n = self.k.nrows();
+        let (k, p) = (
+            self.k.as_slice().expect("standard layout"),
+            pull.as_standard_layout(),
+        );
+        let p = p.as_slice().expect("standard layout");
+        let rbf = self
+            .rbf
+            .as_ref()
+            .map(|(d2, gamma)| (d2.as_slice().expect("standard layout"), *gamma));
+        let mut a = Array2::<f64>::zeros((n, n));
+        let o = a.as_slice_mut().expect("standard layout");
+        for i in 0..n {
+            for j in i + 1..n {
+                let kij = k[i * n + j];
+                let slope = match rbf {
+                    None => 0.5,
+                    Some((d2, gamma)) if d2[i * n + j] > 0.0 => 2.0 * gamma * kij,
+                    Some(_) => 0.0,
+                };
+                let v = slope * (2.0 * q[i] * q[j] * kij - p[i * n + j] - p[j * n + i]);
+                o[i * n + j] = v;
+                o[j * n + i] = v;
+            }
+        }
+        a.dot(&zn) * 2.0
+    }
+}
+
+/// The GW term of one modality's embeddings and its gradient ([`fixed_plan_term`]).
+#[derive(Debug, Clone)]
+pub struct FixedPlanTerm {
+    /// `d = GW(C*, K_z)` at the plan.
+    pub value: f64,
+    /// `∂d/∂z` with respect to the raw (not normalised) embeddings, `N x d`.
+    pub grad: Array2<f64>,
+    /// `K_z`.
+    pub kernel: Array2<f64>,
+}
+
+/// `d = Σ_ijkl (C*_ik - K_jl)² T_ij T_kl` for the embedding kernel `K_z` of the raw
+/// embeddings `z` (`n x d`) against the consensus `C*` (`N x N`), at the plan `T` (`N x n`,
+/// its marginals its own) or, with `None`, at the pairing of samples (`T = I / N`, where `d`
+/// is the mean squared entrywise difference); with `∂d/∂z`, the plan and gamma held. A plan
+/// from a solver depends on `K_z` only through its optimality, so by the envelope theorem this
+/// is the gradient of the optimal value wherever the optimal plan is unique.
+///
+/// Errors name the argument: non-square or non-finite `cstar`, non-finite `z`, a plan of the
+/// wrong shape, non-finite or negative, a pairing with `z`'s rows not `N`, a bad `gamma_max`.
+pub fn fixed_plan_term(
+    cstar: ArrayView2<'_, f64>,
+    z: ArrayView2<'_, f64>,
+    plan: Option<ArrayView2<'_, f64>>,
+    kernel: Kernel,
+) -> Result<FixedPlanTerm> {
+    kernel.check()?;
+    let n = cstar.nrows();
+    if cstar.ncols() != n || n == 0 {
+        return Err(KernelError::Shape {
+            name: "cstar",
+            got: cstar.shape().to_vec(),
+            expected: "a non-empty square matrix".into(),
+        });
+    }
+    check_finite("cstar", cstar.iter().copied(), cstar.shape())?;
+    if z.nrows() == 0 || z.ncols() == 0 {
+        return Err(KernelError::Empty { name: "z" });
+    }
+    check_finite("z", z.iter().copied(), z.shape())?;
+    let rows = z.nrows();
+    if let Some(t) = plan {
+        if t.dim() != (n, rows) {
+            return Err(KernelError::Shape {
+                name: "plan",
+                got: t.shape().to_vec(),
+                expected: format!("({n}, {rows}): consensus rows x embedding rows"),
+            });
+        }
+        check_finite("plan", t.iter().copied(), t.shape())?;
+        if let Some((idx, &v)) = t.indexed_iter().find(|(_, &v)| v < 0.0) {
+            return Err(KernelError::Range {
+                name: "plan",
+                reason: format!("negative mass {v} at {idx:?}"),
+            });
+        }
+    } else if rows != n {
+        return Err(KernelError::Shape {
+            name: "z",
+            got: z.shape().to_vec(),
+            expected: format!("{n} rows (the pairing of samples with the {n} x {n} consensus)"),
+        });
+    }
+    let (zn, norms) = unit_rows(z);
+    let uk = UnitKernel::of(zn.view(), kernel);
+    let k = uk.kernel();
+    let (value, pull, q) = match plan {
+        None => {
+            let w = 1.0 / (n * n) as f64;
+            let value = cstar
+                .iter()
+                .zip(k.iter())
+                .map(|(c, k)| (c - k) * (c - k))
+                .sum::<f64>()
+                * w;
+            (value, cstar.mapv(|c| c * w), vec![1.0 / n as f64; n])
+        }
+        Some(t) => {
+            let p = t.sum_axis(Axis(1));
+            let q = t.sum_axis(Axis(0));
+            let pull = t.t().dot(&cstar).dot(&t);
+            let c_term: f64 = cstar
+                .outer_iter()
+                .zip(p.iter())
+                .map(|(row, pi)| {
+                    pi * row
+                        .iter()
+                        .zip(p.iter())
+                        .map(|(c, pj)| c * c * pj)
+                        .sum::<f64>()
+                })
+                .sum();
+            let k_term: f64 = k
+                .outer_iter()
+                .zip(q.iter())
+                .map(|(row, qi)| {
+                    qi * row
+                        .iter()
+                        .zip(q.iter())
+                        .map(|(v, qj)| v * v * qj)
+                        .sum::<f64>()
+                })
+                .sum();
+            let cross: f64 = k.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
+            (c_term + k_term - 2.0 * cross, pull, q.to_vec())
+        }
+    };
+    let g_zn = uk.gradient(zn.view(), &pull, &q);
+    let grad = unit_rows_backward(zn.view(), &norms, g_zn.view());
+    Ok(FixedPlanTerm {
+        value,
+        grad,
+        kernel: uk.into_kernel(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random(rows: usize, cols: usize, seed: u64) -> Array2<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        Array2::from_shape_fn((rows, cols), |_| rng.random_range(-1.0..1.0))
+    }
+
+    fn consensus(n: usize, seed: u64) -> Array2<f64> {
+        let x = random(n, 3, seed);
+        let (zn, _) = unit_rows(x.view());
+        UnitKernel::of(zn.view(), Kernel::Rbf { gamma_max: 4.0 }).into_kernel()
+    }
+
+    /// Central differences of `fixed_plan_term`'s value against its gradient, gamma held
+    /// (the median is recomputed at each probe, so the probes stay small and away from
+    /// median swaps by using the cosine kernel or a capped gamma).
+    fn check_gradient(kernel: Kernel, plan: Option<Array2<f64>>, seed: u64) {
+        let n = 7;
+        let c = consensus(n, seed);
+        let z = random(n, 4, seed + 100);
+        let t =
+            fixed_plan_term(c.view(), z.view(), plan.as_ref().map(|p| p.view()), kernel).unwrap();
+        let h = 1e-6;
+        for i in 0..n {
+            for j in 0..4 {
+                let (mut up, mut down) = (z.clone(), z.clone());
+                up[[i, j]] += h;
+                down[[i, j]] -= h;
+                let f = |z: &Array2<f64>| {
+                    fixed_plan_term(c.view(), z.view(), plan.as_ref().map(|p| p.view()), kernel)
+                        .unwrap()
+                        .value
+                };
+                let fd = (f(&up) - f(&down)) / (2.0 * h);
+                assert!(
+                    (fd - t.grad[[i, j]]).abs() <= 1e-7 * (1.0 + fd.abs()),
+                    "{kernel:?} at ({i}, {j}): finite difference {fd}, gradient {}",
+                    t.grad[[i, j]]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        // A gamma cap below every probe's median heuristic keeps gamma fixed.
+        let capped = Kernel::Rbf { gamma_max: 0.3 };
+        check_gradient(Kernel::Cosine, None, 1);
+        check_gradient(capped, None, 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut plan = Array2::from_shape_fn((7, 7), |_| rng.random_range(0.0..1.0));
+        plan /= plan.sum();
+        check_gradient(Kernel::Cosine, Some(plan.clone()), 3);
+        check_gradient(capped, Some(plan), 4);
+    }
+
+    #[test]
+    fn pairing_equals_the_identity_plan() {
+        let n = 6;
+        let c = consensus(n, 5);
+        let z = random(n, 3, 6);
+        let eye = Array2::<f64>::eye(n) / n as f64;
+        let kernel = Kernel::Rbf { gamma_max: 16.0 };
+        let a = fixed_plan_term(c.view(), z.view(), None, kernel).unwrap();
+        let b = fixed_plan_term(c.view(), z.view(), Some(eye.view()), kernel).unwrap();
+        assert!((a.value - b.value).abs() < 1e-14);
+        assert!((&a.grad - &b.grad).iter().all(|d| d.abs() < 1e-14));
+    }
+
+    #[test]
+    fn kernel_reference_values() {
+        // Unit rows at 90 degrees: d² = 2, cos = 0. Median of one pair is 2: gamma 1/2.
+        let zn = array![[1.0, 0.0], [0.0, 1.0]];
+        let rbf = UnitKernel::of(zn.view(), Kernel::Rbf { gamma_max: 16.0 });
+        assert_eq!(rbf.gamma(), Some(0.5));
+        assert!((rbf.kernel()[[0, 1]] - (-1.0f64).exp()).abs() < 1e-15);
+        let cos = UnitKernel::of(zn.view(), Kernel::Cosine);
+        assert_eq!(cos.kernel(), &array![[1.0, 0.5], [0.5, 1.0]]);
+        // Unit rows scaled by 3 have the same kernel; the gradient is 1/3 and tangential.
+        let c = array![[1.0, 0.9], [0.9, 1.0]];
+        let a = fixed_plan_term(c.view(), zn.view(), None, Kernel::Cosine).unwrap();
+        let b = fixed_plan_term(c.view(), (zn.clone() * 3.0).view(), None, Kernel::Cosine).unwrap();
+        assert_eq!(a.value, b.value);
+        assert!((&a.grad - &(b.grad.clone() * 3.0))
+            .iter()
+            .all(|d| d.abs() < 1e-15));
+        for (g, u) in a.grad.rows().into_iter().zip(zn.rows()) {
+            assert!(g.dot(&u).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn refusals_name_the_argument() {
+        let c = consensus(4, 1);
+        let z = random(4, 2, 2);
+        let k = Kernel::Cosine;
+        let mut bad = z.clone();
+        bad[[2, 1]] = f64::NAN;
+        let e = fixed_plan_term(c.view(), bad.view(), None, k).unwrap_err();
+        assert!(e.to_string().starts_with("z has a non-finite value"), "{e}");
+        let e = fixed_plan_term(c.view(), random(5, 2, 3).view(), None, k).unwrap_err();
+        assert!(e.to_string().contains("z has shape [5, 2]"), "{e}");
+        let e =
+            fixed_plan_term(c.view(), z.view(), Some(Array2::zeros((4, 3)).view()), k).unwrap_err();
+        assert!(e.to_string().contains("plan has shape [4, 3]"), "{e}");
+        let mut neg = Array2::<f64>::eye(4) / 4.0;
+        neg[[0, 1]] = -0.1;
+        let e = fixed_plan_term(c.view(), z.view(), Some(neg.view()), k).unwrap_err();
+        assert!(e.to_string().contains("plan: negative mass"), "{e}");
+        let e =
+            fixed_plan_term(c.view(), z.view(), None, Kernel::Rbf { gamma_max: 0.0 }).unwrap_err();
+        assert!(e.to_string().contains("gamma_max"), "{e}");
+        let wide = Array2::<f64>::zeros((4, 3));
+        let e = fixed_plan_term(wide.view(), z.view(), None, k).unwrap_err();
+        assert!(e.to_string().contains("cstar has shape [4, 3]"), "{e}");
+    }
+}
