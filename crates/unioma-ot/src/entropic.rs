@@ -39,6 +39,13 @@ pub struct EntropicOptions {
     /// than POT's 1e-9 on the L2 error of the column marginal; the returned plan is rounded
     /// onto the couplings either way).
     pub sinkhorn_tol: f64,
+    /// Anderson acceleration of the projected-gradient iteration: how many past steps it
+    /// extrapolates from (0: the plain iteration, POT's). It seeks the same fixed point
+    /// `T = Sinkhorn(∇GW(T))` in fewer outer steps (each two `N³` products); it starts once
+    /// the plain steps converge slowly, restarts where a step fails to lower the residual and gives way
+    /// to the plain iteration where it stagnates. Not used by the proximal scheme, nor where
+    /// its `2 depth` plan-sized buffers would pass 256 MiB.
+    pub anderson_depth: usize,
 }
 
 impl Default for EntropicOptions {
@@ -52,6 +59,7 @@ impl Default for EntropicOptions {
             tol: 1e-9,
             sinkhorn_max_iter: 2_000,
             sinkhorn_tol: 1e-9,
+            anderson_depth: 5,
         }
     }
 }
@@ -380,6 +388,10 @@ pub fn entropic_gromov_wasserstein(
         vec![0.0; nn],
     );
     let mut sinkhorn = LogSinkhorn::new();
+    let mut anderson = (opts.scheme == EntropicScheme::ProjectedGradient
+        && opts.anderson_depth > 0
+        && 2 * opts.anderson_depth * nn * std::mem::size_of::<f64>() <= ANDERSON_BYTES)
+        .then(|| Anderson::new(opts.anderson_depth));
     let mut converged = false;
     let mut it = 0;
     while it < opts.max_iter {
@@ -424,9 +436,13 @@ pub fn entropic_gromov_wasserstein(
                 opts.sinkhorn_tol,
                 &mut next,
             );
-            for (tv, &nv) in t.iter_mut().zip(&next) {
-                diff += (nv - *tv) * (nv - *tv);
-                *tv = nv;
+            for (tv, &nv) in t.iter().zip(&next) {
+                diff += (nv - tv) * (nv - tv);
+            }
+            match anderson.as_mut() {
+                // The plan itself is returned once the residual is small enough.
+                Some(acc) if diff.sqrt() >= opts.tol => acc.step(&mut t, &next, diff.sqrt()),
+                _ => t.copy_from_slice(&next),
             }
         }
         if !t.iter().all(|v| v.is_finite()) {
@@ -458,6 +474,184 @@ pub fn entropic_gromov_wasserstein(
         iterations: it,
         converged,
     })
+}
+
+/// The most memory Anderson acceleration's history may take.
+const ANDERSON_BYTES: usize = 256 << 20;
+
+/// Anderson acceleration (type II, Walker & Ni 2011) of a fixed-point iteration `x <- G(x)`:
+/// the next point is `G(x_k) - ΔG γ`, with `γ` the least-squares fit of the residual
+/// `f_k = G(x_k) - x_k` by the last `depth` residual differences `ΔF`. It waits for the plain
+/// iteration to settle ([`SETTLED`]) and to converge slowly (a residual ratio above
+/// [`SLOW`]): where plain steps shrink the residual fast, the extrapolation's memory traffic
+/// costs more than it saves. A step that does not lower the lowest residual restarts the
+/// history; [`STALL_STEPS`] steps without progress end the extrapolation.
+struct Anderson {
+    depth: usize,
+    /// Ring buffers of `G(x_i) - G(x_{i-1})` and `f_i - f_{i-1}`, and the Gram matrix of the
+    /// latter by slot.
+    dg: Vec<Vec<f64>>,
+    df: Vec<Vec<f64>>,
+    gram: Vec<f64>,
+    len: usize,
+    head: usize,
+    active: bool,
+    prev_g: Vec<f64>,
+    prev_f: Vec<f64>,
+    prev_norm: f64,
+    residual: Vec<f64>,
+    /// The lowest residual so far; the residual at the last halving, steps since, and whether
+    /// it gave up.
+    lowest: f64,
+    /// The first step's residual.
+    first: f64,
+    best: f64,
+    stall: usize,
+    off: bool,
+}
+
+/// The residual ratio of two plain steps above which the extrapolation starts.
+const SLOW: f64 = 0.5;
+
+/// The fraction of the first step's residual below which it may start: extrapolating from
+/// the first steps, where the plan is still choosing among local solutions, can land it on
+/// another fixed point than the plain iteration's (seen at epsilon 0.01, N = 64); from here it
+/// only shortens the slow linear tail.
+const SETTLED: f64 = 1e-2;
+
+/// Steps without halving the best residual after which the extrapolation stops for good (the
+/// plain iteration halves it in 10-25 steps where the extrapolation starts).
+const STALL_STEPS: usize = 80;
+
+impl Anderson {
+    fn new(depth: usize) -> Self {
+        Anderson {
+            depth,
+            dg: Vec::new(),
+            df: Vec::new(),
+            gram: vec![0.0; depth * depth],
+            len: 0,
+            head: 0,
+            active: false,
+            prev_g: Vec::new(),
+            prev_f: Vec::new(),
+            prev_norm: f64::INFINITY,
+            residual: Vec::new(),
+            best: f64::INFINITY,
+            lowest: f64::INFINITY,
+            first: f64::INFINITY,
+            stall: 0,
+            off: false,
+        }
+    }
+
+    /// Replaces `x` (where `G` was evaluated) by the next point, given `g = G(x)` and the
+    /// residual's norm `|g - x|`.
+    fn step(&mut self, x: &mut [f64], g: &[f64], norm: f64) {
+        let (prev_norm, n) = (self.prev_norm, g.len());
+        self.prev_norm = norm;
+        if self.first.is_infinite() {
+            self.first = norm;
+        }
+        if !self.active {
+            if norm <= SLOW * prev_norm || norm > SETTLED * self.first {
+                x.copy_from_slice(g);
+                return;
+            }
+            self.active = true;
+            self.dg = vec![vec![0.0; n]; self.depth];
+            self.df = vec![vec![0.0; n]; self.depth];
+            self.residual = vec![0.0; n];
+        }
+        for ((r, &gi), &xi) in self.residual.iter_mut().zip(g).zip(x.iter()) {
+            *r = gi - xi;
+        }
+        if norm < 0.5 * self.best {
+            self.best = norm;
+            self.stall = 0;
+        } else {
+            self.stall += 1;
+        }
+        // Stagnating (the iterates can circle a point the plain iteration passes): the plain
+        // iteration from here on, so the worst case is the plain one plus this window.
+        self.off |= self.stall >= STALL_STEPS;
+        if self.off {
+            x.copy_from_slice(g);
+            return;
+        }
+        let restart = norm > self.lowest;
+        self.lowest = self.lowest.min(norm);
+        if restart {
+            // No new lowest residual: forget the history, take the plain step (restarting only
+            // on growth from the previous step lets the iterates circle).
+            self.len = 0;
+            self.prev_g.clear();
+        }
+        if !self.prev_g.is_empty() {
+            let slot = self.head;
+            for (((dg, df), (&gi, &pg)), (&fi, &pf)) in self.dg[slot]
+                .iter_mut()
+                .zip(self.df[slot].iter_mut())
+                .zip(g.iter().zip(&self.prev_g))
+                .zip(self.residual.iter().zip(&self.prev_f))
+            {
+                *dg = gi - pg;
+                *df = fi - pf;
+            }
+            self.head = (self.head + 1) % self.depth;
+            self.len = (self.len + 1).min(self.depth);
+            let m = self.depth;
+            for other in self.slots().collect::<Vec<_>>() {
+                let v = crate::linalg::dot(&self.df[slot], &self.df[other]);
+                self.gram[slot * m + other] = v;
+                self.gram[other * m + slot] = v;
+            }
+        }
+        self.prev_g.clear();
+        self.prev_g.extend_from_slice(g);
+        self.prev_f.clear();
+        self.prev_f.extend_from_slice(&self.residual);
+        x.copy_from_slice(g);
+        let Some(gamma) = self.coefficients() else {
+            return;
+        };
+        for (slot, &c) in self.slots().zip(&gamma) {
+            for (xi, &d) in x.iter_mut().zip(&self.dg[slot]) {
+                *xi -= c * d;
+            }
+        }
+    }
+
+    /// The history's slots, oldest first.
+    fn slots(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.len).map(move |k| (self.head + self.depth - self.len + k) % self.depth)
+    }
+
+    /// `γ = argmin |f - ΔF γ|` by the normal equations, lightly regularised (`None`: no
+    /// history, or a singular fit).
+    fn coefficients(&self) -> Option<Vec<f64>> {
+        let (m, d) = (self.len, self.depth);
+        if m == 0 {
+            return None;
+        }
+        let slots: Vec<usize> = self.slots().collect();
+        let mut a = vec![0.0; m * m];
+        let mut b = vec![0.0; m];
+        for (i, &si) in slots.iter().enumerate() {
+            b[i] = crate::linalg::dot(&self.df[si], &self.residual);
+            for (j, &sj) in slots.iter().enumerate() {
+                a[i * m + j] = self.gram[si * d + sj];
+            }
+        }
+        let trace: f64 = (0..m).map(|i| a[i * m + i]).sum();
+        if !(trace.is_finite() && trace > 0.0) {
+            return None;
+        }
+        for i in 0..m {
+            a[i * m + i] += 1e-12 * trace;
+        }
+        crate::linalg::solve_spd(&mut a, &mut b, m).then_some(b)
+    }
 }
 
 /// Rounds a positive matrix onto the couplings of `p` and `q` (Altschuler, Weed & Rigollet
@@ -599,5 +793,58 @@ mod tests {
             "{} vs {cold}",
             s.iterations
         );
+    }
+
+    /// Distances of `n` random points in the `d`-cube, divided by their maximum.
+    fn cloud(n: usize, d: usize, seed: u64) -> Array2<f64> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let x: Vec<f64> = (0..n * d).map(|_| rng.random()).collect();
+        let mut c = Array2::from_shape_fn((n, n), |(i, j)| {
+            (0..d)
+                .map(|k| (x[i * d + k] - x[j * d + k]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        });
+        let max = c.iter().cloned().fold(0.0, f64::max);
+        c /= max;
+        c
+    }
+
+    #[test]
+    fn anderson_reaches_the_plain_fixed_point_in_fewer_steps() {
+        let (c1, c2) = (cloud(48, 2, 1), cloud(40, 3, 2));
+        let run = |eps: f64, depth: usize| {
+            let opts = EntropicOptions {
+                epsilon: eps,
+                anderson_depth: depth,
+                ..Default::default()
+            };
+            entropic_gromov_wasserstein(c1.view(), c2.view(), None, None, None, &opts).unwrap()
+        };
+        for eps in [0.1, 0.01] {
+            let (plain, fast) = (run(eps, 0), run(eps, 5));
+            assert!(plain.converged && fast.converged, "eps {eps}");
+            assert!(
+                fast.iterations <= plain.iterations,
+                "eps {eps}: {} steps accelerated, {} plain",
+                fast.iterations,
+                plain.iterations
+            );
+            let diff = (&plain.plan - &fast.plan)
+                .iter()
+                .fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(diff < 1e-7, "eps {eps}: plans differ by {diff}");
+            assert!((plain.value - fast.value).abs() < 1e-8, "eps {eps}");
+            if eps == 0.01 {
+                // Slow plain convergence is where the extrapolation pays.
+                assert!(
+                    2 * fast.iterations < plain.iterations,
+                    "{} steps accelerated, {} plain",
+                    fast.iterations,
+                    plain.iterations
+                );
+            }
+        }
     }
 }

@@ -163,3 +163,41 @@ pub(crate) fn is_symmetric_rel(a: &[f64], n: usize) -> bool {
     let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     is_symmetric(a, n, 1e-10 * scale)
 }
+
+/// Solves `A x = b` for a small symmetric positive definite `m x m` row-major `A` by Cholesky,
+/// in place (`b` becomes `x`, `A` its factor); `false` where `A` is not positive definite.
+pub(crate) fn solve_spd(a: &mut [f64], b: &mut [f64], m: usize) -> bool {
+    for j in 0..m {
+        let mut d = a[j * m + j];
+        for k in 0..j {
+            d -= a[j * m + k] * a[j * m + k];
+        }
+        if !(d.is_finite() && d > 0.0) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * m + j] = d;
+        for i in j + 1..m {
+            let mut v = a[i * m + j];
+            for k in 0..j {
+                v -= a[i * m + k] * a[j * m + k];
+            }
+            a[i * m + j] = v / d;
+        }
+    }
+    for i in 0..m {
+        let mut v = b[i];
+        for k in 0..i {
+            v -= a[i * m + k] * b[k];
+        }
+        b[i] = v / a[i * m + i];
+    }
+    for i in (0..m).rev() {
+        let mut v = b[i];
+        for k in i + 1..m {
+            v -= a[k * m + i] * b[k];
+        }
+        b[i] = v / a[i * m + i];
+    }
+    true
+}
