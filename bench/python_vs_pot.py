@@ -72,6 +72,8 @@ def main():
     ap.add_argument("--lowrank-sizes", default="1000,10000",
                     help="points per cloud for low-rank GW (rank 10, one run each: POT takes "
                     "seconds at 10^4)")
+    ap.add_argument("--entropic-instances", type=int, default=1,
+                    help="instances per entropic row (the median is reported; each is printed)")
     ap.add_argument("--entropic-sizes", default="64,128,256",
                     help="sizes of the entropic GW rows (epsilon 0.1 and 0.01; empty: none)")
     ap.add_argument("--barycenter-sizes", default="128",
@@ -92,7 +94,7 @@ def main():
     w = cloud(rng, 16)
     ot.gromov.gromov_wasserstein2(w, w)
     gromov.gromov_wasserstein2(w, w)
-    for n in [int(s) for s in args.sizes.split(",")]:
+    for n in [int(s) for s in args.sizes.split(",") if s]:
         tps, tus = [], []
         for _ in range(args.instances):
             a, b = cloud(rng, n), cloud(rng, n, d=3)
@@ -107,7 +109,7 @@ def main():
         report(f"one call, N = {n}", statistics.median(tps), statistics.median(tus))
 
     # Fused (alpha 0.5, a feature cost between the clouds) and semi-relaxed GW, same inputs.
-    for n in [int(s) for s in args.sizes.split(",")]:
+    for n in [int(s) for s in args.sizes.split(",") if s]:
         for name, pot_f, our_f in [
             (
                 "fused GW",
@@ -138,15 +140,21 @@ def main():
     # solvers' own stopping rules, not held to the exact solvers' bar.
     for eps in (0.1, 0.01):
         for n in [int(v) for v in args.entropic_sizes.split(",") if v]:
-            a, b = cloud(rng, n), cloud(rng, n, d=3)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # POT's Sinkhorn warns when it hits its cap
-                tp, _, tu, _ = alternating(
-                    lambda: float(ot.gromov.entropic_gromov_wasserstein2(a, b, epsilon=eps)),
-                    lambda: float(gromov.entropic_gromov_wasserstein2(a, b, epsilon=eps)),
-                    args.repeats,
-                )
-            report(f"entropic GW eps {eps}, N = {n}", tp, tu)
+            tps, tus = [], []
+            for _ in range(args.entropic_instances):
+                a, b = cloud(rng, n), cloud(rng, n, d=3)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # POT's Sinkhorn warns when it hits its cap
+                    tp, _, tu, _ = alternating(
+                        lambda: float(ot.gromov.entropic_gromov_wasserstein2(a, b, epsilon=eps)),
+                        lambda: float(gromov.entropic_gromov_wasserstein2(a, b, epsilon=eps)),
+                        args.repeats,
+                    )
+                tps.append(tp)
+                tus.append(tu)
+                if args.entropic_instances > 1:
+                    print(f"  instance: POT {tp:.4f} s, unioma {tu:.4f} s, {tp / tu:.1f}x", flush=True)
+            report(f"entropic GW eps {eps}, N = {n}", statistics.median(tps), statistics.median(tus))
 
     # Barycenters: 10 outer iterations from POT's random start; fused: points as features.
     for n in [int(v) for v in args.barycenter_sizes.split(",") if v]:
@@ -170,36 +178,38 @@ def main():
         assert np.allclose(cu, cp, rtol=0, atol=1e-9), "fused barycenter differs from POT's"
         report(f"fused barycenter M = 3, N = {n}", tp, tu)
 
-    pairs = [(cloud(rng, 64), cloud(rng, 64)) for _ in range(20)]
-    k = args.calls
+    if args.calls:  # 0 leaves the per-call row out
+        pairs = [(cloud(rng, 64), cloud(rng, 64)) for _ in range(20)]
+        k = args.calls
 
-    def loop(f):
-        return [float(f(*pairs[i % 20])) for i in range(k)]
+        def loop(f):
+            return [float(f(*pairs[i % 20])) for i in range(k)]
 
-    tp, vp, tu, vu = alternating(
-        lambda: loop(ot.gromov.gromov_wasserstein2), lambda: loop(gromov.gromov_wasserstein2), args.repeats
-    )
-    worst = max(worst, max(u - p for u, p in zip(vu, vp)))
-    report(f"{k} calls, N = 64", tp, tu)
+        tp, vp, tu, vu = alternating(
+            lambda: loop(ot.gromov.gromov_wasserstein2), lambda: loop(gromov.gromov_wasserstein2), args.repeats
+        )
+        worst = max(worst, max(u - p for u, p in zip(vu, vp)))
+        report(f"{k} calls, N = 64", tp, tu)
 
-    s = args.shapes
-    shapes = [cloud(rng, 50) for _ in range(s)]
+    if args.shapes:  # 0 leaves the all-pairs rows out
+        s = args.shapes
+        shapes = [cloud(rng, 50) for _ in range(s)]
 
-    def pot_pairwise():
-        d = np.zeros((s, s))
-        for i in range(s):
-            for j in range(i + 1, s):
-                d[i, j] = d[j, i] = float(ot.gromov.gromov_wasserstein2(shapes[i], shapes[j]))
-        return d
+        def pot_pairwise():
+            d = np.zeros((s, s))
+            for i in range(s):
+                for j in range(i + 1, s):
+                    d[i, j] = d[j, i] = float(ot.gromov.gromov_wasserstein2(shapes[i], shapes[j]))
+            return d
 
-    tp, dp, tu1, du = alternating(
-        pot_pairwise, lambda: gromov.gw_pairwise(shapes, threads=1), args.repeats
-    )
-    tua, du2 = timed(lambda: gromov.gw_pairwise(shapes), args.repeats)
-    assert np.array_equal(du, du2)
-    worst = max(worst, float((du - dp).max()))
-    report(f"{s}x{s} all-pairs, N = 50, 1 thread", tp, tu1)
-    report(f"{s}x{s} all-pairs, N = 50, {os.cpu_count()} threads", tp, tua)
+        tp, dp, tu1, du = alternating(
+            pot_pairwise, lambda: gromov.gw_pairwise(shapes, threads=1), args.repeats
+        )
+        tua, du2 = timed(lambda: gromov.gw_pairwise(shapes), args.repeats)
+        assert np.array_equal(du, du2)
+        worst = max(worst, float((du - dp).max()))
+        report(f"{s}x{s} all-pairs, N = 50, 1 thread", tp, tu1)
+        report(f"{s}x{s} all-pairs, N = 50, {os.cpu_count()} threads", tp, tua)
 
     # Low-rank GW: two Gaussian-blob clouds (2-d against 3-d), rank 10, POT's defaults and
     # start (unioma draws POT's), so both run the same iterations; one run each.
