@@ -42,9 +42,9 @@ pub struct EntropicOptions {
     /// Anderson acceleration of the projected-gradient iteration: how many past steps it
     /// extrapolates from (0: the plain iteration, POT's). It seeks the same fixed point
     /// `T = Sinkhorn(∇GW(T))` in fewer outer steps (each two `N³` products); it starts once
-    /// the plain steps converge slowly, restarts where a step fails to lower the residual and gives way
-    /// to the plain iteration where it stagnates. Not used by the proximal scheme, nor where
-    /// its `2 depth` plan-sized buffers would pass 256 MiB.
+    /// the plan has settled and plain steps converge slowly, restarts where a step fails to
+    /// lower the residual, and gives way to the plain iteration where it stagnates. Not used
+    /// by the proximal scheme, nor where its `2 depth` plan-sized buffers would pass 256 MiB.
     pub anderson_depth: usize,
 }
 
@@ -500,11 +500,10 @@ struct Anderson {
     prev_f: Vec<f64>,
     prev_norm: f64,
     residual: Vec<f64>,
-    /// The lowest residual so far; the residual at the last halving, steps since, and whether
-    /// it gave up.
+    /// The lowest residual so far, and the first step's.
     lowest: f64,
-    /// The first step's residual.
     first: f64,
+    /// The residual at the last halving, the steps since, and whether it gave up.
     best: f64,
     stall: usize,
     off: bool,
