@@ -206,6 +206,113 @@ pub struct FixedPlanTerm {
     pub kernel: Array2<f64>,
 }
 
+/// One modality's embeddings made ready for [`Embeddings::term`]: checked, their unit rows
+/// and `K_z`, so a caller that solves for the plan against `K_z` builds the kernel once.
+#[derive(Debug, Clone)]
+pub struct Embeddings {
+    zn: Array2<f64>,
+    norms: Vec<f64>,
+    unit: UnitKernel,
+}
+
+impl Embeddings {
+    /// Unit rows and `K_z` of the raw embeddings `z` (`n x d`). Errors: an empty or
+    /// non-finite `z`, a bad `gamma_max`.
+    pub fn new(z: ArrayView2<'_, f64>, kernel: Kernel) -> Result<Self> {
+        kernel.check()?;
+        if z.nrows() == 0 || z.ncols() == 0 {
+            return Err(KernelError::Empty { name: "z" });
+        }
+        check_finite("z", z.iter().copied(), z.shape())?;
+        let (zn, norms) = unit_rows(z);
+        let unit = UnitKernel::of(zn.view(), kernel);
+        Ok(Embeddings { zn, norms, unit })
+    }
+
+    /// `K_z`.
+    pub fn kernel(&self) -> &Array2<f64> {
+        self.unit.kernel()
+    }
+
+    /// [`fixed_plan_term`] of these embeddings.
+    pub fn term(
+        self,
+        cstar: ArrayView2<'_, f64>,
+        plan: Option<ArrayView2<'_, f64>>,
+    ) -> Result<FixedPlanTerm> {
+        let n = cstar.nrows();
+        if cstar.ncols() != n || n == 0 {
+            return Err(KernelError::Shape {
+                name: "cstar",
+                got: cstar.shape().to_vec(),
+                expected: "a non-empty square matrix".into(),
+            });
+        }
+        check_finite("cstar", cstar.iter().copied(), cstar.shape())?;
+        let rows = self.zn.nrows();
+        if let Some(t) = plan {
+            if t.dim() != (n, rows) {
+                return Err(KernelError::Shape {
+                    name: "plan",
+                    got: t.shape().to_vec(),
+                    expected: format!("({n}, {rows}): consensus rows x embedding rows"),
+                });
+            }
+            check_finite("plan", t.iter().copied(), t.shape())?;
+            if let Some((idx, &v)) = t.indexed_iter().find(|(_, &v)| v < 0.0) {
+                return Err(KernelError::Range {
+                    name: "plan",
+                    reason: format!("negative mass {v} at {idx:?}"),
+                });
+            }
+        } else if rows != n {
+            return Err(KernelError::Shape {
+                name: "z",
+                got: self.zn.shape().to_vec(),
+                expected: format!("{n} rows (the pairing of samples with the {n} x {n} consensus)"),
+            });
+        }
+        let k = self.unit.kernel();
+        let (value, pull, q) = match plan {
+            None => {
+                let w = 1.0 / (n * n) as f64;
+                let value = cstar
+                    .iter()
+                    .zip(k.iter())
+                    .map(|(c, k)| (c - k) * (c - k))
+                    .sum::<f64>()
+                    * w;
+                (value, cstar.mapv(|c| c * w), vec![1.0 / n as f64; n])
+            }
+            Some(t) => {
+                let p = t.sum_axis(Axis(1));
+                let q = t.sum_axis(Axis(0));
+                let pull = t.t().dot(&cstar).dot(&t);
+                let cross: f64 = k.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
+                let value = squares_form(cstar, p.as_slice().expect("contiguous"))
+                    + squares_form(k.view(), q.as_slice().expect("contiguous"))
+                    - 2.0 * cross;
+                (value, pull, q.to_vec())
+            }
+        };
+        let g_zn = self.unit.gradient(self.zn.view(), &pull, &q);
+        let grad = unit_rows_backward(self.zn.view(), &self.norms, g_zn.view());
+        Ok(FixedPlanTerm {
+            value,
+            grad,
+            kernel: self.unit.into_kernel(),
+        })
+    }
+}
+
+/// `Σ_ij M_ij² w_i w_j`.
+fn squares_form(m: ArrayView2<'_, f64>, w: &[f64]) -> f64 {
+    m.outer_iter()
+        .zip(w)
+        .map(|(row, wi)| wi * row.iter().zip(w).map(|(v, wj)| v * v * wj).sum::<f64>())
+        .sum()
+}
+
 /// `d = Σ_ijkl (C*_ik - K_jl)² T_ij T_kl` for the embedding kernel `K_z` of the raw
 /// embeddings `z` (`n x d`) against the consensus `C*` (`N x N`), at the plan `T` (`N x n`,
 /// its marginals its own) or, with `None`, at the pairing of samples (`T = I / N`, where `d`
@@ -213,102 +320,16 @@ pub struct FixedPlanTerm {
 /// from a solver depends on `K_z` only through its optimality, so by the envelope theorem this
 /// is the gradient of the optimal value wherever the optimal plan is unique.
 ///
-/// Errors name the argument: non-square or non-finite `cstar`, non-finite `z`, a plan of the
-/// wrong shape, non-finite or negative, a pairing with `z`'s rows not `N`, a bad `gamma_max`.
+/// Errors name the argument: non-square or non-finite `cstar`, empty or non-finite `z`, a plan
+/// of the wrong shape, non-finite or negative, a pairing with `z`'s rows not `N`, a bad
+/// `gamma_max`.
 pub fn fixed_plan_term(
     cstar: ArrayView2<'_, f64>,
     z: ArrayView2<'_, f64>,
     plan: Option<ArrayView2<'_, f64>>,
     kernel: Kernel,
 ) -> Result<FixedPlanTerm> {
-    kernel.check()?;
-    let n = cstar.nrows();
-    if cstar.ncols() != n || n == 0 {
-        return Err(KernelError::Shape {
-            name: "cstar",
-            got: cstar.shape().to_vec(),
-            expected: "a non-empty square matrix".into(),
-        });
-    }
-    check_finite("cstar", cstar.iter().copied(), cstar.shape())?;
-    if z.nrows() == 0 || z.ncols() == 0 {
-        return Err(KernelError::Empty { name: "z" });
-    }
-    check_finite("z", z.iter().copied(), z.shape())?;
-    let rows = z.nrows();
-    if let Some(t) = plan {
-        if t.dim() != (n, rows) {
-            return Err(KernelError::Shape {
-                name: "plan",
-                got: t.shape().to_vec(),
-                expected: format!("({n}, {rows}): consensus rows x embedding rows"),
-            });
-        }
-        check_finite("plan", t.iter().copied(), t.shape())?;
-        if let Some((idx, &v)) = t.indexed_iter().find(|(_, &v)| v < 0.0) {
-            return Err(KernelError::Range {
-                name: "plan",
-                reason: format!("negative mass {v} at {idx:?}"),
-            });
-        }
-    } else if rows != n {
-        return Err(KernelError::Shape {
-            name: "z",
-            got: z.shape().to_vec(),
-            expected: format!("{n} rows (the pairing of samples with the {n} x {n} consensus)"),
-        });
-    }
-    let (zn, norms) = unit_rows(z);
-    let uk = UnitKernel::of(zn.view(), kernel);
-    let k = uk.kernel();
-    let (value, pull, q) = match plan {
-        None => {
-            let w = 1.0 / (n * n) as f64;
-            let value = cstar
-                .iter()
-                .zip(k.iter())
-                .map(|(c, k)| (c - k) * (c - k))
-                .sum::<f64>()
-                * w;
-            (value, cstar.mapv(|c| c * w), vec![1.0 / n as f64; n])
-        }
-        Some(t) => {
-            let p = t.sum_axis(Axis(1));
-            let q = t.sum_axis(Axis(0));
-            let pull = t.t().dot(&cstar).dot(&t);
-            let c_term: f64 = cstar
-                .outer_iter()
-                .zip(p.iter())
-                .map(|(row, pi)| {
-                    pi * row
-                        .iter()
-                        .zip(p.iter())
-                        .map(|(c, pj)| c * c * pj)
-                        .sum::<f64>()
-                })
-                .sum();
-            let k_term: f64 = k
-                .outer_iter()
-                .zip(q.iter())
-                .map(|(row, qi)| {
-                    qi * row
-                        .iter()
-                        .zip(q.iter())
-                        .map(|(v, qj)| v * v * qj)
-                        .sum::<f64>()
-                })
-                .sum();
-            let cross: f64 = k.iter().zip(pull.iter()).map(|(a, b)| a * b).sum();
-            (c_term + k_term - 2.0 * cross, pull, q.to_vec())
-        }
-    };
-    let g_zn = uk.gradient(zn.view(), &pull, &q);
-    let grad = unit_rows_backward(zn.view(), &norms, g_zn.view());
-    Ok(FixedPlanTerm {
-        value,
-        grad,
-        kernel: uk.into_kernel(),
-    })
+    Embeddings::new(z, kernel)?.term(cstar, plan)
 }
 
 #[cfg(test)]

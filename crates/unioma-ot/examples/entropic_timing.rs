@@ -31,20 +31,18 @@ fn cloud(rng: &mut ChaCha8Rng, n: usize, d: usize) -> Array2<f64> {
     c
 }
 
+/// A comma-separated list, or `default`'s.
+fn list<T: std::str::FromStr>(arg: Option<&String>, default: &str) -> Vec<T> {
+    arg.map_or(default, |s| s.as_str())
+        .split(',')
+        .map(|v| v.parse().unwrap_or_else(|_| panic!("not a number: {v}")))
+        .collect()
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let sizes: Vec<usize> = args
-        .get(1)
-        .map_or("64,128,256", |s| s.as_str())
-        .split(',')
-        .map(|v| v.parse().expect("N"))
-        .collect();
-    let epsilons: Vec<f64> = args
-        .get(2)
-        .map_or("0.1,0.01", |s| s.as_str())
-        .split(',')
-        .map(|v| v.parse().expect("epsilon"))
-        .collect();
+    let sizes: Vec<usize> = list(args.get(1), "64,128,256");
+    let epsilons: Vec<f64> = list(args.get(2), "0.1,0.01");
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     for &eps in &epsilons {
         for &n in &sizes {

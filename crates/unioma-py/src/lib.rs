@@ -103,6 +103,22 @@ fn opt_input<'py, D: ndarray::Dimension>(
     }
 }
 
+/// The value named `value` among `options` (spelling, value), or a `ValueError` naming the
+/// spellings.
+fn choice<T: Copy>(what: &str, value: &str, options: &[(&str, T)]) -> PyResult<T> {
+    options
+        .iter()
+        .find(|(name, _)| *name == value)
+        .map(|(_, v)| *v)
+        .ok_or_else(|| {
+            let expected: Vec<String> = options.iter().map(|(n, _)| format!("'{n}'")).collect();
+            PyValueError::new_err(format!(
+                "unknown {what} '{value}' (expected {})",
+                expected.join(" or ")
+            ))
+        })
+}
+
 fn value_err(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
@@ -462,15 +478,14 @@ fn entropic_gw<'py>(
     tol: f64,
     g0: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<SolveOut<'py>> {
-    let scheme = match solver {
-        "PGD" => EntropicScheme::ProjectedGradient,
-        "PPA" => EntropicScheme::ProximalPoint,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown solver '{other}' (expected 'PGD' or 'PPA')"
-            )))
-        }
-    };
+    let scheme = choice(
+        "solver",
+        solver,
+        &[
+            ("PGD", EntropicScheme::ProjectedGradient),
+            ("PPA", EntropicScheme::ProximalPoint),
+        ],
+    )?;
     if !(tol.is_finite() && tol >= 0.0) {
         return Err(PyValueError::new_err(format!(
             "invalid option tol: must be finite and >= 0, got {tol}"
@@ -611,15 +626,14 @@ fn fgw_barycenter<'py>(
             ys.len()
         )));
     }
-    let stop = match stop {
-        "barycenter" => unioma_ot::FusedStop::Barycenter,
-        "loss" => unioma_ot::FusedStop::Loss,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown stop criterion '{other}' (expected 'barycenter' or 'loss')"
-            )))
-        }
-    };
+    let stop = choice(
+        "stop criterion",
+        stop,
+        &[
+            ("barycenter", unioma_ot::FusedStop::Barycenter),
+            ("loss", unioma_ot::FusedStop::Loss),
+        ],
+    )?;
     let cs: Vec<Input<'py, Ix2>> = inputs("Cs", &cs)?;
     let ys: Vec<Input<'py, Ix2>> = inputs("Ys", &ys)?;
     let ps = marginals(ps.as_deref(), cs.len())?;
@@ -988,34 +1002,25 @@ fn embedding_gw_terms<'py>(
     start: &str,
     max_iter: usize,
 ) -> PyResult<TermsOut<'py>> {
-    use unioma_kernels::embedding::{fixed_plan_term, Kernel};
-    let kernel = match kernel {
-        "rbf" => Kernel::Rbf { gamma_max },
-        "cosine" => Kernel::Cosine,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown embedding kernel '{other}' (expected 'rbf' or 'cosine')"
-            )))
-        }
-    };
-    let solved = match couplings {
-        "pairing" => false,
-        "solved" => true,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown couplings '{other}' (expected 'pairing' or 'solved')"
-            )))
-        }
-    };
-    let from_pairing = match start {
-        "pairing" => true,
-        "product" => false,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown coupling start '{other}' (expected 'pairing' or 'product')"
-            )))
-        }
-    };
+    use unioma_kernels::embedding::{Embeddings, Kernel};
+    let kernel = choice(
+        "embedding kernel",
+        kernel,
+        &[
+            ("rbf", Kernel::Rbf { gamma_max }),
+            ("cosine", Kernel::Cosine),
+        ],
+    )?;
+    let solved = choice(
+        "couplings",
+        couplings,
+        &[("pairing", false), ("solved", true)],
+    )?;
+    let from_pairing = choice(
+        "coupling start",
+        start,
+        &[("pairing", true), ("product", false)],
+    )?;
     if names.len() != zs.len() {
         return Err(PyValueError::new_err(format!(
             "{} names for {} embeddings",
@@ -1028,7 +1033,6 @@ fn embedding_gw_terms<'py>(
     let (cv, zv): (_, Vec<_>) = (c.view(), zs.iter().map(|z| z.view()).collect());
     let opts = gw_options("square_loss", Some(true), max_iter, 1e-9, 1e-9)?;
     let terms = solve(py, || {
-        use unioma_kernels::embedding::{unit_rows, UnitKernel};
         // Checked once here rather than named as every modality's error below.
         if cv.nrows() != cv.ncols() || cv.iter().any(|v| !v.is_finite()) {
             return Err(format!(
@@ -1044,20 +1048,18 @@ fn embedding_gw_terms<'py>(
                     "embeddings of '{name}' hold NaN or infinite values ({v} at [{i}, {j}])"
                 ));
             }
+            let emb = Embeddings::new(*z, kernel).map_err(|e| at(&e))?;
             let plan = match &sym {
                 Some(sym) => {
                     let n = sym.nrows();
-                    let k = UnitKernel::of(unit_rows(*z).0.view(), kernel);
+                    let k = emb.kernel();
                     let start = from_pairing.then(|| Array2::<f64>::eye(n) / n as f64);
                     let r = unioma_ot::gromov_wasserstein_from(
                         sym.view(),
-                        k.kernel().view(),
+                        k.view(),
                         None,
                         None,
-                        start
-                            .as_ref()
-                            .filter(|_| k.kernel().nrows() == n)
-                            .map(|s| s.view()),
+                        start.as_ref().filter(|_| k.nrows() == n).map(|s| s.view()),
                         &opts,
                     )
                     .map_err(|e| at(&e))?;
@@ -1065,7 +1067,8 @@ fn embedding_gw_terms<'py>(
                 }
                 _ => None,
             };
-            let t = fixed_plan_term(cv, *z, plan.as_ref().map(|p| p.view()), kernel)
+            let t = emb
+                .term(cv, plan.as_ref().map(|p| p.view()))
                 .map_err(|e| at(&e))?;
             Ok((t.value, t.grad, plan))
         };
