@@ -493,10 +493,9 @@ impl Couplings<'_> {
             changed: old_c1.iter().zip(c).filter(|(a, b)| a != b).count(),
         });
         // Rounds after the first swap `C` into each input's problem: its checks and constant
-        // once for all of them (symmetry checked where a problem was set up as symmetric).
+        // once for all of them.
         let first = if self.problems.iter().any(Option::is_some) {
-            let symmetric = self.problems.iter().flatten().any(|s| s.symmetric);
-            Some(Structures::first_part(c, size, pb, opts.loss, symmetric)?)
+            Some(Structures::first_part(c, size, pb, opts.loss)?)
         } else {
             None
         };
@@ -510,7 +509,8 @@ impl Couplings<'_> {
                     s.replace_c1(c, c0_1)?;
                     s
                 }
-                _ => problem.insert(Structures::new(
+                // Symmetry was checked once, of the start and every input.
+                _ => problem.insert(Structures::with_symmetry(
                     c.to_vec(),
                     size,
                     d.c.clone(),
@@ -518,7 +518,7 @@ impl Couplings<'_> {
                     pb.to_vec(),
                     d.p.clone(),
                     opts.loss,
-                    symmetry,
+                    symmetry == Symmetry::Symmetric,
                 )?),
             };
             Ok(solver.solve_prepared_after(s, t0.as_deref(), shift, opts))

@@ -224,8 +224,9 @@ impl LogSinkhorn {
                 let row = &mut k[i * n2..(i + 1) * n2];
                 let c = &cost[i * n2..(i + 1) * n2];
                 for ((kij, &cij), &gj) in row.iter_mut().zip(c).zip(g) {
-                    *kij = ((f[i] + gj - cij) * inv).exp();
+                    *kij = (f[i] + gj - cij) * inv;
                 }
+                crate::linalg::exp_in_place(row);
             }
         };
         absorb_kernel(&mut self.kernel, &self.f, &self.g);
@@ -249,7 +250,7 @@ impl LogSinkhorn {
             let mut err = 0.0;
             for (i, (ui, &ai)) in u.iter_mut().zip(a).enumerate() {
                 let row = &self.kernel[i * n2..(i + 1) * n2];
-                let s: f64 = row.iter().zip(&v).map(|(k, v)| k * v).sum();
+                let s = crate::linalg::dot(row, &v);
                 err += (*ui * s - ai).abs();
                 *ui = ai / s;
             }
@@ -324,11 +325,10 @@ fn soft_min(c: &[f64], pot: &[f64], eps: f64, scratch: &mut [f64]) -> f64 {
         m = m.max(*s);
     }
     let inv = 1.0 / eps;
-    let sum: f64 = scratch[..c.len()]
-        .iter()
-        .map(|&s| ((s - m) * inv).exp())
-        .sum();
-    m + eps * sum.ln()
+    let terms = &mut scratch[..c.len()];
+    terms.iter_mut().for_each(|s| *s = (*s - m) * inv);
+    crate::linalg::exp_in_place(terms);
+    m + eps * crate::linalg::sum(terms).ln()
 }
 
 /// Entropic (or proximal-point) GW between `(C1, p)` and `(C2, q)`, from `p qᵀ` or `init`.

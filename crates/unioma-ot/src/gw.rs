@@ -149,14 +149,13 @@ impl Structures {
     pub(crate) fn new(
         c1: Vec<f64>,
         n1: usize,
-        mut c2: Vec<f64>,
+        c2: Vec<f64>,
         n2: usize,
         p: Vec<f64>,
         q: Vec<f64>,
         loss: Loss,
         symmetry: Symmetry,
     ) -> Result<Self> {
-        loss.check_domain(&c1, n1, &c2, n2)?;
         let symmetric = match symmetry {
             // The tracked products use H1 = H1ᵀ and H2 = H2ᵀ: asserting symmetry of asymmetric
             // data would make them inconsistent, so it is checked.
@@ -171,6 +170,23 @@ impl Structures {
             Symmetry::Asymmetric => false,
             Symmetry::Auto => is_symmetric_rel(&c1, n1) && is_symmetric_rel(&c2, n2),
         };
+        Self::with_symmetry(c1, n1, c2, n2, p, q, loss, symmetric)
+    }
+
+    /// [`Self::new`] where the caller has established whether both structures are symmetric
+    /// (a barycenter checks its start and inputs once for all of its problems).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn with_symmetry(
+        c1: Vec<f64>,
+        n1: usize,
+        mut c2: Vec<f64>,
+        n2: usize,
+        p: Vec<f64>,
+        q: Vec<f64>,
+        loss: Loss,
+        symmetric: bool,
+    ) -> Result<Self> {
+        loss.check_domain(&c1, n1, &c2, n2)?;
         let c0_2 = quad_form(&c2, n2, &q, |b| loss.f2(b));
         let c0 = quad_form(&c1, n1, &p, |a| loss.f1(a)) + c0_2;
         if !c0.is_finite() {
@@ -199,20 +215,13 @@ impl Structures {
         })
     }
 
-    /// The checks [`Self::new`] makes of a first structure `c1` (`n1 x n1`, marginal `p`) and
-    /// its part `pᵀ f1(C1) p` of the constant: computed once when several problems take the
-    /// same `C1` (a barycenter round's inputs), for [`Self::replace_c1`].
-    pub(crate) fn first_part(
-        c1: &[f64],
-        n1: usize,
-        p: &[f64],
-        loss: Loss,
-        symmetric: bool,
-    ) -> Result<f64> {
+    /// The loss's domain check of a first structure `c1` (`n1 x n1`, marginal `p`) and its
+    /// part `pᵀ f1(C1) p` of the constant: computed once when several problems take the same
+    /// `C1` (a barycenter round's inputs), for [`Self::replace_c1`]. The caller keeps `c1` as
+    /// symmetric as the problems it replaces into (a barycenter's update of symmetric inputs
+    /// is symmetric to rounding).
+    pub(crate) fn first_part(c1: &[f64], n1: usize, p: &[f64], loss: Loss) -> Result<f64> {
         loss.check_domain(c1, n1, &[], 0)?;
-        if symmetric && !is_symmetric_rel(c1, n1) {
-            return Err(not_symmetric("C1"));
-        }
         Ok(quad_form(c1, n1, p, |a| loss.f1(a)))
     }
 
@@ -1242,7 +1251,7 @@ mod tests {
             }
             let changed = c1.iter().zip(&moved).filter(|(a, b)| a != b).count();
             assert!(changed * 8 <= n * n, "the test must take the shifted path");
-            let c0_1 = Structures::first_part(&moved, n, &u, Loss::Square, true).unwrap();
+            let c0_1 = Structures::first_part(&moved, n, &u, Loss::Square).unwrap();
             s.replace_c1(&moved, c0_1).unwrap();
             // The twin keeps the same warm LP state and recomputes the cross term.
             let mut twin = solver.clone();

@@ -89,6 +89,7 @@ pub use grad::{fixed_plan_gradients, gw_value, plan_permutation, FixedPlanGradie
 pub use gw::{
     gromov_wasserstein, gromov_wasserstein_from, GwOptions, GwResult, GwSolver, Symmetry,
 };
+pub use linalg::exp_in_place;
 pub use loss::Loss;
 pub use lowrank::{
     lowrank_gromov_wasserstein_samples, lowrank_gromov_wasserstein_samples_from, GammaInit,
@@ -99,4 +100,4 @@ pub use semirelaxed::{
     semirelaxed_fused_gromov_wasserstein, semirelaxed_gromov_wasserstein,
     semirelaxed_gromov_wasserstein_from, SemirelaxedEntropicOptions, SemirelaxedGwResult,
 };
-pub use validate::{marginal_sum_tol, pow2_scale, MARGINAL_SUM_TOL};
+pub use validate::{first_non_finite, marginal_sum_tol, pow2_scale, MARGINAL_SUM_TOL};

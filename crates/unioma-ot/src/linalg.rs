@@ -128,6 +128,142 @@ pub(crate) fn dot_map(m: &[f64], w: &[f64], f: impl Fn(f64) -> f64) -> f64 {
     lanes_sum(&acc) + tail
 }
 
+/// `sum(values)` in eight lanes, as [`dot`].
+pub(crate) fn sum(values: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let mut chunks = values.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    let tail: f64 = chunks.remainder().iter().sum();
+    lanes_sum(&acc) + tail
+}
+
+/// `exp` of every value in place, in a branch-free form the compiler vectorises (libm's `exp`
+/// is a call per value): `x = n ln 2 + r` with `|r| <= ln 2 / 2` (Cody–Waite, fdlibm's split of
+/// `ln 2`), `e^r` by its degree-13 Taylor polynomial (truncation below 1e-17), `2^n` built as
+/// two powers of two so that subnormal results round once. Within 1 ulp of `f64::exp`;
+/// infinite above about 709.78, 0 below about -745.1, NaN kept.
+///
+/// ```
+/// let xs = [0.0, -1.0, 2.5, -700.0, 1.0, 709.5, -740.0];
+/// let mut v = xs;
+/// unioma_ot::exp_in_place(&mut v);
+/// for (e, x) in v.iter().zip(xs) {
+///     assert!((e - x.exp()).abs() <= 4.0 * f64::EPSILON * x.exp() + f64::MIN_POSITIVE * f64::EPSILON);
+/// }
+/// ```
+pub fn exp_in_place(values: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for.
+        unsafe { exp_in_place_avx2(values) };
+        return;
+    }
+    exp_chunks::<false>(values);
+}
+
+/// [`exp_chunks`] compiled for AVX2 with fused multiply-adds (four lanes per register).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn exp_in_place_avx2(values: &mut [f64]) {
+    exp_chunks::<true>(values);
+}
+
+#[inline(always)]
+fn exp_chunks<const FUSED: bool>(values: &mut [f64]) {
+    // Eight values at a time: independent vector chains through the polynomial, whose steps
+    // would otherwise wait on each other's latency.
+    let mut chunks = values.chunks_exact_mut(8);
+    for c in &mut chunks {
+        let mut x = [0.0; 8];
+        x.copy_from_slice(c);
+        c.copy_from_slice(&exp_lanes::<FUSED>(x));
+    }
+    let rest = chunks.into_remainder();
+    let mut x = [0.0; 8];
+    x[..rest.len()].copy_from_slice(rest);
+    let e = exp_lanes::<FUSED>(x);
+    rest.copy_from_slice(&e[..rest.len()]);
+}
+
+#[inline(always)]
+fn exp_lanes<const FUSED: bool>(x: [f64; 8]) -> [f64; 8] {
+    let mut out = [0.0; 8];
+    let mut r = [0.0; 8];
+    let mut m = [0u64; 8];
+    for l in 0..8 {
+        (r[l], m[l]) = exp_reduce(x[l]);
+    }
+    let mut p = [1.0f64 / 6_227_020_800.0; 8];
+    for c in EXP_TAYLOR {
+        for l in 0..8 {
+            // A fused step only where the CPU has it (else `mul_add` is a library call).
+            p[l] = if FUSED {
+                p[l].mul_add(r[l], c)
+            } else {
+                p[l] * r[l] + c
+            };
+        }
+    }
+    for l in 0..8 {
+        out[l] = exp_scale(p[l], m[l]);
+    }
+    out
+}
+
+/// `1/k!` for k = 12 down to 0 (the degree-13 term starts the Horner scheme).
+const EXP_TAYLOR: [f64; 13] = [
+    1.0 / 479_001_600.0,
+    1.0 / 39_916_800.0,
+    1.0 / 3_628_800.0,
+    1.0 / 362_880.0,
+    1.0 / 40_320.0,
+    1.0 / 5_040.0,
+    1.0 / 720.0,
+    1.0 / 120.0,
+    1.0 / 24.0,
+    1.0 / 6.0,
+    0.5,
+    1.0,
+    1.0,
+];
+
+/// Adding 1.5 * 2^52 rounds to an integer (ties to even) and leaves it in the low bits.
+const EXP_ROUND: f64 = 6_755_399_441_055_744.0;
+
+/// `x = n ln 2 + r`: `r` and `m = n + 1077` (as the low bits of an integer).
+#[inline(always)]
+fn exp_reduce(x: f64) -> (f64, u64) {
+    const LOG2_E: f64 = std::f64::consts::LOG2_E;
+    // fdlibm's ln 2 = HI + LO, HI with 21 trailing zero bits: `n HI` is exact for |n| < 2^21.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    // A NaN passes through `clamp` unchanged.
+    let x = x.clamp(-746.0, 710.0);
+    let t = x * LOG2_E + EXP_ROUND;
+    let nf = t - EXP_ROUND;
+    let r = (x - nf * LN2_HI) - nf * LN2_LO;
+    let m = t
+        .to_bits()
+        .wrapping_sub(EXP_ROUND.to_bits())
+        .wrapping_add(1077);
+    (r, m)
+}
+
+/// `p 2^n` for `m = n + 1077` of [`exp_reduce`].
+#[inline(always)]
+fn exp_scale(p: f64, m: u64) -> f64 {
+    // n = round(x log2 e) in [-1076, 1024], m = n + 1077 > 0, so halving is a logical shift:
+    // n = (hi - 539) + (lo - 538) with both parts in [-539, 513], normal powers of two (biased
+    // exponents hi + 484 and lo + 485), and p 2^(hi - 539) is exact.
+    let hi = m >> 1;
+    let lo = m - hi;
+    p * f64::from_bits((hi + 484) << 52) * f64::from_bits((lo + 485) << 52)
+}
+
 /// Pairwise sum of eight lanes.
 pub(crate) fn lanes_sum(acc: &[f64; 8]) -> f64 {
     ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
@@ -154,13 +290,33 @@ pub(crate) fn matvec_t(m: &[f64], rows: usize, cols: usize, y: &[f64]) -> Vec<f6
 
 /// Whether a square row-major matrix equals its transpose within `atol`.
 pub(crate) fn is_symmetric(a: &[f64], n: usize, atol: f64) -> bool {
-    (0..n).all(|i| (i + 1..n).all(|j| (a[i * n + j] - a[j * n + i]).abs() <= atol))
+    // Tiles of the upper triangle against their mirror, each tile's comparisons branch-free:
+    // the mirror's strided reads stay within a few cache lines.
+    const TILE: usize = 16;
+    let apart = |i: usize, j: usize| {
+        let d = (a[i * n + j] - a[j * n + i]).abs();
+        d > atol || d.is_nan()
+    };
+    for bi in (0..n).step_by(TILE) {
+        for bj in (bi..n).step_by(TILE) {
+            let mut bad = false;
+            for i in bi..(bi + TILE).min(n) {
+                for j in bj.max(i + 1)..(bj + TILE).min(n) {
+                    bad |= apart(i, j);
+                }
+            }
+            if bad {
+                return false;
+            }
+        }
+    }
+    true
 }
 
 /// Whether a square matrix is symmetric to `1e-10` relative to its largest entry (an absolute
 /// tolerance would call any matrix of tiny entries symmetric).
 pub(crate) fn is_symmetric_rel(a: &[f64], n: usize) -> bool {
-    let scale = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let scale = crate::validate::max_abs_slice(a);
     is_symmetric(a, n, 1e-10 * scale)
 }
 
@@ -200,4 +356,83 @@ pub(crate) fn solve_spd(a: &mut [f64], b: &mut [f64], m: usize) -> bool {
         b[i] = v / a[i * m + i];
     }
     true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Units in the last place between two positive finite values.
+    fn ulps(a: f64, b: f64) -> u64 {
+        a.to_bits().abs_diff(b.to_bits())
+    }
+
+    #[test]
+    fn exp_in_place_is_within_one_ulp_of_exp() {
+        // A dense sweep of the kernels' range and a coarse one of f64's, odd length (tail).
+        let xs: Vec<f64> = (0..200_001)
+            .map(|k| -64.0 + 64.0 * k as f64 / 200_000.0)
+            .chain((0..14_551).map(|k| -745.0 + 0.1 * k as f64))
+            .collect();
+        // The dispatched path (AVX2 and FMA where the CPU has them) and the portable one.
+        let mut dispatched = xs.clone();
+        exp_in_place(&mut dispatched);
+        let mut portable = xs.clone();
+        exp_chunks::<false>(&mut portable);
+        let mut worst = 0;
+        for (x, v) in xs.iter().cycle().zip(dispatched.iter().chain(&portable)) {
+            let r = x.exp();
+            if r >= f64::MIN_POSITIVE && r.is_finite() {
+                worst = worst.max(ulps(*v, r));
+            } else {
+                // Subnormal or overflowing results: the absolute error of a subnormal.
+                assert!(
+                    (v - r).abs() <= 1e-300 || (r.is_infinite() && v.is_infinite()),
+                    "{x}: {v} vs {r}"
+                );
+            }
+        }
+        assert!(worst <= 1, "worst {worst} ulps");
+        for fused in [false, true] {
+            let mut special = [
+                f64::NAN,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                0.0,
+                800.0,
+                -800.0,
+            ];
+            if fused {
+                exp_in_place(&mut special);
+            } else {
+                exp_chunks::<false>(&mut special);
+            }
+            assert!(special[0].is_nan());
+            assert_eq!(
+                &special[1..],
+                &[0.0, f64::INFINITY, 1.0, f64::INFINITY, 0.0]
+            );
+        }
+    }
+
+    #[test]
+    fn lane_sums_and_scans_agree_with_plain_loops() {
+        let v: Vec<f64> = (0..1027)
+            .map(|k| ((k * 37) % 101) as f64 / 7.0 - 5.0)
+            .collect();
+        let plain: f64 = v.iter().sum();
+        assert!((sum(&v) - plain).abs() <= 1e-12 * plain.abs().max(1.0));
+        let n = 37;
+        let mut a: Vec<f64> = (0..n * n).map(|k| ((k * 13) % 17) as f64).collect();
+        for i in 0..n {
+            for j in 0..i {
+                a[i * n + j] = a[j * n + i];
+            }
+        }
+        assert!(is_symmetric_rel(&a, n));
+        a[5 * n + 30] += 1e-6;
+        assert!(!is_symmetric_rel(&a, n));
+        a[5 * n + 30] = f64::NAN;
+        assert!(!is_symmetric(&a, n, 1.0));
+    }
 }

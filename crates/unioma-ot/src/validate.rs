@@ -43,34 +43,64 @@ pub fn pow2_scale(max_abs: f64) -> f64 {
     }
 }
 
+/// The position of the first NaN or infinite value of `values`, if any.
+///
+/// Scans blocks branch-free (they vectorise) and looks for the position only in a block that
+/// holds one: a check of every input that costs a fraction of a pass over it.
+///
+/// ```
+/// assert_eq!(unioma_ot::first_non_finite(&[1.0, 2.0, 3.0]), None);
+/// assert_eq!(unioma_ot::first_non_finite(&[1.0, f64::NAN, f64::INFINITY]), Some(1));
+/// ```
+pub fn first_non_finite(values: &[f64]) -> Option<usize> {
+    const BLOCK: usize = 256;
+    values.chunks(BLOCK).enumerate().find_map(|(b, block)| {
+        let bad = block.iter().fold(false, |bad, v| bad | !is_finite_bits(*v));
+        bad.then(|| b * BLOCK + block.iter().position(|v| !v.is_finite()).unwrap_or(0))
+    })
+}
+
+/// `v.is_finite()` as an integer comparison of its bits (which LLVM vectorises in a fold).
+#[inline(always)]
+fn is_finite_bits(v: f64) -> bool {
+    (v.to_bits() & 0x7fff_ffff_ffff_ffff) < 0x7ff0_0000_0000_0000
+}
+
 /// Largest finite magnitude over matrices (0 when none).
 pub(crate) fn max_abs<'a>(ms: impl IntoIterator<Item = ArrayView2<'a, f64>>) -> f64 {
-    // Eight lanes over contiguous storage vectorise; `a < INFINITY` also skips NaN.
-    let fold = |acc: &mut [f64; 8], v: f64, k: usize| {
-        let a = v.abs();
-        if a < f64::INFINITY && a > acc[k] {
-            acc[k] = a;
-        }
-    };
+    let mut m = 0.0f64;
+    for a in ms {
+        let v = match a.as_slice() {
+            Some(s) => max_abs_slice(s),
+            None => a.iter().fold(0.0, |m, &v| pick_abs(m, v)),
+        };
+        m = m.max(v);
+    }
+    m
+}
+
+/// `max(m, |v|)` over finite `v` only, as a select (vectorises; `|v| < INFINITY` skips NaN).
+#[inline(always)]
+fn pick_abs(m: f64, v: f64) -> f64 {
+    let a = v.abs();
+    if a < f64::INFINITY && a > m {
+        a
+    } else {
+        m
+    }
+}
+
+/// Largest finite magnitude of a slice (0 when none), in eight lanes.
+pub(crate) fn max_abs_slice(s: &[f64]) -> f64 {
     let mut acc = [0.0f64; 8];
-    for m in ms {
-        match m.as_slice() {
-            Some(s) => {
-                let mut chunks = s.chunks_exact(8);
-                for c in &mut chunks {
-                    for (k, &v) in c.iter().enumerate() {
-                        fold(&mut acc, v, k);
-                    }
-                }
-                chunks
-                    .remainder()
-                    .iter()
-                    .for_each(|&v| fold(&mut acc, v, 0));
-            }
-            None => m.iter().for_each(|&v| fold(&mut acc, v, 0)),
+    let mut chunks = s.chunks_exact(8);
+    for c in &mut chunks {
+        for (m, &v) in acc.iter_mut().zip(c) {
+            *m = pick_abs(*m, v);
         }
     }
-    acc.iter().fold(0.0, |a, &v| a.max(v))
+    let tail = chunks.remainder().iter().fold(0.0, |m, &v| pick_abs(m, v));
+    acc.iter().fold(tail, |a, &v| a.max(v))
 }
 
 /// A square structure matrix copied to contiguous row-major storage, checked finite.
@@ -96,7 +126,7 @@ pub(crate) fn finite_matrix(name: &'static str, c: ArrayView2<'_, f64>) -> Resul
         Some(s) => s.to_vec(),
         None => c.iter().copied().collect(),
     };
-    if let Some(k) = data.iter().position(|v| !v.is_finite()) {
+    if let Some(k) = first_non_finite(&data) {
         return Err(OtError::NonFinite {
             name,
             index: (k / cols.max(1), k % cols.max(1)),
@@ -162,7 +192,10 @@ pub(crate) fn marginal_slice(
 /// Checks that `plan` (row-major with `n2` columns) has finite, non-negative entries and row
 /// sums `p` (the semi-relaxed problems' start plans, whose columns are free).
 pub(crate) fn plan_rows(plan: &[f64], p: &[f64], n2: usize, tol: f64) -> Result<()> {
-    if let Some(k) = plan.iter().position(|v| !v.is_finite() || *v < 0.0) {
+    // `0 <= v <= MAX` is false for NaN, infinities and negatives: one branch-free pass.
+    let in_range = |v: f64| (0.0..=f64::MAX).contains(&v);
+    let bad = plan.iter().fold(false, |bad, v| bad | !in_range(*v));
+    if let Some(k) = bad.then(|| plan.iter().position(|v| !in_range(*v)).unwrap_or(0)) {
         return Err(OtError::InvalidOption {
             name: "init",
             reason: format!(
@@ -176,7 +209,7 @@ pub(crate) fn plan_rows(plan: &[f64], p: &[f64], n2: usize, tol: f64) -> Result<
     let row_err = plan
         .chunks_exact(n2)
         .zip(p)
-        .map(|(r, pi)| (r.iter().sum::<f64>() - pi).abs())
+        .map(|(r, pi)| (crate::linalg::sum(r) - pi).abs())
         .fold(0.0, f64::max);
     if row_err > tol {
         return Err(OtError::InfeasibleInit {
