@@ -125,19 +125,38 @@ impl UnitKernel {
             }
             Kernel::Rbf { gamma_max } => gamma_max,
         };
-        let d2 = mirrored(g, n, |g| (2.0 - 2.0 * g).max(0.0));
+        // `+ 0.0` makes a clamped -0.0 into +0.0: then the bits of every value order as the
+        // values do, and the median is an integer selection.
+        let d2 = mirrored(g, n, |g| (2.0 - 2.0 * g).max(0.0) + 0.0);
         let ds = d2.as_slice().expect("standard layout");
-        let mut upper: Vec<f64> = (0..n)
-            .flat_map(|i| (i + 1..n).map(move |j| ds[i * n + j]))
-            .collect();
+        let mut upper: Vec<u64> = Vec::with_capacity(n * n.saturating_sub(1) / 2);
+        for i in 0..n {
+            upper.extend(ds[i * n + i + 1..(i + 1) * n].iter().map(|d| d.to_bits()));
+        }
         let med = if upper.is_empty() {
             1.0
         } else {
             let mid = upper.len() / 2;
-            *upper.select_nth_unstable_by(mid, f64::total_cmp).1
+            f64::from_bits(*upper.select_nth_unstable(mid).1)
         };
         let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
-        let k = mirrored(ds, n, |d| (-gamma * d).exp());
+        // exp of the upper triangle (with the diagonal) in one vectorised pass, mirrored.
+        let mut tri: Vec<f64> = Vec::with_capacity(n * (n + 1) / 2);
+        for i in 0..n {
+            tri.extend(ds[i * n + i..(i + 1) * n].iter().map(|d| -gamma * d));
+        }
+        unioma_ot::exp_in_place(&mut tri);
+        let mut k = Array2::<f64>::zeros((n, n));
+        let o = k.as_slice_mut().expect("standard layout");
+        let mut at = 0;
+        for i in 0..n {
+            let row = &tri[at..at + n - i];
+            o[i * n + i..(i + 1) * n].copy_from_slice(row);
+            for (off, &v) in row.iter().enumerate().skip(1) {
+                o[(i + off) * n + i] = v;
+            }
+            at += n - i;
+        }
         UnitKernel {
             k,
             rbf: Some((d2, gamma)),
@@ -178,20 +197,32 @@ impl UnitKernel {
             .map(|(d2, gamma)| (d2.as_slice().expect("standard layout"), *gamma));
         let mut a = Array2::<f64>::zeros((n, n));
         let o = a.as_slice_mut().expect("standard layout");
-        for i in 0..n {
-            for j in i + 1..n {
-                let kij = k[i * n + j];
-                let slope = match rbf {
-                    None => 0.5,
-                    Some((d2, gamma)) if d2[i * n + j] > 0.0 => 2.0 * gamma * kij,
-                    Some(_) => 0.0,
-                };
-                let v = slope * (2.0 * q[i] * q[j] * kij - p[i * n + j] - p[j * n + i]);
-                o[i * n + j] = v;
-                o[j * n + i] = v;
-            }
+        match rbf {
+            None => pull_weights(o, k, p, q, |_, _| 0.5),
+            Some((d2, gamma)) => pull_weights(o, k, p, q, |ij, kij| {
+                if d2[ij] > 0.0 {
+                    2.0 * gamma * kij
+                } else {
+                    0.0
+                }
+            }),
         }
         a.dot(&zn) * 2.0
+    }
+}
+
+/// `A_ij = slope(ij, K_ij) (2 q_i q_j K_ij - P_ij - P_ji)` off the diagonal into `o`, from the
+/// upper triangle and mirrored.
+fn pull_weights(o: &mut [f64], k: &[f64], p: &[f64], q: &[f64], slope: impl Fn(usize, f64) -> f64) {
+    let n = q.len();
+    for i in 0..n {
+        for j in i + 1..n {
+            let ij = i * n + j;
+            let kij = k[ij];
+            let v = slope(ij, kij) * (2.0 * q[i] * q[j] * kij - p[ij] - p[j * n + i]);
+            o[ij] = v;
+            o[j * n + i] = v;
+        }
     }
 }
 
@@ -223,7 +254,7 @@ impl Embeddings {
         if z.nrows() == 0 || z.ncols() == 0 {
             return Err(KernelError::Empty { name: "z" });
         }
-        check_finite("z", z.iter().copied(), z.shape())?;
+        check_finite("z", &z)?;
         let (zn, norms) = unit_rows(z);
         let unit = UnitKernel::of(zn.view(), kernel);
         Ok(Embeddings { zn, norms, unit })
@@ -248,7 +279,7 @@ impl Embeddings {
                 expected: "a non-empty square matrix".into(),
             });
         }
-        check_finite("cstar", cstar.iter().copied(), cstar.shape())?;
+        check_finite("cstar", &cstar)?;
         let rows = self.zn.nrows();
         if let Some(t) = plan {
             if t.dim() != (n, rows) {
@@ -258,7 +289,7 @@ impl Embeddings {
                     expected: format!("({n}, {rows}): consensus rows x embedding rows"),
                 });
             }
-            check_finite("plan", t.iter().copied(), t.shape())?;
+            check_finite("plan", &t)?;
             if let Some((idx, &v)) = t.indexed_iter().find(|(_, &v)| v < 0.0) {
                 return Err(KernelError::Range {
                     name: "plan",
@@ -276,12 +307,14 @@ impl Embeddings {
         let (value, pull, q) = match plan {
             None => {
                 let w = 1.0 / (n * n) as f64;
-                let value = cstar
-                    .iter()
-                    .zip(k.iter())
-                    .map(|(c, k)| (c - k) * (c - k))
-                    .sum::<f64>()
-                    * w;
+                let value = match (cstar.as_slice(), k.as_slice()) {
+                    (Some(c), Some(k)) => squared_distance(c, k),
+                    _ => cstar
+                        .iter()
+                        .zip(k.iter())
+                        .map(|(c, k)| (c - k) * (c - k))
+                        .sum(),
+                } * w;
                 (value, cstar.mapv(|c| c * w), vec![1.0 / n as f64; n])
             }
             Some(t) => {
@@ -303,6 +336,24 @@ impl Embeddings {
             kernel: self.unit.into_kernel(),
         })
     }
+}
+
+/// `Σ_k (a_k - b_k)²` in eight lanes (vectorised; not one chain of dependent additions).
+fn squared_distance(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += (x[l] - y[l]) * (x[l] - y[l]);
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 /// `Σ_ij M_ij² w_i w_j`.

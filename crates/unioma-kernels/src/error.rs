@@ -67,12 +67,20 @@ pub(crate) fn max_abs(values: impl IntoIterator<Item = f64>) -> f64 {
         .fold(0.0, |m, v| m.max(v.abs()))
 }
 
-pub(crate) fn check_finite(
-    name: &'static str,
-    data: impl IntoIterator<Item = f64>,
-    shape: &[usize],
-) -> Result<()> {
-    for (k, v) in data.into_iter().enumerate() {
+/// Refuses a NaN or infinite entry of `x`, naming `name` and the entry's index.
+pub(crate) fn check_finite<S, D>(name: &'static str, x: &ndarray::ArrayBase<S, D>) -> Result<()>
+where
+    S: ndarray::Data<Elem = f64>,
+    D: ndarray::Dimension,
+{
+    // Contiguous inputs (nearly all) are scanned branch-free first.
+    if let Some(s) = x.as_slice() {
+        if unioma_ot::first_non_finite(s).is_none() {
+            return Ok(());
+        }
+    }
+    let shape = x.shape();
+    for (k, &v) in x.iter().enumerate() {
         if !v.is_finite() {
             let mut index = vec![0; shape.len()];
             let mut rest = k;

@@ -25,7 +25,7 @@ pub fn pooled_pixels(x: ArrayView4<'_, f64>, factor: usize) -> Result<Array2<f64
             ),
         });
     }
-    check_finite("images", x.iter().copied(), x.shape())?;
+    check_finite("images", &x)?;
     let (ph, pw) = (h / factor, w / factor);
     let area = (factor * factor) as f64;
     let mut out = Array2::zeros((n, c * ph * pw));
@@ -162,7 +162,7 @@ impl MlpEncoder {
                 expected: format!("(N, {}) for this encoder", self.input_dim()),
             });
         }
-        check_finite("encoder input", x.iter().copied(), x.shape())?;
+        check_finite("encoder input", &x)?;
         let mut h = x.to_owned();
         for (k, (w, b)) in self.layers.iter().enumerate() {
             h = h.dot(&w.t()) + b;

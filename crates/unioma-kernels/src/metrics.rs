@@ -18,7 +18,7 @@ fn square(name: &'static str, k: ArrayView2<'_, f64>) -> Result<usize> {
             expected: "a square matrix".into(),
         });
     }
-    check_finite(name, k.iter().copied(), k.shape())?;
+    check_finite(name, &k)?;
     Ok(r)
 }
 

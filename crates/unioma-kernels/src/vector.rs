@@ -82,7 +82,7 @@ fn check_features(name: &'static str, x: ArrayView2<'_, f64>) -> Result<()> {
     if x.nrows() == 0 || x.ncols() == 0 {
         return Err(KernelError::Empty { name });
     }
-    check_finite(name, x.iter().copied(), x.shape())
+    check_finite(name, &x)
 }
 
 /// Squared Euclidean distances between the rows of `x`. Columns are centred first: distances
@@ -198,7 +198,8 @@ pub fn rbf_kernel(x: ArrayView2<'_, f64>, gamma: Option<f64>) -> Result<(Array2<
             Some(g) => g,
             None => median_gamma(&d2)?,
         };
-        let k = d2.mapv(|d| (-gamma * d).exp());
+        let mut k = d2.mapv(|d| -gamma * d);
+        unioma_ot::exp_in_place(k.as_slice_mut().expect("standard layout"));
         refuse_rounded_to_constant(&k, &d2, "the RBF kernel's gamma", gamma)?;
         return Ok((k, gamma));
     }

@@ -7,7 +7,9 @@
 
 mod data;
 
+use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use ndarray::{Array2, ArrayView1, ArrayView2, ArrayView3, CowArray, Ix1, Ix2, Ix3};
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray, PyUntypedArrayMethods};
@@ -165,22 +167,40 @@ fn gw_options(
 }
 
 /// A pool of `threads` threads, or `None` for rayon's global pool (every core).
-fn thread_pool(threads: Option<usize>) -> PyResult<Option<rayon::ThreadPool>> {
+fn thread_pool(threads: Option<usize>) -> PyResult<Option<Arc<rayon::ThreadPool>>> {
+    // One pool per thread count and process: starting threads on every call cost more than a
+    // barycenter of a training batch (0.4-0.8 ms at N = 128). Keyed by the process id too, as
+    // a forked child (a data loader's worker) has none of its parent's threads.
+    type Pools = HashMap<(u32, usize), Arc<rayon::ThreadPool>>;
+    static POOLS: OnceLock<Mutex<Pools>> = OnceLock::new();
     match threads {
         None => Ok(None),
         Some(0) => Err(PyValueError::new_err(
             "threads must be at least 1 (or None)",
         )),
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .map(Some)
-            .map_err(|e| PyRuntimeError::new_err(format!("cannot start threads: {e}"))),
+        Some(n) => {
+            let mut pools = POOLS
+                .get_or_init(Default::default)
+                .lock()
+                .unwrap_or_else(|e| e.into_inner());
+            let key = (std::process::id(), n);
+            if let Some(pool) = pools.get(&key) {
+                return Ok(Some(Arc::clone(pool)));
+            }
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .thread_name(move |i| format!("unioma-{n}-{i}"))
+                .build()
+                .map(Arc::new)
+                .map_err(|e| PyRuntimeError::new_err(format!("cannot start threads: {e}")))?;
+            pools.insert(key, Arc::clone(&pool));
+            Ok(Some(pool))
+        }
     }
 }
 
 /// Runs `f` on `pool` (or the global pool).
-fn on<T: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> T + Send) -> T {
+fn on<T: Send>(pool: &Option<Arc<rayon::ThreadPool>>, f: impl FnOnce() -> T + Send) -> T {
     match pool {
         Some(p) => p.install(f),
         None => f(),
@@ -1034,7 +1054,11 @@ fn embedding_gw_terms<'py>(
     let opts = gw_options("square_loss", Some(true), max_iter, 1e-9, 1e-9)?;
     let terms = solve(py, || {
         // Checked once here rather than named as every modality's error below.
-        if cv.nrows() != cv.ncols() || cv.iter().any(|v| !v.is_finite()) {
+        let finite = |a: &ArrayView2<'_, f64>| match a.as_slice() {
+            Some(s) => unioma_ot::first_non_finite(s).is_none(),
+            None => a.iter().all(|v| v.is_finite()),
+        };
+        if cv.nrows() != cv.ncols() || !finite(&cv) {
             return Err(format!(
                 "cstar must be a square matrix of finite values, got shape {:?}",
                 cv.shape()
@@ -1043,7 +1067,11 @@ fn embedding_gw_terms<'py>(
         let sym = solved.then(|| (&cv + &cv.t()) * 0.5);
         let term = |(z, name): (&ArrayView2<'_, f64>, &String)| -> Result<_, String> {
             let at = |e: &dyn std::fmt::Display| format!("embeddings of '{name}': {e}");
-            if let Some(((i, j), v)) = z.indexed_iter().find(|(_, v)| !v.is_finite()) {
+            if !finite(z) {
+                let ((i, j), v) = z
+                    .indexed_iter()
+                    .find(|(_, v)| !v.is_finite())
+                    .expect("a non-finite entry");
                 return Err(format!(
                     "embeddings of '{name}' hold NaN or infinite values ({v} at [{i}, {j}])"
                 ));
