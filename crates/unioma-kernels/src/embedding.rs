@@ -140,23 +140,10 @@ impl UnitKernel {
             f64::from_bits(*upper.select_nth_unstable(mid).1)
         };
         let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
-        // exp of the upper triangle (with the diagonal) in one vectorised pass, mirrored.
-        let mut tri: Vec<f64> = Vec::with_capacity(n * (n + 1) / 2);
-        for i in 0..n {
-            tri.extend(ds[i * n + i..(i + 1) * n].iter().map(|d| -gamma * d));
-        }
-        unioma_ot::exp_in_place(&mut tri);
-        let mut k = Array2::<f64>::zeros((n, n));
-        let o = k.as_slice_mut().expect("standard layout");
-        let mut at = 0;
-        for i in 0..n {
-            let row = &tri[at..at + n - i];
-            o[i * n + i..(i + 1) * n].copy_from_slice(row);
-            for (off, &v) in row.iter().enumerate().skip(1) {
-                o[(i + off) * n + i] = v;
-            }
-            at += n - i;
-        }
+        // `d2` is exactly symmetric and `exp_in_place` maps equal values to equal values
+        // wherever they sit: so is `K`.
+        let mut k = d2.mapv(|d| -gamma * d);
+        unioma_ot::exp_in_place(k.as_slice_mut().expect("standard layout"));
         UnitKernel {
             k,
             rbf: Some((d2, gamma)),
@@ -466,6 +453,9 @@ mod tests {
         assert!((rbf.kernel()[[0, 1]] - (-1.0f64).exp()).abs() < 1e-15);
         let cos = UnitKernel::of(zn.view(), Kernel::Cosine);
         assert_eq!(cos.kernel(), &array![[1.0, 0.5], [0.5, 1.0]]);
+        // Exactly symmetric, at a size whose rows end in a partial vector of exps.
+        let k = UnitKernel::of(random(37, 5, 3).view(), Kernel::Rbf { gamma_max: 16.0 });
+        assert_eq!(k.kernel(), &k.kernel().t());
         // Unit rows scaled by 3 have the same kernel; the gradient is 1/3 and tangential.
         let c = array![[1.0, 0.9], [0.9, 1.0]];
         let a = fixed_plan_term(c.view(), zn.view(), None, Kernel::Cosine).unwrap();

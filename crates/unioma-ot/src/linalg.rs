@@ -145,7 +145,9 @@ pub(crate) fn sum(values: &[f64]) -> f64 {
 /// is a call per value): `x = n ln 2 + r` with `|r| <= ln 2 / 2` (Cody–Waite, fdlibm's split of
 /// `ln 2`), `e^r` by its degree-13 Taylor polynomial (truncation below 1e-17), `2^n` built as
 /// two powers of two so that subnormal results round once. Within 1 ulp of `f64::exp`;
-/// infinite above about 709.78, 0 below about -745.1, NaN kept.
+/// infinite above about 709.78, 0 below about -745.1, NaN kept. A value's result does not
+/// depend on where it sits in the slice (the tail runs through the same lanes), so a symmetric
+/// matrix stays exactly symmetric.
 ///
 /// ```
 /// let xs = [0.0, -1.0, 2.5, -700.0, 1.0, 709.5, -740.0];
