@@ -705,6 +705,26 @@ fn fgw_barycenter<'py>(
     ))
 }
 
+/// The trainer's barycenter options: warm-started couplings, `iters` rounds, no cold restart.
+fn consensus_options(
+    iters: usize,
+    gw_max_iter: usize,
+    threads: Option<usize>,
+) -> BarycenterOptions {
+    BarycenterOptions {
+        max_iter: iters,
+        gw: GwOptions {
+            max_iter: gw_max_iter,
+            symmetry: Symmetry::Symmetric,
+            ..GwOptions::default()
+        },
+        start: CouplingStart::Warm,
+        final_cold_restart: false,
+        parallel: threads != Some(1),
+        ..BarycenterOptions::default()
+    }
+}
+
 /// The consensus `C*` as the trainer builds it: the weighted barycenter of the input kernels
 /// (uniform marginals, warm-started couplings, `iters` outer iterations).
 #[pyfunction]
@@ -750,18 +770,7 @@ fn consensus<'py>(
             p: None,
         })
         .collect();
-    let opts = BarycenterOptions {
-        max_iter: iters,
-        gw: GwOptions {
-            max_iter: gw_max_iter,
-            symmetry: Symmetry::Symmetric,
-            ..GwOptions::default()
-        },
-        start: CouplingStart::Warm,
-        final_cold_restart: false,
-        parallel: threads != Some(1),
-        ..BarycenterOptions::default()
-    };
+    let opts = consensus_options(iters, gw_max_iter, threads);
     let pool = thread_pool(threads)?;
     let r = solve(py, || {
         on(&pool, || {
@@ -774,6 +783,124 @@ fn consensus<'py>(
     })?
     .map_err(value_err)?;
     Ok(r.c.into_pyarray(py))
+}
+
+/// Stage 1 of a training batch in one call without the GIL: each modality's input kernel
+/// (`kinds[m]`: `"rbf"`, RBF with the median heuristic on the features as given; `"tck"`, the
+/// unit-diagonal `F Fᵀ` of TCK posterior features; `"precomputed"`, a `size x size` kernel as
+/// given), then their consensus: the weighted GW barycenter from the pairing of samples
+/// (`solved`, as [`consensus`] with identity starts) or `sum_m weights[m] K_m` (couplings held
+/// at the pairing). `names` label the modalities in errors.
+#[pyfunction]
+#[pyo3(signature = (features, kinds, names, size, weights, solved=true, iters=5, gw_max_iter=1000, threads=None))]
+#[allow(clippy::too_many_arguments)]
+fn input_consensus<'py>(
+    py: Python<'py>,
+    features: Vec<Bound<'py, PyAny>>,
+    kinds: Vec<String>,
+    names: Vec<String>,
+    size: usize,
+    weights: Vec<f64>,
+    solved: bool,
+    iters: usize,
+    gw_max_iter: usize,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    #[derive(Clone, Copy)]
+    enum Kind {
+        Rbf,
+        Tck,
+        Precomputed,
+    }
+    let m = features.len();
+    if m == 0 || kinds.len() != m || names.len() != m || weights.len() != m {
+        return Err(PyValueError::new_err(format!(
+            "{m} features with {} kinds, {} names and {} weights (one each, at least one)",
+            kinds.len(),
+            names.len(),
+            weights.len()
+        )));
+    }
+    let kinds: Vec<Kind> = kinds
+        .iter()
+        .map(|k| {
+            choice(
+                "input kernel",
+                k,
+                &[
+                    ("rbf", Kind::Rbf),
+                    ("tck", Kind::Tck),
+                    ("precomputed", Kind::Precomputed),
+                ],
+            )
+        })
+        .collect::<PyResult<_>>()?;
+    let xs = inputs("features", &features)?;
+    let views: Vec<ArrayView2<'_, f64>> = xs.iter().map(|x| x.view()).collect();
+    let opts = consensus_options(iters, gw_max_iter, threads);
+    let pool = thread_pool(threads)?;
+    let c = solve(py, || -> Result<Array2<f64>, String> {
+        let mut kernels: Vec<CowArray<'_, f64, Ix2>> = Vec::with_capacity(m);
+        for ((x, kind), name) in views.iter().zip(&kinds).zip(&names) {
+            let finite = match x.as_slice() {
+                Some(s) => unioma_ot::first_non_finite(s).is_none(),
+                None => x.iter().all(|v| v.is_finite()),
+            };
+            if !finite {
+                return Err(format!("inputs of '{name}' hold NaN or infinite values"));
+            }
+            let at = |e: &dyn std::fmt::Display| format!("input kernel of '{name}': {e}");
+            kernels.push(match kind {
+                Kind::Precomputed if x.dim() != (size, size) => {
+                    return Err(format!(
+                        "the precomputed kernel of '{name}' must be {size} x {size} (the global batch), got ({}, {})",
+                        x.nrows(),
+                        x.ncols()
+                    ))
+                }
+                Kind::Precomputed => x.view().into(),
+                Kind::Rbf => unioma_kernels::rbf_kernel(x.view(), None)
+                    .map_err(|e| at(&e))?
+                    .0
+                    .into(),
+                Kind::Tck => unioma_kernels::unit_diagonal(&x.dot(&x.t())).into(),
+            });
+        }
+        if !solved {
+            if let Some((k, name)) = kernels.iter().zip(&names).find(|(k, _)| k.dim() != (size, size)) {
+                return Err(format!(
+                    "the input kernel of '{name}' is {} x {}, but the pairing of samples needs {size} x {size}",
+                    k.nrows(),
+                    k.ncols()
+                ));
+            }
+            // The same sum, in the same order, as the module's torch expression.
+            let mut c = kernels[0].to_owned() * weights[0];
+            for (k, &w) in kernels.iter().zip(&weights).skip(1) {
+                c.zip_mut_with(k, |a, &b| *a += w * b);
+            }
+            return Ok(c);
+        }
+        let start = Array2::<f64>::eye(size) / size as f64;
+        let starts: Vec<Option<ArrayView2<'_, f64>>> = kernels
+            .iter()
+            .map(|k| (k.nrows() == size).then(|| start.view()))
+            .collect();
+        let inputs: Vec<BarycenterInput<'_>> = kernels
+            .iter()
+            .map(|k| BarycenterInput {
+                c: k.view(),
+                p: None,
+            })
+            .collect();
+        on(&pool, || {
+            unioma_ot::gw_barycenter_from(&inputs, &weights, size, None, &starts, &opts)
+        })
+        .map(|r| r.c)
+        .map_err(|e| e.to_string())
+    })?
+    .map_err(PyValueError::new_err)?;
+    Ok(c.into_pyarray(py))
 }
 
 /// One problem of a batch, borrowed.
@@ -994,10 +1121,10 @@ fn unit_gram<'py>(py: Python<'py>, f: &Bound<'py, PyAny>) -> PyResult<Bound<'py,
     Ok(k.into_pyarray(py))
 }
 
-/// Grads and plans of [`embedding_gw_terms`].
+/// Grads (each in its embeddings' dtype) and plans of [`embedding_gw_terms`].
 type TermsOut<'py> = (
     Vec<f64>,
-    Vec<Bound<'py, PyArray2<f64>>>,
+    Vec<Bound<'py, PyAny>>,
     Option<Vec<Bound<'py, PyArray2<f64>>>>,
 );
 
@@ -1007,7 +1134,8 @@ type TermsOut<'py> = (
 /// (uniform marginals, `C*` symmetrised, from the pairing with `start="pairing"`, else from
 /// `p qᵀ`) and held. One call for all modalities, on rayon's threads without the GIL: the
 /// training step's `K_z` forward and backward. `names` label the modalities in errors. Returns
-/// `(values, grads, plans)`, `plans` `None` at the pairing.
+/// `(values, grads, plans)`, each gradient in its embeddings' dtype, `plans` `None` at the
+/// pairing.
 #[pyfunction]
 #[pyo3(signature = (cstar, zs, names, kernel="rbf", gamma_max=16.0, couplings="pairing", start="pairing", max_iter=1000))]
 #[allow(clippy::too_many_arguments)]
@@ -1115,8 +1243,12 @@ fn embedding_gw_terms<'py>(
     let values = terms.iter().map(|t| t.0).collect();
     let mut grads = Vec::with_capacity(terms.len());
     let mut plans = solved.then(|| Vec::with_capacity(terms.len()));
-    for (_, g, p) in terms {
-        grads.push(g.into_pyarray(py));
+    for ((_, g, p), z) in terms.into_iter().zip(&zs) {
+        // A float32 caller gets float32 back: the cast it would make, done here.
+        grads.push(match z {
+            Input::F32(_) => g.mapv(|v| v as f32).into_pyarray(py).into_any(),
+            Input::F64(_) => g.into_pyarray(py).into_any(),
+        });
         if let (Some(ps), Some(p)) = (plans.as_mut(), p) {
             ps.push(p.into_pyarray(py));
         }
@@ -1294,6 +1426,7 @@ fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(lowrank_gw, m)?)?;
     m.add_function(wrap_pyfunction!(barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(consensus, m)?)?;
+    m.add_function(wrap_pyfunction!(input_consensus, m)?)?;
     m.add_function(wrap_pyfunction!(fgw_barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(gw_pairwise, m)?)?;
     m.add_function(wrap_pyfunction!(gw_batch, m)?)?;

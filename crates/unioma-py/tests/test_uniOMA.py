@@ -249,6 +249,51 @@ def test_float32_embeddings_give_a_float32_loss_near_the_float64_one():
     assert abs(l32 - l64) <= 1e-5 * abs(l64)
 
 
+def test_pairing_plans_read_as_a_list_of_identities_and_gradients_keep_their_dtype():
+    x, z = random_batch(3, dtype=torch.float32)
+    z = [zi.clone().requires_grad_() for zi in z]
+    o = UniOMA(["a", "b"], threads=1)(x, z, torch.tensor(3.0))
+    n = z[0].shape[0]
+    assert len(o.plans) == 2 and len(list(o.plans)) == 2 and len(o.plans[:1]) == 1
+    for p in (o.plans[0], o.plans[-1]):
+        assert p.dtype == torch.float64 and torch.equal(p, torch.eye(n, dtype=torch.float64) / n)
+    o.plans[0].zero_()  # each read is a fresh tensor
+    assert torch.equal(o.plans[0], torch.eye(n, dtype=torch.float64) / n)
+    with pytest.raises(IndexError):
+        o.plans[2]
+    o.loss.backward()
+    assert all(zi.grad.dtype == torch.float32 and torch.isfinite(zi.grad).all() for zi in z)
+
+
+def test_stage1_in_one_call_is_the_kernels_and_barycenter_of_the_pieces():
+    from unioma import _unioma
+
+    x, _ = random_batch(4)
+    feats = [xi.numpy() for xi in x]
+    ks = [_unioma.rbf(f, None, False)[0] for f in feats]
+    n = ks[0].shape[0]
+    w = [0.3, 0.7]
+    solved = _unioma.input_consensus(feats, ["rbf", "rbf"], ["a", "b"], n, w, True, 5, 1000, 1)
+    want = _unioma.consensus(ks, w, n, 5, 1000, 1, [np.eye(n) / n] * 2)
+    np.testing.assert_array_equal(solved, want)
+    summed = _unioma.input_consensus([feats[0].astype(np.float32), ks[1]], ["rbf", "precomputed"], ["a", "b"], n, w, False)
+    np.testing.assert_allclose(summed, 0.3 * _unioma.rbf(feats[0].astype(np.float32))[0] + 0.7 * ks[1], rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="unknown input kernel 'gauss'"):
+        _unioma.input_consensus(feats, ["rbf", "gauss"], ["a", "b"], n, w)
+    with pytest.raises(ValueError, match="2 features with 1 kinds"):
+        _unioma.input_consensus(feats, ["rbf"], ["a", "b"], n, w)
+    with pytest.raises(ValueError, match="0 features"):
+        _unioma.input_consensus([], [], [], n, [])
+    bad = feats[1].copy()
+    bad[2, 1] = np.inf
+    with pytest.raises(ValueError, match="inputs of 'b' hold NaN or infinite values"):
+        _unioma.input_consensus([feats[0], bad], ["rbf", "rbf"], ["a", "b"], n, w)
+    with pytest.raises(ValueError, match="input kernel of 'b' is 3 x 3, but the pairing"):
+        _unioma.input_consensus([feats[0], feats[1][:3]], ["rbf", "tck"], ["a", "b"], n, w, False)
+    with pytest.raises(ValueError, match="input kernel of 'a'"):
+        _unioma.input_consensus([np.ones((n, 2)), feats[1]], ["rbf", "rbf"], ["a", "b"], n, w)
+
+
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built")
 @pytest.mark.parametrize("couplings", ["pairing", "solved"])
 def test_two_gloo_processes_give_the_one_process_loss_and_gradients(tmp_path, couplings):

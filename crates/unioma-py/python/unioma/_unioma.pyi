@@ -94,6 +94,17 @@ def consensus(
     threads: Optional[int] = None,
     starts: Optional[Sequence[Optional[_In]]] = None,
 ) -> _F: ...
+def input_consensus(
+    features: Sequence[_In],
+    kinds: Sequence[str],
+    names: Sequence[str],
+    size: int,
+    weights: Sequence[float],
+    solved: bool = True,
+    iters: int = 5,
+    gw_max_iter: int = 1000,
+    threads: Optional[int] = None,
+) -> _F: ...
 def gw_pairwise(
     cs: Sequence[_In],
     ps: Optional[Sequence[Optional[_In]]] = None,

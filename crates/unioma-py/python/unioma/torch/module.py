@@ -24,9 +24,10 @@ is scaled (gradient accumulation) scales lambda's step alike.
 
 from __future__ import annotations
 
+import collections.abc
 import math
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Union
+from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -65,8 +66,9 @@ class UniOMAOutput(NamedTuple):
     alpha_eff: float
     #: The consensus `C*` of the (global) batch (float64, CPU).
     cstar: torch.Tensor
-    #: The couplings held for the term (float64, CPU), one per modality.
-    plans: List[torch.Tensor]
+    #: The couplings held for the term (float64, CPU), one per modality (at the pairing of
+    #: samples, `I / N`, each built when read).
+    plans: Sequence[torch.Tensor]
 
 
 class _HostStructural(torch.autograd.Function):
@@ -79,32 +81,28 @@ class _HostStructural(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, w, cstar, spec, sink, *zs):  # type: ignore[override]
-        names, kernel, gamma_max, couplings, start, max_iter, learn, tau = spec
+        names, kernel, gamma_max, couplings, start, max_iter, lam, log_lam, tau = spec
         arrays = [
             z.detach().numpy() if z.dtype in (torch.float32, torch.float64) else z.detach().double().numpy()
             for z in zs
         ]
+        # Gradients come back in each input's dtype (float32 stays float32).
         values, grads, plans = _unioma.embedding_gw_terms(
             cstar, arrays, names, kernel, gamma_max, couplings, start, max_iter
         )
-        d = np.asarray(values)
-        if learn:
-            logits = w.detach().double().cpu().numpy()
-            log_lam = logits - logits.max()
-            log_lam -= np.log(np.exp(log_lam).sum())
-            lam = np.exp(log_lam)
-        else:
-            lam = np.full(len(zs), 1.0 / len(zs))
-        total = float(lam @ d)
+        # A few floats: plain Python is cheaper here than any array call.
+        total = sum(l * d for l, d in zip(lam, values))
         # dS/dlambda: d, plus the entropy's tau (ln lambda + 1) (the 1 cancels in softmax's
         # Jacobian).
-        slope = d.copy()
-        if learn and tau > 0:
-            total += tau * float(lam @ log_lam)
-            slope += tau * log_lam
-        ctx.lam, ctx.slope, ctx.learn, ctx.w_device = lam, slope, learn, w.device
-        ctx.grads = [torch.from_numpy(g).to(z.dtype) for g, z in zip(grads, zs)]
-        sink["values"], sink["plans"] = d, plans
+        slope = list(values)
+        if log_lam is not None and tau > 0:
+            total += tau * sum(l * ll for l, ll in zip(lam, log_lam))
+            slope = [s + tau * ll for s, ll in zip(slope, log_lam)]
+        ctx.lam, ctx.slope, ctx.learn, ctx.w_device = lam, slope, log_lam is not None, w.device
+        ctx.grads = [
+            g if g.dtype == z.dtype else g.to(z.dtype) for g, z in zip(map(torch.from_numpy, grads), zs)
+        ]
+        sink["values"], sink["plans"] = values, plans
         return torch.tensor(total, dtype=zs[0].dtype)
 
     @staticmethod
@@ -115,8 +113,39 @@ class _HostStructural(torch.autograd.Function):
         grad_w = None
         if ctx.learn and ctx.needs_input_grad[0]:
             # Softmax's Jacobian: dS/dw_k = lambda_k (s_k - sum_j lambda_j s_j).
-            grad_w = torch.from_numpy(g * lam * (ctx.slope - lam @ ctx.slope)).to(ctx.w_device)
-        return (grad_w, None, None, None, *[(g * float(l)) * gz for l, gz in zip(lam, ctx.grads)])
+            mean = sum(l * s for l, s in zip(lam, ctx.slope))
+            step = [g * l * (s - mean) for l, s in zip(lam, ctx.slope)]
+            grad_w = torch.tensor(step, dtype=torch.float64, device=ctx.w_device)
+        return (grad_w, None, None, None, *[(g * l) * gz for l, gz in zip(lam, ctx.grads)])
+
+
+def _log_softmax(logits: List[float]) -> Tuple[List[float], List[float]]:
+    """`(softmax, log_softmax)` of a few logits, as Python floats."""
+    top = max(logits)
+    shifted = [v - top for v in logits]
+    norm = math.log(sum(math.exp(v) for v in shifted))
+    log_lam = [v - norm for v in shifted]
+    return [math.exp(v) for v in log_lam], log_lam
+
+
+class _PairingPlans(collections.abc.Sequence):
+    """The couplings at the pairing of samples, `I / N` per modality, built when read."""
+
+    def __init__(self, n: int, count: int) -> None:
+        self._n, self._count = n, count
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(self._count))]
+        if not -self._count <= i < self._count:
+            raise IndexError(f"plan {i} of {self._count}")
+        return torch.eye(self._n, dtype=torch.float64) / self._n
+
+    def __repr__(self) -> str:
+        return f"[I / {self._n}] * {self._count}"
 
 
 def _arrays(inputs: Sequence[Any]) -> List[Any]:
@@ -294,23 +323,14 @@ class UniOMA(torch.nn.Module):
 
     @staticmethod
     def _host(x: Any) -> np.ndarray:
+        """`x` as a host array for the Rust call: float32 and float64 CPU tensors and arrays as
+        they are (no copy; the call converts float32), anything else as float64."""
         if isinstance(x, torch.Tensor):
+            if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64):
+                return x.detach().numpy()
             return x.detach().to("cpu", torch.float64).numpy()
-        return np.asarray(x, dtype=np.float64)
-
-    def _kernel(self, name: str, kind: str, x: np.ndarray, n: int) -> np.ndarray:
-        if not np.isfinite(x).all():
-            raise ValueError(f"inputs of '{name}' hold NaN or infinite values")
-        if kind == "precomputed":
-            if x.shape != (n, n):
-                raise ValueError(f"the precomputed kernel of '{name}' must be {n} x {n} (the global batch), got {x.shape}")
-            return x
-        try:
-            if kind == "rbf":
-                return _unioma.rbf(x, None, False)[0]
-            return _unioma.unit_gram(x)
-        except ValueError as e:
-            raise ValueError(f"input kernel of '{name}': {e}") from None
+        a = np.asarray(x)
+        return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
 
     def __getstate__(self) -> Dict[str, Any]:
         # A background stage 1 does not copy or pickle; the copy computes its own.
@@ -329,8 +349,8 @@ class UniOMA(torch.nn.Module):
             )
 
     def _host_inputs(self, inputs: Sequence[Any], device: Any) -> List[np.ndarray]:
-        """Each modality's inputs of the global batch as float64 host arrays (gathered from
-        every rank under `torch.distributed`; a precomputed kernel is already global)."""
+        """Each modality's inputs of the global batch as host arrays (gathered from every
+        rank under `torch.distributed`; a precomputed kernel is already global)."""
         size, _ = distributed.world(self.process_group)
         out = []
         for kind, x in zip(self.input_kernels, inputs):
@@ -341,14 +361,13 @@ class UniOMA(torch.nn.Module):
         return out
 
     def _stage1(self, hosts: List[np.ndarray], n: int, lam: torch.Tensor) -> np.ndarray:
-        """The input kernels of the global batch and their consensus `C*` at weights `lam`."""
-        kernels = [self._kernel(name, kind, x, n) for name, kind, x in zip(self.modalities, self.input_kernels, hosts)]
-        if self.barycenter_couplings == "pairing":
-            return sum(float(l) * k for l, k in zip(lam, kernels))
-        return _unioma.consensus(
-            kernels, [float(v) for v in lam / lam.sum()], n,
+        """The input kernels of the global batch and their consensus `C*` at weights `lam`:
+        one Rust call, without the GIL (so a prefetch beside the step holds it at no point)."""
+        solved = self.barycenter_couplings == "solved"
+        weights = [float(v) for v in (lam / lam.sum() if solved else lam)]
+        return _unioma.input_consensus(
+            hosts, self.input_kernels, self.modalities, n, weights, solved,
             self.barycenter_iters, self.gw_max_iter, self.threads,
-            [np.eye(n) / n for _ in kernels],
         )
 
     def prefetch(self, inputs: Sequence[Any]) -> None:
@@ -415,7 +434,12 @@ class UniOMA(torch.nn.Module):
         # lambda, in the graph of a copy of w whose gradient steps w.
         learning = self.training and self.learn_lambda and torch.is_grad_enabled()
         w_leaf = self.w.detach().clone().requires_grad_(learning)
-        lam_values = self._lambda_of(self.w.detach()).cpu()
+        if on_host:
+            m = len(self.modalities)
+            lam, log_lam = _log_softmax(self.w.tolist()) if self.learn_lambda else ([1.0 / m] * m, None)
+            lam_values = torch.tensor(lam, dtype=torch.float64)
+        else:
+            lam_values = self._lambda_of(self.w.detach()).cpu()
 
         # Stage 1: prefetched for these inputs, or computed here.
         pending, self._pending = self._pending, None
@@ -430,14 +454,15 @@ class UniOMA(torch.nn.Module):
             tau = self.lambda_temperature if self.learn_lambda else 0.0
             spec = (
                 self.modalities, self.embedding_kernel, self.embedding_gamma_max,
-                self.couplings, self.coupling_start, self.gw_max_iter, self.learn_lambda, tau,
+                self.couplings, self.coupling_start, self.gw_max_iter, lam, log_lam, tau,
             )
             structural = _HostStructural.apply(w_leaf, np.asarray(cstar, dtype=np.float64), spec, sink, *embeddings)
             if sink["plans"] is None:
-                plans = [torch.eye(n, dtype=torch.float64) / n for _ in embeddings]
+                plans: Sequence[torch.Tensor] = _PairingPlans(n, len(embeddings))
             else:
                 plans = [torch.from_numpy(p) for p in sink["plans"]]
-            d_values = torch.from_numpy(sink["values"])
+            d_values = torch.tensor(sink["values"], dtype=torch.float64)
+            weighted = sum(l * d for l, d in zip(lam, sink["values"]))
         else:
             d, plans = self._graph_terms(cstar, embeddings, n)
             d_values = d.detach().to("cpu", torch.float64)
@@ -446,7 +471,7 @@ class UniOMA(torch.nn.Module):
             if self.learn_lambda and self.lambda_temperature > 0:
                 neg_entropy = (torch.softmax(w_leaf, 0) * torch.log_softmax(w_leaf, 0)).sum()
                 structural = structural + self.lambda_temperature * neg_entropy.to(device=device, dtype=dtype)
-        weighted = float((lam_values * d_values).sum())
+            weighted = float((lam_values * d_values).sum())
 
         alpha_eff = self._alpha_for(lc_value, weighted, size, group)
         loss = structural * alpha_eff
