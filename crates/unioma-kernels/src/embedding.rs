@@ -94,11 +94,40 @@ fn mirrored(g: &[f64], n: usize, f: impl Fn(f64) -> f64) -> Array2<f64> {
         for j in i..n {
             o[i * n + j] = f(g[i * n + j]);
         }
-        for j in 0..i {
-            o[i * n + j] = o[j * n + i];
+    }
+    mirror_lower(o, n);
+    out
+}
+
+/// Side of the square tiles in which the loops below read a matrix's columns: the column
+/// reads then stay within a few cache lines.
+const TILE: usize = 16;
+
+/// Copies the upper triangle of a row-major `n x n` matrix onto its lower one.
+fn mirror_lower(o: &mut [f64], n: usize) {
+    for bi in (0..n).step_by(TILE) {
+        for bj in (0..=bi).step_by(TILE) {
+            for i in bi..(bi + TILE).min(n) {
+                for j in bj..(bj + TILE).min(i) {
+                    o[i * n + j] = o[j * n + i];
+                }
+            }
         }
     }
-    out
+}
+
+/// `o = pᵀ` of a row-major `n x n` matrix.
+fn transpose_into(p: &[f64], o: &mut [f64], n: usize) {
+    for bi in (0..n).step_by(TILE) {
+        for bj in (0..n).step_by(TILE) {
+            for i in bi..(bi + TILE).min(n) {
+                let row = &mut o[i * n + bj..i * n + (bj + TILE).min(n)];
+                for (j, v) in (bj..).zip(row.iter_mut()) {
+                    *v = p[j * n + i];
+                }
+            }
+        }
+    }
 }
 
 /// An embedding kernel with what its gradient needs.
@@ -125,13 +154,18 @@ impl UnitKernel {
             }
             Kernel::Rbf { gamma_max } => gamma_max,
         };
-        // `+ 0.0` makes a clamped -0.0 into +0.0: then the bits of every value order as the
-        // values do, and the median is an integer selection.
-        let d2 = mirrored(g, n, |g| (2.0 - 2.0 * g).max(0.0) + 0.0);
-        let ds = d2.as_slice().expect("standard layout");
+        // `d²` over the upper triangle in place of the Gram matrix, row by row, collecting the
+        // median's candidates on the way. `+ 0.0` makes a clamped -0.0 into +0.0: then the
+        // bits of every value order as the values do, and the median is an integer selection.
+        let mut d2 = gram;
+        let ds = d2.as_slice_mut().expect("standard layout");
         let mut upper: Vec<u64> = Vec::with_capacity(n * n.saturating_sub(1) / 2);
         for i in 0..n {
-            upper.extend(ds[i * n + i + 1..(i + 1) * n].iter().map(|d| d.to_bits()));
+            let row = &mut ds[i * n + i..(i + 1) * n];
+            for v in row.iter_mut() {
+                *v = (2.0 - 2.0 * *v).max(0.0) + 0.0;
+            }
+            upper.extend(row[1..].iter().map(|d| d.to_bits()));
         }
         let med = if upper.is_empty() {
             1.0
@@ -139,11 +173,22 @@ impl UnitKernel {
             let mid = upper.len() / 2;
             f64::from_bits(*upper.select_nth_unstable(mid).1)
         };
+        drop(upper);
         let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
-        // `d2` is exactly symmetric and `exp_in_place` maps equal values to equal values
-        // wherever they sit: so is `K`.
-        let mut k = d2.mapv(|d| -gamma * d);
-        unioma_ot::exp_in_place(k.as_slice_mut().expect("standard layout"));
+        // The exp of the upper triangle, then both mirrored: `exp_in_place` maps equal values
+        // to equal values wherever they sit, so `K` is what a pass over the whole matrix
+        // gives, exactly symmetric.
+        let mut k = Array2::<f64>::zeros((n, n));
+        let ks = k.as_slice_mut().expect("standard layout");
+        for i in 0..n {
+            let (from, to) = (i * n + i, (i + 1) * n);
+            for (kv, &d) in ks[from..to].iter_mut().zip(&ds[from..to]) {
+                *kv = -gamma * d;
+            }
+            unioma_ot::exp_in_place(&mut ks[from..to]);
+        }
+        mirror_lower(ds, n);
+        mirror_lower(ks, n);
         UnitKernel {
             k,
             rbf: Some((d2, gamma)),
@@ -173,43 +218,47 @@ impl UnitKernel {
     /// embeddings coincide.
     pub fn gradient(&self, zn: ArrayView2<'_, f64>, pull: &Array2<f64>, q: &[f64]) -> Array2<f64> {
         let n = self.k.nrows();
-        let (k, p) = (
-            self.k.as_slice().expect("standard layout"),
-            pull.as_standard_layout(),
-        );
+        let p = pull.as_standard_layout();
         let p = p.as_slice().expect("standard layout");
+        let mut a = Array2::<f64>::zeros((n, n));
+        let o = a.as_slice_mut().expect("standard layout");
+        transpose_into(p, o, n);
+        for (v, &x) in o.iter_mut().zip(p) {
+            *v += x;
+        }
+        self.gradient_from(zn, a, q)
+    }
+
+    /// `2 A zn` with `A` made in place of `S = P + Pᵀ` (exactly symmetric, as addition
+    /// commutes), row by row over contiguous memory.
+    fn gradient_from(&self, zn: ArrayView2<'_, f64>, mut a: Array2<f64>, q: &[f64]) -> Array2<f64> {
+        let n = self.k.nrows();
+        let k = self.k.as_slice().expect("standard layout");
+        let o = a.as_slice_mut().expect("standard layout");
         let rbf = self
             .rbf
             .as_ref()
             .map(|(d2, gamma)| (d2.as_slice().expect("standard layout"), *gamma));
-        let mut a = Array2::<f64>::zeros((n, n));
-        let o = a.as_slice_mut().expect("standard layout");
-        match rbf {
-            None => pull_weights(o, k, p, q, |_, _| 0.5),
-            Some((d2, gamma)) => pull_weights(o, k, p, q, |ij, kij| {
-                if d2[ij] > 0.0 {
-                    2.0 * gamma * kij
-                } else {
-                    0.0
+        for i in 0..n {
+            let (row, krow) = (&mut o[i * n..(i + 1) * n], &k[i * n..(i + 1) * n]);
+            let qi = q[i];
+            match rbf {
+                None => {
+                    for ((a, &kij), &qj) in row.iter_mut().zip(krow).zip(q) {
+                        *a = 0.5 * (2.0 * (qi * qj) * kij - *a);
+                    }
                 }
-            }),
+                Some((d2, gamma)) => {
+                    let drow = &d2[i * n..(i + 1) * n];
+                    for (((a, &kij), &qj), &d) in row.iter_mut().zip(krow).zip(q).zip(drow) {
+                        let slope = if d > 0.0 { 2.0 * gamma * kij } else { 0.0 };
+                        *a = slope * (2.0 * (qi * qj) * kij - *a);
+                    }
+                }
+            }
+            row[i] = 0.0;
         }
         a.dot(&zn) * 2.0
-    }
-}
-
-/// `A_ij = slope(ij, K_ij) (2 q_i q_j K_ij - P_ij - P_ji)` off the diagonal into `o`, from the
-/// upper triangle and mirrored.
-fn pull_weights(o: &mut [f64], k: &[f64], p: &[f64], q: &[f64], slope: impl Fn(usize, f64) -> f64) {
-    let n = q.len();
-    for i in 0..n {
-        for j in i + 1..n {
-            let ij = i * n + j;
-            let kij = k[ij];
-            let v = slope(ij, kij) * (2.0 * q[i] * q[j] * kij - p[ij] - p[j * n + i]);
-            o[ij] = v;
-            o[j * n + i] = v;
-        }
     }
 }
 
@@ -291,18 +340,24 @@ impl Embeddings {
             });
         }
         let k = self.unit.kernel();
-        let (value, pull, q) = match plan {
+        let g_zn = match plan {
             None => {
+                // At the pairing `P = C* / N²`: `P + Pᵀ` straight from `C*`, no `P` stored.
                 let w = 1.0 / (n * n) as f64;
-                let value = match (cstar.as_slice(), k.as_slice()) {
-                    (Some(c), Some(k)) => squared_distance(c, k),
-                    _ => cstar
-                        .iter()
-                        .zip(k.iter())
-                        .map(|(c, k)| (c - k) * (c - k))
-                        .sum(),
-                } * w;
-                (value, cstar.mapv(|c| c * w), vec![1.0 / n as f64; n])
+                let c = cstar.as_standard_layout();
+                let c = c.as_slice().expect("standard layout");
+                let kv = k.as_slice().expect("standard layout");
+                let value = squared_distance(c, kv) * w;
+                let mut s = Array2::<f64>::zeros((n, n));
+                let o = s.as_slice_mut().expect("standard layout");
+                transpose_into(c, o, n);
+                for (v, &x) in o.iter_mut().zip(c) {
+                    *v = x * w + *v * w;
+                }
+                let g = self
+                    .unit
+                    .gradient_from(self.zn.view(), s, &vec![1.0 / n as f64; n]);
+                (value, g)
             }
             Some(t) => {
                 let p = t.sum_axis(Axis(1));
@@ -312,10 +367,14 @@ impl Embeddings {
                 let value = squares_form(cstar, p.as_slice().expect("contiguous"))
                     + squares_form(k.view(), q.as_slice().expect("contiguous"))
                     - 2.0 * cross;
-                (value, pull, q.to_vec())
+                (
+                    value,
+                    self.unit
+                        .gradient(self.zn.view(), &pull, q.as_slice().expect("contiguous")),
+                )
             }
         };
-        let g_zn = self.unit.gradient(self.zn.view(), &pull, &q);
+        let (value, g_zn) = g_zn;
         let grad = unit_rows_backward(self.zn.view(), &self.norms, g_zn.view());
         Ok(FixedPlanTerm {
             value,

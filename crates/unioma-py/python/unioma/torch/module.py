@@ -482,7 +482,7 @@ class UniOMA(torch.nn.Module):
             loss=loss,
             structural=structural,
             gw=d_values,
-            weights=lam_values.clone(),
+            weights=lam_values,
             alpha_eff=alpha_eff,
             cstar=torch.as_tensor(np.asarray(cstar, dtype=np.float64)),
             plans=plans,
