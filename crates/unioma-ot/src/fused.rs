@@ -39,7 +39,11 @@ pub(crate) fn structure_scale(
     c2: ArrayView2<'_, f64>,
     loss: Loss,
 ) -> (f64, f64) {
-    let reach = validate::max_abs([c1, c2]);
+    structure_scale_of(validate::max_abs([c1, c2]), loss)
+}
+
+/// [`structure_scale`] from the structures' largest magnitude `reach`.
+pub(crate) fn structure_scale_of(reach: f64, loss: Loss) -> (f64, f64) {
     let s = validate::pow2_scale(reach);
     // Square losses whose terms themselves overflow are refused by the set-up, unscaled.
     if s == 1.0 || (loss == Loss::Square && !(reach * reach).is_finite()) {
@@ -123,26 +127,39 @@ impl GwSolver {
             relaxed: None,
         };
         let r = self.run(&st, obj, init.as_deref(), None, opts);
-        let gw_term = r.gw * k;
-        let linear_term = dot(&r.plan, &m_orig);
-        let value = alpha * gw_term + (1.0 - alpha) * linear_term;
-        if !value.is_finite() {
-            return Err(OtError::Numerical {
-                stage: "fused GW",
-                reason: format!(
-                    "the value is {value} (GW term {gw_term:e}, feature term {linear_term:e}); rescale M or C1 and C2"
-                ),
-            });
-        }
-        Ok(FusedGwResult {
-            value,
-            linear_term,
-            gw_term,
-            plan: Array2::from_shape_vec((st.n1, st.n2), r.plan).expect("n1×n2 plan"),
-            iterations: r.iterations,
-            converged: r.converged,
-        })
+        fused_result(r, k, &m_orig, alpha, st.n1, st.n2)
     }
+}
+
+/// The fused value `alpha GW + (1 - alpha) <M, T>` of a solve (its GW term times `k`, the
+/// scale it was solved at) and the result; a value beyond f64's range is an error.
+pub(crate) fn fused_result(
+    r: crate::gw::CoreResult,
+    k: f64,
+    m: &[f64],
+    alpha: f64,
+    n1: usize,
+    n2: usize,
+) -> Result<FusedGwResult> {
+    let gw_term = r.gw * k;
+    let linear_term = dot(&r.plan, m);
+    let value = alpha * gw_term + (1.0 - alpha) * linear_term;
+    if !value.is_finite() {
+        return Err(OtError::Numerical {
+            stage: "fused GW",
+            reason: format!(
+                "the value is {value} (GW term {gw_term:e}, feature term {linear_term:e}); rescale M or C1 and C2"
+            ),
+        });
+    }
+    Ok(FusedGwResult {
+        value,
+        linear_term,
+        gw_term,
+        plan: Array2::from_shape_vec((n1, n2), r.plan).expect("n1×n2 plan"),
+        iterations: r.iterations,
+        converged: r.converged,
+    })
 }
 
 /// Fused GW, `min_T (1 - alpha) <M, T> + alpha sum L(C1_ik, C2_jl) T_ij T_kl` over the

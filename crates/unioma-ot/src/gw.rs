@@ -156,20 +156,11 @@ impl Structures {
         loss: Loss,
         symmetry: Symmetry,
     ) -> Result<Self> {
-        let symmetric = match symmetry {
-            // The tracked products use H1 = H1ᵀ and H2 = H2ᵀ: asserting symmetry of asymmetric
-            // data would make them inconsistent, so it is checked.
-            Symmetry::Symmetric => {
-                for (name, c, n) in [("C1", &c1, n1), ("C2", &c2, n2)] {
-                    if !is_symmetric_rel(c, n) {
-                        return Err(not_symmetric(name));
-                    }
-                }
-                true
-            }
-            Symmetry::Asymmetric => false,
-            Symmetry::Auto => is_symmetric_rel(&c1, n1) && is_symmetric_rel(&c2, n2),
-        };
+        let symmetric = resolve_symmetry(
+            symmetry,
+            || is_symmetric_rel(&c1, n1),
+            || is_symmetric_rel(&c2, n2),
+        )?;
         Self::with_symmetry(c1, n1, c2, n2, p, q, loss, symmetric)
     }
 
@@ -307,6 +298,30 @@ pub(crate) fn quad_form(m: &[f64], n: usize, p: &[f64], f: impl Fn(f64) -> f64 +
         .map(|i| dot_map(&m[i * n..(i + 1) * n], p, f))
         .collect();
     dot(p, &rows)
+}
+
+/// Whether a problem is solved as symmetric, from whether each structure is (asked only as
+/// needed): `Symmetric` checks both and names one that is not (the tracked products use
+/// `H1 = H1ᵀ` and `H2 = H2ᵀ`: asserting symmetry of asymmetric data would make them
+/// inconsistent), `Auto` takes both, `Asymmetric` neither.
+pub(crate) fn resolve_symmetry(
+    symmetry: Symmetry,
+    c1: impl FnOnce() -> bool,
+    c2: impl FnOnce() -> bool,
+) -> Result<bool> {
+    match symmetry {
+        Symmetry::Symmetric => {
+            if !c1() {
+                return Err(not_symmetric("C1"));
+            }
+            if !c2() {
+                return Err(not_symmetric("C2"));
+            }
+            Ok(true)
+        }
+        Symmetry::Asymmetric => Ok(false),
+        Symmetry::Auto => Ok(c1() && c2()),
+    }
 }
 
 /// A structure declared symmetric that is not.
