@@ -18,7 +18,7 @@ so that a drift of the machine's speed meets every kind alike. Prints per-step m
 ratios against plain and pot.
 
     python bench/uniOMA_torch_step.py [--steps 30] [--rounds 5] [--batch 128] [--hidden 64]
-        [--torch-threads T] [--threads T] [--json]
+        [--torch-threads T] [--threads T] [--phases] [--json]
 """
 
 import argparse
@@ -35,6 +35,9 @@ from unioma import kernels
 from unioma.torch import UniOMA, embedding_kernel, fixed_coupling_gw
 
 DIMS = (32, 24, 16)
+#: The parts of a step --phases times: encoders and contrastive loss, the term (its forward and
+#: any prefetch call), zero_grad and backward, the optimiser.
+PHASES = ("encoders", "term", "backward", "optimiser")
 
 
 def data(n, seed):
@@ -104,14 +107,16 @@ class Runner:
             self.term = UniOMA(["a", "b", "c"], threads=threads)
             self.term.host_terms = not kind.startswith("graph")
         self.times = []
+        self.phases = {p: [] for p in PHASES}
 
     def steps(self, count):
         b = self.batches
         for _ in range(count):
             xs = b[self.s % len(b)]
-            t = time.perf_counter()
+            t = [time.perf_counter()]
             zs = [e(x) for e, x in zip(self.enc, xs)]
             lc = contrastive(zs)
+            t.append(time.perf_counter())
             if self.kind == "pot":
                 loss = self.term(xs, zs, lc)
             elif self.term is not None:
@@ -120,10 +125,15 @@ class Runner:
                     self.term.prefetch(b[(self.s + 1) % len(b)])
             else:
                 loss = lc
+            t.append(time.perf_counter())
             self.opt.zero_grad()
             loss.backward()
+            t.append(time.perf_counter())
             self.opt.step()
-            self.times.append(time.perf_counter() - t)
+            t.append(time.perf_counter())
+            self.times.append(t[-1] - t[0])
+            for p, a, c in zip(PHASES, t, t[1:]):
+                self.phases[p].append(c - a)
             self.s += 1
 
 
@@ -137,6 +147,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=5, help="blocks of steps per kind, interleaved")
     ap.add_argument("--compare-graph", action="store_true",
                     help="also the term as torch expressions (UniOMA.host_terms = False: graph, graph-prefetch)")
+    ap.add_argument("--phases", action="store_true", help="also the median time of each part of the step")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     if a.torch_threads:
@@ -149,6 +160,8 @@ def main():
     for r in runners.values():
         r.steps(5)  # warm-up: torch's first steps are slow
         r.times.clear()
+        for v in r.phases.values():
+            v.clear()
     # Blocks of each kind in turn, so that a drift of the machine's speed meets every kind.
     block = max(1, a.steps // a.rounds)
     for _ in range(a.rounds):
@@ -159,6 +172,8 @@ def main():
     for k in measured:
         r[f"{k}_over_plain"] = r[k] / r["plain"]
         r[f"pot_over_{k}"] = r["pot"] / r[k]
+    if a.phases:
+        r["phases"] = {k: {p: statistics.median(v) for p, v in runners[k].phases.items()} for k in kinds}
     if a.json:
         print(json.dumps(r))
         return
@@ -168,6 +183,10 @@ def main():
         print(f"  {k:8s} {1e3 * r[k]:8.2f} ms/step")
     for k in measured:
         print(f"  {k} / plain {r[k + '_over_plain']:.2f}x   pot / {k} {r['pot_over_' + k]:.1f}x")
+    if a.phases:
+        print("  median ms per part: " + " ".join(f"{p:>10s}" for p in PHASES))
+        for k in kinds:
+            print(f"  {k:18s} " + " ".join(f"{1e3 * r['phases'][k][p]:10.2f}" for p in PHASES))
 
 
 if __name__ == "__main__":
