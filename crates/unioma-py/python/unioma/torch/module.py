@@ -360,15 +360,28 @@ class UniOMA(torch.nn.Module):
             out.append(self._host(x))
         return out
 
-    def _stage1(self, hosts: List[np.ndarray], n: int, lam: torch.Tensor) -> np.ndarray:
-        """The input kernels of the global batch and their consensus `C*` at weights `lam`:
-        one Rust call, without the GIL (so a prefetch beside the step holds it at no point)."""
+    def _lambda_list(self) -> Tuple[List[float], Optional[List[float]]]:
+        """lambda and its logarithm (`None` when lambda is not learned) as Python floats."""
+        if self.learn_lambda:
+            return _log_softmax(self.w.tolist())
+        m = len(self.modalities)
+        return [1.0 / m] * m, None
+
+    def _stage1_args(self, hosts: List[np.ndarray], n: int, lam: Sequence[float]) -> tuple:
         solved = self.barycenter_couplings == "solved"
-        weights = [float(v) for v in (lam / lam.sum() if solved else lam)]
-        return _unioma.input_consensus(
+        weights = [float(v) for v in lam]
+        if solved:
+            total = sum(weights)
+            weights = [v / total for v in weights]
+        return (
             hosts, self.input_kernels, self.modalities, n, weights, solved,
             self.barycenter_iters, self.gw_max_iter, self.threads,
         )
+
+    def _stage1(self, hosts: List[np.ndarray], n: int, lam: Sequence[float]) -> np.ndarray:
+        """The input kernels of the global batch and their consensus `C*` at weights `lam`:
+        one Rust call, without the GIL (so a prefetch beside the step holds it at no point)."""
+        return _unioma.input_consensus(*self._stage1_args(hosts, n, lam))
 
     def prefetch(self, inputs: Sequence[Any]) -> None:
         """Starts stage 1 (input kernels and `C*`) of the batch `inputs` on a background thread,
@@ -386,10 +399,11 @@ class UniOMA(torch.nn.Module):
         device = next((x.device for x in inputs if isinstance(x, torch.Tensor)), None)
         hosts = self._host_inputs(inputs, device or distributed.collective_device(self.process_group))
         n = next(iter(rows)) * size if rows else hosts[0].shape[0]
-        lam = self._lambda_of(self.w.detach().cpu())
+        args = self._stage1_args(hosts, n, self._lambda_list()[0])
         if self._executor is None:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="unioma-stage1")
-        self._pending = (list(given), self._executor.submit(self._stage1, hosts, n, lam))
+        # The worker runs the Rust call alone: no Python of its own to take the GIL for.
+        self._pending = (list(given), self._executor.submit(_unioma.input_consensus, *args))
 
     # -- the term ---------------------------------------------------------------------------
 
@@ -435,8 +449,7 @@ class UniOMA(torch.nn.Module):
         learning = self.training and self.learn_lambda and torch.is_grad_enabled()
         w_leaf = self.w.detach().clone().requires_grad_(learning)
         if on_host:
-            m = len(self.modalities)
-            lam, log_lam = _log_softmax(self.w.tolist()) if self.learn_lambda else ([1.0 / m] * m, None)
+            lam, log_lam = self._lambda_list()
             lam_values = torch.tensor(lam, dtype=torch.float64)
         else:
             lam_values = self._lambda_of(self.w.detach()).cpu()
@@ -446,7 +459,7 @@ class UniOMA(torch.nn.Module):
         if pending is not None and len(pending[0]) == len(given) and all(a is b for a, b in zip(pending[0], given)):
             cstar = pending[1].result()
         else:
-            cstar = self._stage1(self._host_inputs(inputs, embeddings[0].device), n, lam_values)
+            cstar = self._stage1(self._host_inputs(inputs, embeddings[0].device), n, lam_values.tolist())
 
         # Stage 2.
         if on_host:
