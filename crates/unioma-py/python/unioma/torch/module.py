@@ -388,7 +388,9 @@ class UniOMA(torch.nn.Module):
         at the current lambda; the next `forward` with these same input objects uses it. Call it
         with the next batch before this step's `backward()`: the barycenter then runs beside the
         backward pass and the optimiser (the Rust solver releases the GIL), as the trainer's
-        default `structure.prefetch = true` does, and `C*` uses lambda one step old."""
+        default `structure.prefetch = true` does, and `C*` uses lambda one step old. The worker
+        reads float32 and float64 CPU inputs where they are: do not change them in place before
+        that `forward`."""
         given, inputs = inputs, _arrays(inputs)
         rows = set(self._input_rows(inputs).values())
         if len(rows) > 1:
