@@ -340,7 +340,7 @@ impl Embeddings {
             });
         }
         let k = self.unit.kernel();
-        let g_zn = match plan {
+        let (value, g_zn) = match plan {
             None => {
                 // At the pairing `P = C* / N²`: `P + Pᵀ` straight from `C*`, no `P` stored.
                 let w = 1.0 / (n * n) as f64;
@@ -374,7 +374,6 @@ impl Embeddings {
                 )
             }
         };
-        let (value, g_zn) = g_zn;
         let grad = unit_rows_backward(self.zn.view(), &self.norms, g_zn.view());
         Ok(FixedPlanTerm {
             value,
