@@ -125,6 +125,14 @@ fn value_err(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
+/// Whether every entry of `a` is finite (the branch-free scan where `a` is contiguous).
+fn all_finite(a: &ArrayView2<'_, f64>) -> bool {
+    match a.as_slice() {
+        Some(s) => unioma_ot::first_non_finite(s).is_none(),
+        None => a.iter().all(|v| v.is_finite()),
+    }
+}
+
 /// Runs `f` without the GIL; a panic becomes a `RuntimeError` instead of unwinding into Python.
 fn solve<T: Send, F: Send + FnOnce() -> T>(py: Python<'_>, f: F) -> PyResult<T> {
     py.detach(|| catch_unwind(AssertUnwindSafe(f)))
@@ -705,13 +713,20 @@ fn fgw_barycenter<'py>(
     ))
 }
 
-/// The trainer's barycenter options: warm-started couplings, `iters` rounds, no cold restart.
-fn consensus_options(
-    iters: usize,
-    gw_max_iter: usize,
+/// The trainer's consensus of `kernels`: their weighted barycenter (uniform marginals,
+/// warm-started couplings, `iters` rounds, no cold restart) on `threads`, whose first round
+/// starts from `starts` (`p qᵀ` where a start is `None` or missing). Runs where it is called:
+/// the caller releases the GIL.
+fn trainer_consensus(
+    kernels: &[ArrayView2<'_, f64>],
+    weights: &[f64],
+    size: usize,
+    starts: &[Option<ArrayView2<'_, f64>>],
+    (iters, gw_max_iter): (usize, usize),
     threads: Option<usize>,
-) -> BarycenterOptions {
-    BarycenterOptions {
+    pool: &Option<Arc<rayon::ThreadPool>>,
+) -> unioma_ot::Result<Array2<f64>> {
+    let opts = BarycenterOptions {
         max_iter: iters,
         gw: GwOptions {
             max_iter: gw_max_iter,
@@ -722,7 +737,14 @@ fn consensus_options(
         final_cold_restart: false,
         parallel: threads != Some(1),
         ..BarycenterOptions::default()
-    }
+    };
+    let inputs: Vec<BarycenterInput<'_>> = kernels
+        .iter()
+        .map(|&c| BarycenterInput { c, p: None })
+        .collect();
+    on(pool, || {
+        unioma_ot::gw_barycenter_from(&inputs, weights, size, None, starts, &opts).map(|r| r.c)
+    })
 }
 
 /// The consensus `C*` as the trainer builds it: the weighted barycenter of the input kernels
@@ -763,26 +785,21 @@ fn consensus<'py>(
         .iter()
         .map(|s| s.as_ref().map(|s| s.view()))
         .collect();
-    let inputs: Vec<BarycenterInput<'_>> = ks
-        .iter()
-        .map(|k| BarycenterInput {
-            c: k.view(),
-            p: None,
-        })
-        .collect();
-    let opts = consensus_options(iters, gw_max_iter, threads);
+    let views: Vec<ArrayView2<'_, f64>> = ks.iter().map(|k| k.view()).collect();
     let pool = thread_pool(threads)?;
-    let r = solve(py, || {
-        on(&pool, || {
-            if start_views.is_empty() {
-                unioma_ot::gw_barycenter(&inputs, &weights, size, None, &opts)
-            } else {
-                unioma_ot::gw_barycenter_from(&inputs, &weights, size, None, &start_views, &opts)
-            }
-        })
+    let c = solve(py, || {
+        trainer_consensus(
+            &views,
+            &weights,
+            size,
+            &start_views,
+            (iters, gw_max_iter),
+            threads,
+            &pool,
+        )
     })?
     .map_err(value_err)?;
-    Ok(r.c.into_pyarray(py))
+    Ok(c.into_pyarray(py))
 }
 
 /// Stage 1 of a training batch in one call without the GIL: each modality's input kernel
@@ -837,16 +854,11 @@ fn input_consensus<'py>(
         .collect::<PyResult<_>>()?;
     let xs = inputs("features", &features)?;
     let views: Vec<ArrayView2<'_, f64>> = xs.iter().map(|x| x.view()).collect();
-    let opts = consensus_options(iters, gw_max_iter, threads);
     let pool = thread_pool(threads)?;
     let c = solve(py, || -> Result<Array2<f64>, String> {
         let mut kernels: Vec<CowArray<'_, f64, Ix2>> = Vec::with_capacity(m);
         for ((x, kind), name) in views.iter().zip(&kinds).zip(&names) {
-            let finite = match x.as_slice() {
-                Some(s) => unioma_ot::first_non_finite(s).is_none(),
-                None => x.iter().all(|v| v.is_finite()),
-            };
-            if !finite {
+            if !all_finite(x) {
                 return Err(format!("inputs of '{name}' hold NaN or infinite values"));
             }
             let at = |e: &dyn std::fmt::Display| format!("input kernel of '{name}': {e}");
@@ -886,17 +898,16 @@ fn input_consensus<'py>(
             .iter()
             .map(|k| (k.nrows() == size).then(|| start.view()))
             .collect();
-        let inputs: Vec<BarycenterInput<'_>> = kernels
-            .iter()
-            .map(|k| BarycenterInput {
-                c: k.view(),
-                p: None,
-            })
-            .collect();
-        on(&pool, || {
-            unioma_ot::gw_barycenter_from(&inputs, &weights, size, None, &starts, &opts)
-        })
-        .map(|r| r.c)
+        let views: Vec<ArrayView2<'_, f64>> = kernels.iter().map(|k| k.view()).collect();
+        trainer_consensus(
+            &views,
+            &weights,
+            size,
+            &starts,
+            (iters, gw_max_iter),
+            threads,
+            &pool,
+        )
         .map_err(|e| e.to_string())
     })?
     .map_err(PyValueError::new_err)?;
@@ -1182,11 +1193,7 @@ fn embedding_gw_terms<'py>(
     let opts = gw_options("square_loss", Some(true), max_iter, 1e-9, 1e-9)?;
     let terms = solve(py, || {
         // Checked once here rather than named as every modality's error below.
-        let finite = |a: &ArrayView2<'_, f64>| match a.as_slice() {
-            Some(s) => unioma_ot::first_non_finite(s).is_none(),
-            None => a.iter().all(|v| v.is_finite()),
-        };
-        if cv.nrows() != cv.ncols() || !finite(&cv) {
+        if cv.nrows() != cv.ncols() || !all_finite(&cv) {
             return Err(format!(
                 "cstar must be a square matrix of finite values, got shape {:?}",
                 cv.shape()
@@ -1195,7 +1202,7 @@ fn embedding_gw_terms<'py>(
         let sym = solved.then(|| (&cv + &cv.t()) * 0.5);
         let term = |(z, name): (&ArrayView2<'_, f64>, &String)| -> Result<_, String> {
             let at = |e: &dyn std::fmt::Display| format!("embeddings of '{name}': {e}");
-            if !finite(z) {
+            if !all_finite(z) {
                 let ((i, j), v) = z
                     .indexed_iter()
                     .find(|(_, v)| !v.is_finite())
