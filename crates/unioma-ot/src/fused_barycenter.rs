@@ -13,7 +13,9 @@ use crate::error::{OtError, Result};
 use crate::fused::{
     fused_gromov_wasserstein_from, fused_result, structure_scale_of, FusedGwResult,
 };
-use crate::gw::{resolve_symmetry, with_thread_solver, GwOptions, Objective, Structures};
+use crate::gw::{
+    resolve_symmetry, sparse_cells, with_thread_solver, GwOptions, Objective, Structures,
+};
 use crate::linalg::is_symmetric_rel;
 use crate::loss::Loss;
 use crate::validate;
@@ -227,25 +229,16 @@ impl<'a> InputProblem<'a> {
     }
 }
 
-/// The non-zero cells `(row, column, mass)` of a plan, when it has few enough for the products
-/// below to beat dense ones (at most a quarter of its entries: a plan of `k` Frank-Wolfe
-/// vertices of permutation-like couplings has about `k n` of `n²`).
+/// The non-zero cells of a plan when it has few enough for the products below to beat dense
+/// ones (at most a quarter of its entries: a plan of `k` Frank-Wolfe vertices of
+/// permutation-like couplings has about `k n` of `n²`).
 fn sparse_plan(t: &Array2<f64>) -> Option<Vec<(usize, usize, f64)>> {
-    let (rows, cols) = t.dim();
-    let limit = rows * cols / 4;
-    let mut cells = Vec::new();
-    for (i, row) in t.rows().into_iter().enumerate() {
-        let row = row.to_slice().expect("a plan is row-major");
-        for (j, &v) in row.iter().enumerate() {
-            if v != 0.0 {
-                if cells.len() == limit {
-                    return None;
-                }
-                cells.push((i, j, v));
-            }
-        }
-    }
-    Some(cells)
+    let t = t.as_standard_layout();
+    sparse_cells(
+        t.as_slice().expect("standard layout"),
+        t.ncols(),
+        t.len() / 4,
+    )
 }
 
 /// `acc += w T M` for a plan `T` (`N x n_s`) and `M` (`n_s x k`): a gather of `M`'s rows per

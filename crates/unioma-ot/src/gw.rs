@@ -629,7 +629,7 @@ impl GwSolver {
             }
             Some(t0) => {
                 t = t0.to_vec();
-                if let Some(cells) = sparse_cells(&t, n1, n2) {
+                if let Some(cells) = sparse_cells(&t, n2, n1 + n2) {
                     // A vertex start (a pairing, the last barycenter round's plan): its cross
                     // term is a row gather and one GEMM, and it becomes the LP's previous
                     // vertex, so a first LP that returns it again costs no product at all.
@@ -1063,13 +1063,14 @@ fn scatter(cells: &[(usize, usize, f64)], n2: usize, t: &mut [f64]) {
     }
 }
 
-/// The non-zero cells of a plan, row-sorted, when it has at most `n1 + n2` of them (as many
-/// as an LP vertex can); `None` for a denser plan.
-fn sparse_cells(t: &[f64], n1: usize, n2: usize) -> Option<Vec<(usize, usize, f64)>> {
-    let mut cells = Vec::with_capacity(n1 + n2);
+/// The non-zero cells `(row, column, mass)` of a row-major plan with `n2` columns, row-sorted,
+/// when it has at most `limit` of them (`n1 + n2`: as many as an LP vertex can); `None` for a
+/// denser plan.
+pub(crate) fn sparse_cells(t: &[f64], n2: usize, limit: usize) -> Option<Vec<(usize, usize, f64)>> {
+    let mut cells = Vec::with_capacity(limit.min(t.len()));
     for (k, &v) in t.iter().enumerate() {
         if v != 0.0 {
-            if cells.len() == n1 + n2 {
+            if cells.len() == limit {
                 return None;
             }
             cells.push((k / n2, k % n2, v));
