@@ -17,7 +17,6 @@ import argparse
 import os
 import statistics
 import sys
-import time
 
 import torch
 
@@ -38,36 +37,17 @@ def main():
 
     torch.set_num_threads(1)
     batches = [step.data(128, s) for s in range(4)]
-
-    class Kind:
-        def __init__(self, module):
-            self.enc = step.encoders(a.hidden)
-            self.opt = torch.optim.AdamW(self.enc.parameters(), lr=1e-3)
-            self.term = module.UniOMA(["a", "b", "c"], threads=1) if module else None
-            self.times, self.s = [], 0
-
-        def run(self, count):
-            for _ in range(count):
-                xs = batches[self.s % len(batches)]
-                t = time.perf_counter()
-                zs = [e(x) for e, x in zip(self.enc, xs)]
-                loss = step.contrastive(zs)
-                if self.term is not None:
-                    loss = self.term(xs, zs, loss).loss
-                    self.term.prefetch(batches[(self.s + 1) % len(batches)])
-                self.opt.zero_grad()
-                loss.backward()
-                self.opt.step()
-                self.times.append(time.perf_counter() - t)
-                self.s += 1
-
-    kinds = {"plain": Kind(None), "base": Kind(base), "new": Kind(new)}
+    kinds = {
+        "plain": step.Runner("plain", batches, a.hidden, 1),
+        "base": step.Runner("prefetch", batches, a.hidden, 1, module=base.UniOMA),
+        "new": step.Runner("prefetch", batches, a.hidden, 1, module=new.UniOMA),
+    }
     for k in kinds.values():
-        k.run(10)  # warm-up
+        k.steps(10)  # warm-up
         k.times.clear()
     for _ in range(a.rounds):
         for k in kinds.values():
-            k.run(a.block)
+            k.steps(a.block)
     med = {name: statistics.median(k.times) for name, k in kinds.items()}
     print(
         f"hidden {a.hidden}: "

@@ -94,9 +94,10 @@ class PotTerm:
 
 
 class Runner:
-    """One kind of step with its own encoders, optimiser and term, stepped in blocks."""
+    """One kind of step with its own encoders, optimiser and term, stepped in blocks (`module`:
+    the class of the term, `UniOMA` unless another build's is given)."""
 
-    def __init__(self, kind, batches, hidden, threads):
+    def __init__(self, kind, batches, hidden, threads, module=UniOMA):
         self.kind, self.batches, self.s = kind, batches, 0
         self.enc = encoders(hidden)
         self.opt = torch.optim.AdamW(self.enc.parameters(), lr=1e-3)
@@ -104,7 +105,7 @@ class Runner:
         if kind == "pot":
             self.term = PotTerm(3)
         elif kind != "plain":
-            self.term = UniOMA(["a", "b", "c"], threads=threads)
+            self.term = module(["a", "b", "c"], threads=threads)
             self.term.host_terms = not kind.startswith("graph")
         self.times = []
         self.phases = {p: [] for p in PHASES}
