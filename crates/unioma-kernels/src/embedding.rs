@@ -16,6 +16,8 @@
 //! assert!(t.value >= 0.0 && t.grad.dim() == (3, 2));
 //! ```
 
+use std::sync::OnceLock;
+
 use ndarray::{Array2, ArrayView2, Axis};
 
 use crate::error::{check_finite, KernelError, Result};
@@ -86,8 +88,9 @@ pub fn unit_rows_backward(
     out
 }
 
-/// `f` of the upper triangle (with the diagonal) of a row-major `n x n` matrix, mirrored.
-fn mirrored(g: &[f64], n: usize, f: impl Fn(f64) -> f64) -> Array2<f64> {
+/// `f` of the upper triangle (with the diagonal) of a row-major `n x n` matrix; the lower
+/// triangle left at zero.
+fn upper_of(g: &[f64], n: usize, f: impl Fn(f64) -> f64) -> Array2<f64> {
     let mut out = Array2::zeros((n, n));
     let o = out.as_slice_mut().expect("standard layout");
     for i in 0..n {
@@ -95,7 +98,6 @@ fn mirrored(g: &[f64], n: usize, f: impl Fn(f64) -> f64) -> Array2<f64> {
             o[i * n + j] = f(g[i * n + j]);
         }
     }
-    mirror_lower(o, n);
     out
 }
 
@@ -142,13 +144,21 @@ impl UnitKernel {
     /// `K_z` of unit-row embeddings `zn` (`N x d`), built from the upper triangle of
     /// `zn znᵀ` and mirrored, so exactly symmetric.
     pub fn of(zn: ArrayView2<'_, f64>, kernel: Kernel) -> Self {
+        let mut k = Self::upper(zn, kernel);
+        k.mirror();
+        k
+    }
+
+    /// [`UnitKernel::of`] with only the upper triangles (diagonal included) of `K` and `d²`
+    /// filled in: what the pairing's term reads.
+    fn upper(zn: ArrayView2<'_, f64>, kernel: Kernel) -> Self {
         let n = zn.nrows();
         let gram = zn.dot(&zn.t());
         let g = gram.as_slice().expect("standard layout");
         let gamma_max = match kernel {
             Kernel::Cosine => {
                 return UnitKernel {
-                    k: mirrored(g, n, |g| (g + 1.0) / 2.0),
+                    k: upper_of(g, n, |g| (g + 1.0) / 2.0),
                     rbf: None,
                 }
             }
@@ -175,9 +185,9 @@ impl UnitKernel {
         };
         drop(upper);
         let gamma = (1.0 / med.max(1e-12)).min(gamma_max);
-        // The exp of the upper triangle, then both mirrored: `exp_in_place` maps equal values
-        // to equal values wherever they sit, so `K` is what a pass over the whole matrix
-        // gives, exactly symmetric.
+        // The exp of the upper triangle (mirrored by `mirror`): `exp_in_place` maps equal
+        // values to equal values wherever they sit, so `K` is what a pass over the whole
+        // matrix gives, exactly symmetric.
         let mut k = Array2::<f64>::zeros((n, n));
         let ks = k.as_slice_mut().expect("standard layout");
         for i in 0..n {
@@ -187,12 +197,102 @@ impl UnitKernel {
             }
             unioma_ot::exp_in_place(&mut ks[from..to]);
         }
-        mirror_lower(ds, n);
-        mirror_lower(ks, n);
         UnitKernel {
             k,
             rbf: Some((d2, gamma)),
         }
+    }
+
+    /// Copies the upper triangles of `K` (and `d²`) onto the lower ones.
+    fn mirror(&mut self) {
+        let n = self.k.nrows();
+        mirror_lower(self.k.as_slice_mut().expect("standard layout"), n);
+        if let Some((d2, _)) = self.rbf.as_mut() {
+            mirror_lower(d2.as_slice_mut().expect("standard layout"), n);
+        }
+    }
+
+    /// The pairing's term from the upper triangles alone: with `S = (C* + C*ᵀ) / N²` and
+    /// uniform `q = 1 / N`, the value `Σ_ij (C*_ij - K_ij)² / N²` and the symmetric `A` of
+    /// [`UnitKernel::gradient`], in one pass over `16 x 16` tiles of the upper triangle
+    /// (each tile's mirror image read and written through a small transposed copy, so every
+    /// inner loop runs over contiguous memory). Returns `(value, 2 A zn)`.
+    fn pairing_term(&self, zn: ArrayView2<'_, f64>, c: &[f64]) -> (f64, Array2<f64>) {
+        let n = self.k.nrows();
+        let w = 1.0 / (n * n) as f64;
+        let k = self.k.as_slice().expect("standard layout");
+        let rbf = self
+            .rbf
+            .as_ref()
+            .map(|(d2, gamma)| (d2.as_slice().expect("standard layout"), *gamma));
+        let mut a = Array2::<f64>::zeros((n, n));
+        let o = a.as_slice_mut().expect("standard layout");
+        // Squared errors summed per tile column: lanes that vectorise, not one chain of adds.
+        let (mut acc, mut diagonal) = ([0.0f64; TILE], 0.0);
+        // `ct[r][s] = C*_ji` and `at[r][s] = A_ji` for `i = bi + r`, `j = bj + s`.
+        let (mut ct, mut at) = ([[0.0f64; TILE]; TILE], [[0.0f64; TILE]; TILE]);
+        for bi in (0..n).step_by(TILE) {
+            let ei = (bi + TILE).min(n);
+            for bj in (bi..n).step_by(TILE) {
+                let ej = (bj + TILE).min(n);
+                for j in bj..ej {
+                    for i in bi..ei {
+                        ct[i - bi][j - bj] = c[j * n + i];
+                    }
+                }
+                for i in bi..ei {
+                    let r = i - bi;
+                    // On a diagonal tile, the entries right of the diagonal.
+                    let from = if bi == bj { i + 1 } else { bj };
+                    let (s0, row) = (from - bj, i * n);
+                    let (kr, cr) = (&k[row + from..row + ej], &c[row + from..row + ej]);
+                    let (ctr, atr) = (&ct[r][s0..ej - bj], &mut at[r][s0..ej - bj]);
+                    let or = &mut o[row + from..row + ej];
+                    let accr = &mut acc[s0..ej - bj];
+                    for (((e, &kij), &cij), &cji) in accr.iter_mut().zip(kr).zip(cr).zip(ctr) {
+                        let (e1, e2) = (cij - kij, cji - kij);
+                        *e += e1 * e1 + e2 * e2;
+                    }
+                    match rbf {
+                        None => {
+                            for ((((a, t), &kij), &cij), &cji) in
+                                or.iter_mut().zip(atr.iter_mut()).zip(kr).zip(cr).zip(ctr)
+                            {
+                                *a = 0.5 * w * (2.0 * kij - cij - cji);
+                                *t = *a;
+                            }
+                        }
+                        Some((d2, gamma)) => {
+                            let dr = &d2[row + from..row + ej];
+                            for (((((a, t), &kij), &cij), &cji), &d) in or
+                                .iter_mut()
+                                .zip(atr.iter_mut())
+                                .zip(kr)
+                                .zip(cr)
+                                .zip(ctr)
+                                .zip(dr)
+                            {
+                                let slope = if d > 0.0 { 2.0 * gamma * kij } else { 0.0 };
+                                *a = slope * w * (2.0 * kij - cij - cji);
+                                *t = *a;
+                            }
+                        }
+                    }
+                }
+                for j in bj..ej {
+                    let s = j - bj;
+                    for i in bi..ei.min(j) {
+                        o[j * n + i] = at[i - bi][s];
+                    }
+                }
+            }
+            for i in bi..ei {
+                let e = c[i * n + i] - k[i * n + i];
+                diagonal += e * e;
+            }
+        }
+        let sum = acc.iter().sum::<f64>() + diagonal;
+        (sum * w, a.dot(&zn) * 2.0)
     }
 
     /// `K_z`.
@@ -262,15 +362,14 @@ impl UnitKernel {
     }
 }
 
-/// The GW term of one modality's embeddings and its gradient ([`fixed_plan_term`]).
+/// The GW term of one modality's embeddings and its gradient ([`fixed_plan_term`]; `K_z`
+/// is [`Embeddings::kernel`]).
 #[derive(Debug, Clone)]
 pub struct FixedPlanTerm {
     /// `d = GW(C*, K_z)` at the plan.
     pub value: f64,
     /// `∂d/∂z` with respect to the raw (not normalised) embeddings, `N x d`.
     pub grad: Array2<f64>,
-    /// `K_z`.
-    pub kernel: Array2<f64>,
 }
 
 /// One modality's embeddings made ready for [`Embeddings::term`]: checked, their unit rows
@@ -279,7 +378,10 @@ pub struct FixedPlanTerm {
 pub struct Embeddings {
     zn: Array2<f64>,
     norms: Vec<f64>,
+    /// The upper triangles only: the pairing's term needs no more.
     unit: UnitKernel,
+    /// The whole `K_z`, made when asked for.
+    full: OnceLock<Array2<f64>>,
 }
 
 impl Embeddings {
@@ -292,18 +394,27 @@ impl Embeddings {
         }
         check_finite("z", &z)?;
         let (zn, norms) = unit_rows(z);
-        let unit = UnitKernel::of(zn.view(), kernel);
-        Ok(Embeddings { zn, norms, unit })
+        let unit = UnitKernel::upper(zn.view(), kernel);
+        Ok(Embeddings {
+            zn,
+            norms,
+            unit,
+            full: OnceLock::new(),
+        })
     }
 
-    /// `K_z`.
+    /// `K_z` (exactly symmetric).
     pub fn kernel(&self) -> &Array2<f64> {
-        self.unit.kernel()
+        self.full.get_or_init(|| {
+            let (mut k, n) = (self.unit.k.clone(), self.unit.k.nrows());
+            mirror_lower(k.as_slice_mut().expect("standard layout"), n);
+            k
+        })
     }
 
     /// [`fixed_plan_term`] of these embeddings.
     pub fn term(
-        self,
+        mut self,
         cstar: ArrayView2<'_, f64>,
         plan: Option<ArrayView2<'_, f64>>,
     ) -> Result<FixedPlanTerm> {
@@ -339,27 +450,15 @@ impl Embeddings {
                 expected: format!("{n} rows (the pairing of samples with the {n} x {n} consensus)"),
             });
         }
-        let k = self.unit.kernel();
         let (value, g_zn) = match plan {
             None => {
-                // At the pairing `P = C* / N²`: `P + Pᵀ` straight from `C*`, no `P` stored.
-                let w = 1.0 / (n * n) as f64;
                 let c = cstar.as_standard_layout();
-                let c = c.as_slice().expect("standard layout");
-                let kv = k.as_slice().expect("standard layout");
-                let value = squared_distance(c, kv) * w;
-                let mut s = Array2::<f64>::zeros((n, n));
-                let o = s.as_slice_mut().expect("standard layout");
-                transpose_into(c, o, n);
-                for (v, &x) in o.iter_mut().zip(c) {
-                    *v = x * w + *v * w;
-                }
-                let g = self
-                    .unit
-                    .gradient_from(self.zn.view(), s, &vec![1.0 / n as f64; n]);
-                (value, g)
+                self.unit
+                    .pairing_term(self.zn.view(), c.as_slice().expect("standard layout"))
             }
             Some(t) => {
+                self.unit.mirror();
+                let k = self.unit.kernel();
                 let p = t.sum_axis(Axis(1));
                 let q = t.sum_axis(Axis(0));
                 let pull = t.t().dot(&cstar).dot(&t);
@@ -375,30 +474,8 @@ impl Embeddings {
             }
         };
         let grad = unit_rows_backward(self.zn.view(), &self.norms, g_zn.view());
-        Ok(FixedPlanTerm {
-            value,
-            grad,
-            kernel: self.unit.into_kernel(),
-        })
+        Ok(FixedPlanTerm { value, grad })
     }
-}
-
-/// `Σ_k (a_k - b_k)²` in eight lanes (vectorised; not one chain of dependent additions).
-fn squared_distance(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f64 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for l in 0..8 {
-            acc[l] += (x[l] - y[l]) * (x[l] - y[l]);
-        }
-    }
-    acc.iter().sum::<f64>() + tail
 }
 
 /// `Σ_ij M_ij² w_i w_j`.
@@ -491,15 +568,52 @@ mod tests {
 
     #[test]
     fn pairing_equals_the_identity_plan() {
-        let n = 6;
-        let c = consensus(n, 5);
-        let z = random(n, 3, 6);
-        let eye = Array2::<f64>::eye(n) / n as f64;
-        let kernel = Kernel::Rbf { gamma_max: 16.0 };
-        let a = fixed_plan_term(c.view(), z.view(), None, kernel).unwrap();
-        let b = fixed_plan_term(c.view(), z.view(), Some(eye.view()), kernel).unwrap();
-        assert!((a.value - b.value).abs() < 1e-14);
-        assert!((&a.grad - &b.grad).iter().all(|d| d.abs() < 1e-14));
+        // Sizes below, at and across the pairing pass's tiles; a consensus that is not
+        // symmetric too (its transpose is read through the tiles' copies).
+        for (n, seed) in [(6, 5), (16, 7), (37, 9), (50, 11)] {
+            let mut c = consensus(n, seed);
+            let skewed = &c + &(random(n, n, seed + 1) * 0.1);
+            let z = random(n, 3, seed + 2);
+            let eye = Array2::<f64>::eye(n) / n as f64;
+            for kernel in [Kernel::Rbf { gamma_max: 16.0 }, Kernel::Cosine] {
+                for cstar in [&c, &skewed] {
+                    let a = fixed_plan_term(cstar.view(), z.view(), None, kernel).unwrap();
+                    let b =
+                        fixed_plan_term(cstar.view(), z.view(), Some(eye.view()), kernel).unwrap();
+                    assert!(
+                        (a.value - b.value).abs() < 1e-14 * (1.0 + b.value),
+                        "n = {n}, {kernel:?}: {} against {}",
+                        a.value,
+                        b.value
+                    );
+                    let scale = 1.0 + b.grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                    assert!(
+                        (&a.grad - &b.grad).iter().all(|d| d.abs() < 1e-13 * scale),
+                        "n = {n}, {kernel:?}: gradients differ"
+                    );
+                }
+            }
+            // Two equal embeddings (d² = 0, no gradient through the clamp) at the pairing.
+            c[[0, 1]] = 0.5;
+            let mut z2 = z.clone();
+            let row = z2.row(1).to_owned();
+            z2.row_mut(0).assign(&row);
+            let kernel = Kernel::Rbf { gamma_max: 16.0 };
+            let a = fixed_plan_term(c.view(), z2.view(), None, kernel).unwrap();
+            let b = fixed_plan_term(c.view(), z2.view(), Some(eye.view()), kernel).unwrap();
+            assert!((a.value - b.value).abs() < 1e-14 * (1.0 + b.value));
+            assert!((&a.grad - &b.grad).iter().all(|d| d.abs() < 1e-12));
+        }
+    }
+
+    #[test]
+    fn the_kernel_is_whole_and_symmetric_before_and_after_a_term() {
+        let z = random(37, 4, 21);
+        let e = Embeddings::new(z.view(), Kernel::Rbf { gamma_max: 16.0 }).unwrap();
+        let (zn, _) = unit_rows(z.view());
+        let whole = UnitKernel::of(zn.view(), Kernel::Rbf { gamma_max: 16.0 }).into_kernel();
+        assert_eq!(e.kernel(), &whole);
+        assert_eq!(e.kernel(), &e.kernel().t());
     }
 
     #[test]
