@@ -122,6 +122,40 @@ def test_the_host_terms_equal_the_torch_graph(kernel, couplings, dtype):
         np.testing.assert_allclose(wh, wt, rtol=0, atol=tol)
 
 
+def test_the_host_node_differentiates_as_the_graph_beyond_loss_backward():
+    # The host path (S as one node, lambda stepped from w's gradient) against the torch graph
+    # where a user differentiates `structural` alone, scales the loss, passes L_c as a number
+    # with embeddings outside the graph (only lambda learns), or gives L_c of shape (1,).
+    def run(host, how):
+        term = UniOMA(["a", "b"], threads=1)
+        term.host_terms = host
+        x, z = random_batch(31)
+        z = [zi.clone().requires_grad_(how != "number") for zi in z]
+        lc = 2.5 if how == "number" else torch.tensor([2.5] if how == "shape" else 2.5, dtype=torch.float64, requires_grad=True)
+        o = term(x, z, lc)
+        if how == "structural":
+            o.structural.backward()
+        elif how == "scaled":
+            (3.0 * o.loss).backward()
+        else:
+            o.loss.sum().backward()
+        grads = [] if how == "number" else [zi.grad.numpy() for zi in z]
+        lc_grad = None if how == "number" or lc.grad is None else lc.grad.numpy()
+        return o.loss.detach().numpy(), tuple(o.loss.shape), o.loss.dtype, grads, lc_grad, term.w.numpy().copy()
+
+    for how in ("structural", "scaled", "number", "shape"):
+        (lh, sh, dh, gh, ch, wh), (lt, st, dt, gt, ct, wt) = run(True, how), run(False, how)
+        assert (sh, dh) == (st, dt), how
+        np.testing.assert_allclose(lh, lt, rtol=1e-12)
+        for a, b in zip(gh, gt):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * np.abs(b).max())
+        assert (ch is None) == (ct is None), how
+        if ct is not None:
+            np.testing.assert_allclose(ch, ct, rtol=1e-12)
+        assert not np.array_equal(wh, np.zeros(2)), f"{how}: lambda did not step"
+        np.testing.assert_allclose(wh, wt, rtol=0, atol=1e-10)
+
+
 def test_a_resumed_module_continues_exactly():
     steps = [random_batch(s) for s in range(4)]
 
