@@ -6,6 +6,7 @@
 //! POT-compatible argument handling lives in the Python layer (`python/unioma/gromov.py`).
 
 mod data;
+mod stage1;
 
 use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -136,14 +137,17 @@ fn all_finite(a: &ArrayView2<'_, f64>) -> bool {
 /// Runs `f` without the GIL; a panic becomes a `RuntimeError` instead of unwinding into Python.
 fn solve<T: Send, F: Send + FnOnce() -> T>(py: Python<'_>, f: F) -> PyResult<T> {
     py.detach(|| catch_unwind(AssertUnwindSafe(f)))
-        .map_err(|p| {
-            let msg = p
-                .downcast_ref::<String>()
-                .cloned()
-                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
-                .unwrap_or_else(|| "unknown panic".into());
-            PyRuntimeError::new_err(format!("internal error in the unioma solver: {msg}"))
-        })
+        .map_err(|p| PyRuntimeError::new_err(panic_message(p.as_ref())))
+}
+
+/// What a caught panic says, for the `RuntimeError` it becomes.
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    let msg = p
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_else(|| "unknown panic".into());
+    format!("internal error in the unioma solver: {msg}")
 }
 
 fn loss_of(name: &str) -> PyResult<Loss> {
@@ -802,118 +806,6 @@ fn consensus<'py>(
     Ok(c.into_pyarray(py))
 }
 
-/// Stage 1 of a training batch in one call without the GIL: each modality's input kernel
-/// (`kinds[m]`: `"rbf"`, RBF with the median heuristic on the features as given; `"tck"`, the
-/// unit-diagonal `F Fᵀ` of TCK posterior features; `"precomputed"`, a `size x size` kernel as
-/// given), then their consensus: the weighted GW barycenter from the pairing of samples
-/// (`solved`, as [`consensus`] with identity starts) or `sum_m weights[m] K_m` (couplings held
-/// at the pairing). `names` label the modalities in errors.
-#[pyfunction]
-#[pyo3(signature = (features, kinds, names, size, weights, solved=true, iters=5, gw_max_iter=1000, threads=None))]
-#[allow(clippy::too_many_arguments)]
-fn input_consensus<'py>(
-    py: Python<'py>,
-    features: Vec<Bound<'py, PyAny>>,
-    kinds: Vec<String>,
-    names: Vec<String>,
-    size: usize,
-    weights: Vec<f64>,
-    solved: bool,
-    iters: usize,
-    gw_max_iter: usize,
-    threads: Option<usize>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    #[derive(Clone, Copy)]
-    enum Kind {
-        Rbf,
-        Tck,
-        Precomputed,
-    }
-    let m = features.len();
-    if m == 0 || kinds.len() != m || names.len() != m || weights.len() != m {
-        return Err(PyValueError::new_err(format!(
-            "{m} features with {} kinds, {} names and {} weights (one each, at least one)",
-            kinds.len(),
-            names.len(),
-            weights.len()
-        )));
-    }
-    let kinds: Vec<Kind> = kinds
-        .iter()
-        .map(|k| {
-            choice(
-                "input kernel",
-                k,
-                &[
-                    ("rbf", Kind::Rbf),
-                    ("tck", Kind::Tck),
-                    ("precomputed", Kind::Precomputed),
-                ],
-            )
-        })
-        .collect::<PyResult<_>>()?;
-    let xs = inputs("features", &features)?;
-    let views: Vec<ArrayView2<'_, f64>> = xs.iter().map(|x| x.view()).collect();
-    let pool = thread_pool(threads)?;
-    let c = solve(py, || -> Result<Array2<f64>, String> {
-        let mut kernels: Vec<CowArray<'_, f64, Ix2>> = Vec::with_capacity(m);
-        for ((x, kind), name) in views.iter().zip(&kinds).zip(&names) {
-            if !all_finite(x) {
-                return Err(format!("inputs of '{name}' hold NaN or infinite values"));
-            }
-            let at = |e: &dyn std::fmt::Display| format!("input kernel of '{name}': {e}");
-            kernels.push(match kind {
-                Kind::Precomputed if x.dim() != (size, size) => {
-                    return Err(format!(
-                        "the precomputed kernel of '{name}' must be {size} x {size} (the global batch), got ({}, {})",
-                        x.nrows(),
-                        x.ncols()
-                    ))
-                }
-                Kind::Precomputed => x.view().into(),
-                Kind::Rbf => unioma_kernels::rbf_kernel(x.view(), None)
-                    .map_err(|e| at(&e))?
-                    .0
-                    .into(),
-                Kind::Tck => unioma_kernels::unit_diagonal(&x.dot(&x.t())).into(),
-            });
-        }
-        if !solved {
-            if let Some((k, name)) = kernels.iter().zip(&names).find(|(k, _)| k.dim() != (size, size)) {
-                return Err(format!(
-                    "the input kernel of '{name}' is {} x {}, but the pairing of samples needs {size} x {size}",
-                    k.nrows(),
-                    k.ncols()
-                ));
-            }
-            // The same sum, in the same order, as the module's torch expression.
-            let mut c = kernels[0].to_owned() * weights[0];
-            for (k, &w) in kernels.iter().zip(&weights).skip(1) {
-                c.zip_mut_with(k, |a, &b| *a += w * b);
-            }
-            return Ok(c);
-        }
-        let start = Array2::<f64>::eye(size) / size as f64;
-        let starts: Vec<Option<ArrayView2<'_, f64>>> = kernels
-            .iter()
-            .map(|k| (k.nrows() == size).then(|| start.view()))
-            .collect();
-        let views: Vec<ArrayView2<'_, f64>> = kernels.iter().map(|k| k.view()).collect();
-        trainer_consensus(
-            &views,
-            &weights,
-            size,
-            &starts,
-            (iters, gw_max_iter),
-            threads,
-            &pool,
-        )
-        .map_err(|e| e.to_string())
-    })?
-    .map_err(PyValueError::new_err)?;
-    Ok(c.into_pyarray(py))
-}
-
 /// One problem of a batch, borrowed.
 struct Pair<'a> {
     c1: ArrayView2<'a, f64>,
@@ -1433,7 +1325,9 @@ fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(lowrank_gw, m)?)?;
     m.add_function(wrap_pyfunction!(barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(consensus, m)?)?;
-    m.add_function(wrap_pyfunction!(input_consensus, m)?)?;
+    m.add_function(wrap_pyfunction!(stage1::input_consensus, m)?)?;
+    m.add_function(wrap_pyfunction!(stage1::input_consensus_start, m)?)?;
+    m.add_class::<stage1::PendingConsensus>()?;
     m.add_function(wrap_pyfunction!(fgw_barycenter, m)?)?;
     m.add_function(wrap_pyfunction!(gw_pairwise, m)?)?;
     m.add_function(wrap_pyfunction!(gw_batch, m)?)?;

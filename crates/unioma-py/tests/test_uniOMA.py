@@ -328,6 +328,39 @@ def test_stage1_in_one_call_is_the_kernels_and_barycenter_of_the_pieces():
         _unioma.input_consensus([np.ones((n, 2)), feats[1]], ["rbf", "rbf"], ["a", "b"], n, w)
 
 
+
+@pytest.mark.parametrize("threads", [1, None])
+def test_stage1_in_the_background_is_the_one_call_on_a_copy_of_its_inputs(threads):
+    from unioma import _unioma
+
+    x, _ = random_batch(6)
+    feats = [xi.numpy().copy() for xi in x]
+    n, w = feats[0].shape[0], [0.4, 0.6]
+    want = _unioma.input_consensus(feats, ["rbf", "tck"], ["a", "b"], n, w, True, 5, 1000, threads)
+    pending = _unioma.input_consensus_start(feats, ["rbf", "tck"], ["a", "b"], n, w, True, 5, 1000, threads)
+    kept = feats[0].copy()
+    feats[0][:] = 0.0  # copied at the start: changing them now changes nothing
+    np.testing.assert_array_equal(pending.result(), want)
+    feats[0] = kept
+    assert pending.done()
+    with pytest.raises(RuntimeError, match="already read"):
+        pending.result()
+    # Options are refused at the start, inputs when the result is read, with the messages of
+    # the one call.
+    with pytest.raises(ValueError, match="unknown input kernel 'gauss'"):
+        _unioma.input_consensus_start(feats, ["rbf", "gauss"], ["a", "b"], n, w)
+    bad = feats[1].copy()
+    bad[0, 0] = np.nan
+    pending = _unioma.input_consensus_start([feats[0], bad], ["rbf", "rbf"], ["a", "b"], n, w, threads=threads)
+    with pytest.raises(ValueError, match="inputs of 'b' hold NaN or infinite values"):
+        pending.result()
+    # Many at once, read in any order.
+    starts = [_unioma.input_consensus_start([f * (1 + k) for f in feats], ["rbf", "rbf"], ["a", "b"], n, w, threads=threads) for k in range(4)]
+    for k in (3, 0, 2, 1):
+        np.testing.assert_array_equal(
+            starts[k].result(), _unioma.input_consensus([f * (1 + k) for f in feats], ["rbf", "rbf"], ["a", "b"], n, w, threads=threads)
+        )
+
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built")
 @pytest.mark.parametrize("couplings", ["pairing", "solved"])
 def test_two_gloo_processes_give_the_one_process_loss_and_gradients(tmp_path, couplings):

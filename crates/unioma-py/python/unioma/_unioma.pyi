@@ -105,6 +105,22 @@ def input_consensus(
     gw_max_iter: int = 1000,
     threads: Optional[int] = None,
 ) -> _F: ...
+def input_consensus_start(
+    features: Sequence[_In],
+    kinds: Sequence[str],
+    names: Sequence[str],
+    size: int,
+    weights: Sequence[float],
+    solved: bool = True,
+    iters: int = 5,
+    gw_max_iter: int = 1000,
+    threads: Optional[int] = None,
+) -> PendingConsensus: ...
+
+class PendingConsensus:
+    def done(self) -> bool: ...
+    def result(self) -> _F: ...
+
 def gw_pairwise(
     cs: Sequence[_In],
     ps: Optional[Sequence[Optional[_In]]] = None,

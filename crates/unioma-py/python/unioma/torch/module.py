@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import collections.abc
 import math
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -257,7 +256,6 @@ class UniOMA(torch.nn.Module):
         self.register_buffer("alpha_eff", torch.tensor(float("nan"), dtype=torch.float64))
         #: The gradient of the last backward pass with respect to `w` (float64, CPU).
         self.last_w_grad: Optional[torch.Tensor] = None
-        self._executor: Optional[ThreadPoolExecutor] = None
         self._pending: Optional[tuple] = None
         #: Stage 2 of CPU embeddings in one Rust call per step (`False`: as torch expressions,
         #: as for embeddings on another device; the two agree to round-off).
@@ -335,7 +333,7 @@ class UniOMA(torch.nn.Module):
     def __getstate__(self) -> Dict[str, Any]:
         # A background stage 1 does not copy or pickle; the copy computes its own.
         state = self.__dict__.copy()
-        state["_executor"], state["_pending"] = None, None
+        state["_pending"] = None
         return state
 
     # -- stage 1 ----------------------------------------------------------------------------
@@ -388,9 +386,9 @@ class UniOMA(torch.nn.Module):
         at the current lambda; the next `forward` with these same input objects uses it. Call it
         with the next batch before this step's `backward()`: the barycenter then runs beside the
         backward pass and the optimiser (the Rust solver releases the GIL), as the trainer's
-        default `structure.prefetch = true` does, and `C*` uses lambda one step old. The worker
-        reads float32 and float64 CPU inputs where they are: do not change them in place before
-        that `forward`."""
+        default `structure.prefetch = true` does, and `C*` uses lambda one step old. The inputs
+        are copied first (they may change at once), and the background work never takes the
+        GIL, so the step's own thread never waits for it."""
         given, inputs = inputs, _arrays(inputs)
         rows = set(self._input_rows(inputs).values())
         if len(rows) > 1:
@@ -402,10 +400,7 @@ class UniOMA(torch.nn.Module):
         hosts = self._host_inputs(inputs, device or distributed.collective_device(self.process_group))
         n = next(iter(rows)) * size if rows else hosts[0].shape[0]
         args = self._stage1_args(hosts, n, self._lambda_list()[0])
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="unioma-stage1")
-        # The worker runs the Rust call alone: no Python of its own to take the GIL for.
-        self._pending = (list(given), self._executor.submit(_unioma.input_consensus, *args))
+        self._pending = (list(given), _unioma.input_consensus_start(*args))
 
     # -- the term ---------------------------------------------------------------------------
 
