@@ -385,10 +385,10 @@ class UniOMA(torch.nn.Module):
         """Starts stage 1 (input kernels and `C*`) of the batch `inputs` on a background thread,
         at the current lambda; the next `forward` with these same input objects uses it. Call it
         with the next batch before this step's `backward()`: the barycenter then runs beside the
-        backward pass and the optimiser (the Rust solver releases the GIL), as the trainer's
-        default `structure.prefetch = true` does, and `C*` uses lambda one step old. The inputs
-        are copied first (they may change at once), and the background work never takes the
-        GIL, so the step's own thread never waits for it."""
+        backward pass and the optimiser, as the trainer's default `structure.prefetch = true`
+        does, and `C*` uses lambda one step old. The inputs are copied first (they may change
+        at once), and the background work, a Rust thread, never takes the GIL: it holds up
+        nothing of the step (the next `forward` waits only if it has not finished)."""
         given, inputs = inputs, _arrays(inputs)
         rows = set(self._input_rows(inputs).values())
         if len(rows) > 1:
