@@ -486,6 +486,43 @@ fn squares_form(m: ArrayView2<'_, f64>, w: &[f64]) -> f64 {
         .sum()
 }
 
+/// The GW term at the pairing of samples of unit-row embeddings `zn` (`N x d`, rows already
+/// normalised, as a trainer that normalises in its graph holds them) against `C*` (`N x N`):
+/// `d = Σ_ij (C*_ij - K_ij)² / N²` and `∂d/∂zn`, gamma held; what [`fixed_plan_term`] computes
+/// at the pairing before the normalisation's backward, from the upper triangles of `K_z` alone.
+/// Errors: a `C*` that is not `N x N` or not finite, a bad `gamma_max`.
+///
+/// ```
+/// use ndarray::array;
+/// use unioma_kernels::embedding::{pairing_term_of_unit_rows, Kernel};
+/// let zn = array![[1.0, 0.0], [0.0, 1.0]];
+/// let cstar = array![[1.0, 0.5], [0.5, 1.0]];
+/// let (d, grad) = pairing_term_of_unit_rows(cstar.view(), zn.view(), Kernel::Cosine).unwrap();
+/// assert_eq!(d, 0.0);
+/// assert!(grad.iter().all(|g| *g == 0.0));
+/// ```
+pub fn pairing_term_of_unit_rows(
+    cstar: ArrayView2<'_, f64>,
+    zn: ArrayView2<'_, f64>,
+    kernel: Kernel,
+) -> Result<(f64, Array2<f64>)> {
+    kernel.check()?;
+    let n = zn.nrows();
+    if cstar.dim() != (n, n) || n == 0 {
+        return Err(KernelError::Shape {
+            name: "cstar",
+            got: cstar.shape().to_vec(),
+            expected: format!("({n}, {n}): the pairing of samples with {n} embeddings"),
+        });
+    }
+    check_finite("cstar", &cstar)?;
+    check_finite("zn", &zn)?;
+    let c = cstar.as_standard_layout();
+    let zn = zn.as_standard_layout();
+    Ok(UnitKernel::upper(zn.view(), kernel)
+        .pairing_term(zn.view(), c.as_slice().expect("standard layout")))
+}
+
 /// `d = Σ_ijkl (C*_ik - K_jl)² T_ij T_kl` for the embedding kernel `K_z` of the raw
 /// embeddings `z` (`n x d`) against the consensus `C*` (`N x N`), at the plan `T` (`N x n`,
 /// its marginals its own) or, with `None`, at the pairing of samples (`T = I / N`, where `d`
@@ -604,6 +641,34 @@ mod tests {
             assert!((a.value - b.value).abs() < 1e-14 * (1.0 + b.value));
             assert!((&a.grad - &b.grad).iter().all(|d| d.abs() < 1e-12));
         }
+    }
+
+    #[test]
+    fn the_unit_row_pairing_term_is_the_kernels_gradient_at_c_over_n_squared() {
+        for (n, seed) in [(7, 1), (37, 2)] {
+            let (zn, _) = unit_rows(random(n, 5, seed).view());
+            let cstar = &consensus(n, seed + 10) + &(random(n, n, seed + 20) * 0.05);
+            for kernel in [Kernel::Rbf { gamma_max: 16.0 }, Kernel::Cosine] {
+                let (d, g) = pairing_term_of_unit_rows(cstar.view(), zn.view(), kernel).unwrap();
+                let k = UnitKernel::of(zn.view(), kernel);
+                let w = 1.0 / (n * n) as f64;
+                let want: f64 = (&cstar - k.kernel()).iter().map(|e| e * e).sum::<f64>() * w;
+                let pull = &cstar * w;
+                let want_g = k.gradient(zn.view(), &pull, &vec![1.0 / n as f64; n]);
+                assert!(
+                    (d - want).abs() <= 1e-14 * want,
+                    "{kernel:?}: {d} against {want}"
+                );
+                let scale = want_g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                assert!((&g - &want_g).iter().all(|e| e.abs() <= 1e-13 * scale));
+            }
+        }
+        let (zn, _) = unit_rows(random(4, 2, 3).view());
+        let e = pairing_term_of_unit_rows(consensus(5, 1).view(), zn.view(), Kernel::Cosine);
+        assert!(e
+            .unwrap_err()
+            .to_string()
+            .contains("cstar has shape [5, 5]"));
     }
 
     #[test]

@@ -6,11 +6,12 @@ use ndarray::Array2;
 use rayon::prelude::*;
 
 use super::couplings::{pairing_columns, pairing_coupling, uneven_rows, Plan};
-use super::embedding::unit_kernel;
+use super::embedding::{kernel_of, unit_kernel};
 use super::StructureOptions;
 use crate::config::{CouplingInit, Couplings};
 use crate::error::{Result, TrainError};
 use crate::host::{constant, values};
+use unioma_kernels::embedding::pairing_term_of_unit_rows;
 
 /// The GW terms `d_m` (one scalar tensor each) of the embedding kernels of unit-row embeddings
 /// `zn` against `C*`, with the couplings held fixed: [`detach`], [`host_terms`] on `pool` (else
@@ -71,6 +72,23 @@ pub(super) fn host_term(
     opts: &StructureOptions,
 ) -> std::result::Result<HostTerm, unioma_ot::OtError> {
     let n = cstar.nrows();
+    let identity = rows.len() == n && rows.iter().enumerate().all(|(i, &r)| i == r);
+    if matches!(opts.config.couplings, Couplings::Pairing) && identity && zn.nrows() == n {
+        // Every sample of the batch: the pairing's term from the kernel's upper triangles. What
+        // it refuses (a non-finite C*) goes the general way below, as before.
+        let kernel = kernel_of(
+            opts.config.embedding_kernel,
+            opts.config.embedding_gamma_max,
+        );
+        if let Ok((value, grad)) = pairing_term_of_unit_rows(cstar.view(), zn.view(), kernel) {
+            let offset = value - (zn * &grad).sum();
+            return Ok(HostTerm {
+                value,
+                grad,
+                offset,
+            });
+        }
+    }
     let k = unit_kernel(
         zn.view(),
         opts.config.embedding_kernel,
