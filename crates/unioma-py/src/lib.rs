@@ -40,6 +40,14 @@ impl<'py, D: ndarray::Dimension> Input<'py, D> {
             Input::F32(a) => a.view(),
         }
     }
+
+    /// The values as an array of their own (float32 input: the converted copy it already is).
+    fn into_owned(self) -> ndarray::Array<f64, D> {
+        match self {
+            Input::F64(a) => a.as_array().to_owned(),
+            Input::F32(a) => a,
+        }
+    }
 }
 
 fn input<'py, D: ndarray::Dimension>(

@@ -214,8 +214,8 @@ pub(crate) fn input_consensus_start(
         threads,
     )?;
     let owned: Vec<Array2<f64>> = inputs::<Ix2>("features", &features)?
-        .iter()
-        .map(|x| x.view().to_owned())
+        .into_iter()
+        .map(|x| x.into_owned())
         .collect();
     let slot = Arc::new(Slot::default());
     let filled = Arc::clone(&slot);

@@ -81,12 +81,7 @@ pub(super) fn host_term(
             opts.config.embedding_gamma_max,
         );
         if let Ok((value, grad)) = pairing_term_of_unit_rows(cstar.view(), zn.view(), kernel) {
-            let offset = value - (zn * &grad).sum();
-            return Ok(HostTerm {
-                value,
-                grad,
-                offset,
-            });
+            return Ok(HostTerm::at(zn, value, grad));
         }
     }
     let k = unit_kernel(
@@ -130,12 +125,7 @@ pub(super) fn host_term(
         c_term + q * q * kk - 2.0 * kg
     });
     let grad = k.gradient(zn.view(), &pull, &vec![q; kz.nrows()]);
-    let offset = value - (zn * &grad).sum();
-    Ok(HostTerm {
-        value,
-        grad,
-        offset,
-    })
+    Ok(HostTerm::at(zn, value, grad))
 }
 
 /// `d_m + <zn_m - zn_m⁰, ∂d_m/∂zn_m>` per modality in the graph (`zn_m⁰` the values the host
@@ -161,6 +151,18 @@ pub struct HostTerm {
     pub grad: Array2<f64>,
     /// `d_m - <zn_m⁰, ∂d_m/∂zn_m>`: what [`graph_terms`] adds so its value is `d_m`.
     pub offset: f64,
+}
+
+impl HostTerm {
+    /// The term of value `d_m` and gradient `grad` at the unit-row embeddings `zn` (`zn_m⁰`).
+    fn at(zn: &Array2<f64>, value: f64, grad: Array2<f64>) -> Self {
+        let offset = value - (zn * &grad).sum();
+        HostTerm {
+            value,
+            grad,
+            offset,
+        }
+    }
 }
 
 /// A failed GW term of modality `m`.
