@@ -153,7 +153,11 @@ impl UnitKernel {
     /// filled in: what the pairing's term reads.
     fn upper(zn: ArrayView2<'_, f64>, kernel: Kernel) -> Self {
         let n = zn.nrows();
-        let gram = zn.dot(&zn.t());
+        let mut gram = zn.dot(&zn.t());
+        // ndarray returns some products (one-column `zn`) in column-major order.
+        if !gram.is_standard_layout() {
+            gram = gram.as_standard_layout().into_owned();
+        }
         let g = gram.as_slice().expect("standard layout");
         let gamma_max = match kernel {
             Kernel::Cosine => {
@@ -679,6 +683,21 @@ mod tests {
         let whole = UnitKernel::of(zn.view(), Kernel::Rbf { gamma_max: 16.0 }).into_kernel();
         assert_eq!(e.kernel(), &whole);
         assert_eq!(e.kernel(), &e.kernel().t());
+    }
+
+    #[test]
+    fn one_dimensional_embeddings_make_a_kernel() {
+        // ndarray returns the Gram matrix of a one-column `zn` in column-major order.
+        let z = Array2::from_shape_vec((4, 1), vec![1.0, -2.0, 0.5, 3.0]).unwrap();
+        for kernel in [Kernel::Rbf { gamma_max: 16.0 }, Kernel::Cosine] {
+            let e = Embeddings::new(z.view(), kernel).unwrap();
+            let k = e.kernel().clone();
+            // Unit rows of one column are +-1: the kernel is 1 for equal signs.
+            assert_eq!(k[[0, 2]], 1.0);
+            assert!(k[[0, 1]] < 1.0 && (k[[0, 1]] - k[[1, 0]]).abs() == 0.0);
+            let t = e.term(consensus(4, 3).view(), None).unwrap();
+            assert!(t.value.is_finite() && t.grad.dim() == (4, 1));
+        }
     }
 
     #[test]

@@ -450,10 +450,12 @@ fn entropic(
                 }
                 *l -= g / eps;
             }
+            // Normalised against the row's largest entry first: at a tiny epsilon the
+            // logarithms are huge, and `l - (top + ln Σ)` would lose the row's mass to rounding.
             let top = lt.iter().fold(f64::NEG_INFINITY, |x, &v| x.max(v));
-            let lse = top + lt.iter().map(|&v| (v - top).exp()).sum::<f64>().ln();
+            let lse = lt.iter().map(|&v| (v - top).exp()).sum::<f64>().ln();
             for (l, tv) in lt.iter_mut().zip(&mut t[row]) {
-                *l += lp - lse;
+                *l = (*l - top) - lse + lp;
                 let nv = l.exp();
                 diff += (nv - *tv) * (nv - *tv);
                 *tv = nv;

@@ -1,7 +1,7 @@
 //! Fused and semi-relaxed GW against POT 0.9.7 (cases made by
 //! `tests/fixtures/make_fused_fixtures.py`, stored in `tests/fixtures/pot`).
 
-use ndarray::{Array1, Axis};
+use ndarray::{Array1, Array2, Axis};
 use serde_json::Value;
 use unioma_ot::*;
 
@@ -242,4 +242,40 @@ fn entropic_semirelaxed_matches_pot() {
         }
     }
     assert_eq!(count, 12, "every entropic run of the fixtures");
+}
+
+/// At an epsilon far below the costs' scale the logarithms are huge: the rows still carry
+/// exactly `p` (normalised against each row's largest entry) and the value is a square-loss
+/// GW value, not the rounding garbage a plain `l - logsumexp` gives.
+#[test]
+fn entropic_semirelaxed_keeps_the_rows_at_a_tiny_epsilon() {
+    let pts = |n: usize, s: f64| -> Array2<f64> {
+        let x: Vec<(f64, f64)> = (0..n)
+            .map(|i| ((i as f64 * s).sin() * 3.0, (i as f64 * 0.7 * s).cos() * 2.0))
+            .collect();
+        Array2::from_shape_fn((n, n), |(i, j)| {
+            (x[i].0 - x[j].0).powi(2) + (x[i].1 - x[j].1).powi(2)
+        })
+    };
+    let (c1, c2) = (pts(5, 1.3), pts(6, 0.9));
+    for epsilon in [1e-20, 1e-12, 1e-3] {
+        let opts = SemirelaxedEntropicOptions {
+            epsilon,
+            ..Default::default()
+        };
+        let r = entropic_semirelaxed_gromov_wasserstein(c1.view(), c2.view(), None, None, &opts)
+            .unwrap();
+        for (i, row) in r.plan.rows().into_iter().enumerate() {
+            let sum: f64 = row.sum();
+            assert!(
+                (sum - 0.2).abs() < 1e-12,
+                "eps {epsilon}: row {i} sums to {sum}"
+            );
+        }
+        assert!(
+            r.value >= -1e-12 && r.value.is_finite(),
+            "eps {epsilon}: {}",
+            r.value
+        );
+    }
 }
