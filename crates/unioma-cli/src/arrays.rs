@@ -81,6 +81,17 @@ pub fn write_array<D: Dimension>(path: &Path, a: &Array<f64, D>) -> Result<(), C
     write_atomic(path, |w| a.write_npy(w).map_err(std::io::Error::other))
 }
 
+/// The `.npy` bytes of an array, for [`unioma_io::write_atomic_group`].
+pub fn npy_bytes<D: Dimension>(path: &Path, a: &Array<f64, D>) -> Result<Vec<u8>, CliError> {
+    let mut bytes = Vec::new();
+    a.write_npy(&mut bytes).map_err(|e| CliError::Io {
+        path: path.to_path_buf(),
+        action: "encode",
+        source: std::io::Error::other(e),
+    })?;
+    Ok(bytes)
+}
+
 /// Refuses `count` square float64 arrays of side `n` (what a solve of size `n` holds: inputs,
 /// plan, gradients, buffers) when they exceed the memory budget; `what` names the option.
 pub fn check_square_arrays(what: &str, n: usize, count: usize) -> Result<(), CliError> {

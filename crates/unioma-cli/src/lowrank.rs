@@ -7,7 +7,7 @@ use clap::Args;
 use serde_json::json;
 use unioma_ot::{lowrank_gromov_wasserstein_samples, GammaInit, LowRankOptions};
 
-use crate::arrays::{check_budget, read_matrix, read_vector, write_array};
+use crate::arrays::{check_budget, npy_bytes, read_matrix, read_vector};
 use crate::error::CliError;
 
 /// Arguments of `unioma lowrank-gw`.
@@ -112,9 +112,18 @@ pub fn lowrank_gw(a: LowRankArgs) -> Result<(), CliError> {
             s.push(suffix);
             PathBuf::from(s)
         };
-        write_array(&with("_Q.npy"), &res.q)?;
-        write_array(&with("_R.npy"), &res.r)?;
-        write_array(&with("_g.npy"), &res.g)?;
+        let (q, r, g) = (with("_Q.npy"), with("_R.npy"), with("_g.npy"));
+        let bytes = [
+            npy_bytes(&q, &res.q)?,
+            npy_bytes(&r, &res.r)?,
+            npy_bytes(&g, &res.g)?,
+        ];
+        // The three factors of one solve, or none of them.
+        unioma_io::write_atomic_group(&[
+            (q.as_path(), bytes[0].as_slice()),
+            (r.as_path(), bytes[1].as_slice()),
+            (g.as_path(), bytes[2].as_slice()),
+        ])?;
     }
     if a.json {
         println!(

@@ -331,6 +331,7 @@ pub fn write_dataset(
     check_groups(manifest, &groups)?;
     std::fs::create_dir_all(dir).map_err(io(dir, "create"))?;
     let mut checksums = BTreeMap::new();
+    let mut files: Vec<(PathBuf, Vec<u8>)> = Vec::with_capacity(splits.len() + 1);
     for (name, split) in splits {
         let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (k, t) in &split.modalities {
@@ -372,7 +373,7 @@ pub fn write_dataset(
             reason: e.to_string(),
         })?;
         checksums.insert(name.clone(), file_checksum(&bytes));
-        unioma_io::write_atomic(&split_path(dir, name), &bytes)?;
+        files.push((split_path(dir, name), bytes));
     }
     let integrity = Integrity {
         algorithm: ALGORITHM.into(),
@@ -384,7 +385,13 @@ pub fn write_dataset(
         integrity: &integrity,
     })
     .expect("manifest serialises");
-    Ok(unioma_io::write_atomic(&dir.join("manifest.json"), &json)?)
+    // All or nothing: a failed write (a full disk) leaves the folder's old dataset whole.
+    files.push((dir.join("manifest.json"), json));
+    let group: Vec<(&Path, &[u8])> = files
+        .iter()
+        .map(|(p, b)| (p.as_path(), b.as_slice()))
+        .collect();
+    Ok(unioma_io::write_atomic_group(&group)?)
 }
 
 /// A dataset folder, validated on open; splits are read on demand.

@@ -89,6 +89,44 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
+/// Writes files that belong together (a dataset's splits and manifest, a solve's factors):
+/// every one to its temporary file first, and only when all are written and synced, each
+/// renamed over its target in the order given. A failed write (a full disk, a folder that is
+/// a file) leaves every old file as it was and no temporary file.
+///
+/// ```
+/// let dir = tempfile::tempdir().unwrap();
+/// let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+/// unioma_io::write_atomic_group(&[(a.as_path(), b"1".as_slice()), (b.as_path(), b"2")]).unwrap();
+/// // The second target cannot be written (its folder does not exist): the first keeps "1".
+/// let bad = dir.path().join("missing/c");
+/// assert!(unioma_io::write_atomic_group(&[(a.as_path(), b"new".as_slice()), (bad.as_path(), b"3")]).is_err());
+/// assert_eq!(std::fs::read(&a).unwrap(), b"1");
+/// ```
+pub fn write_atomic_group(files: &[(&Path, &[u8])]) -> Result<()> {
+    let mut staged = Vec::with_capacity(files.len());
+    for &(path, bytes) in files {
+        let tmp = temp_path(path);
+        let file =
+            File::create(&tmp).map_err(|e| IoError::io(path, "create a temporary file for", e))?;
+        let guard = TempGuard {
+            path: tmp.clone(),
+            armed: true,
+        };
+        let mut w = BufWriter::new(file);
+        w.write_all(bytes)
+            .and_then(|()| w.flush())
+            .and_then(|()| w.get_ref().sync_all())
+            .map_err(|e| IoError::io(path, "write", e))?;
+        staged.push((path, tmp, guard));
+    }
+    for (path, tmp, guard) in staged {
+        std::fs::rename(&tmp, path).map_err(|e| IoError::io(path, "rename into", e))?;
+        guard.keep();
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -100,6 +138,27 @@ mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    #[test]
+    fn a_group_is_written_whole_or_not_at_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.bin"), dir.path().join("b.bin"));
+        write_atomic_group(&[(a.as_path(), b"a1".as_slice()), (b.as_path(), b"b1")]).unwrap();
+        // The second file's folder is a file: nothing of the new group lands.
+        let blocked = dir.path().join("a.bin").join("c.bin");
+        let e = write_atomic_group(&[
+            (a.as_path(), b"a2".as_slice()),
+            (b.as_path(), b"b2"),
+            (blocked.as_path(), b"c2"),
+        ])
+        .unwrap_err();
+        assert!(e.to_string().contains("c.bin"), "{e}");
+        assert_eq!(std::fs::read(&a).unwrap(), b"a1");
+        assert_eq!(std::fs::read(&b).unwrap(), b"b1");
+        assert_eq!(entries(dir.path()), vec!["a.bin", "b.bin"]);
+        write_atomic_group(&[(a.as_path(), b"a3".as_slice()), (b.as_path(), b"b3")]).unwrap();
+        assert_eq!(std::fs::read(&b).unwrap(), b"b3");
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! General file I/O that every unioma crate uses, in one place:
 //!
 //! - [`write_atomic`] / [`write_atomic_with`]: a temporary file and a rename, the temporary
-//!   removed on failure;
+//!   removed on failure; [`write_atomic_group`] for files that belong together (all renamed
+//!   only once all are written);
 //! - [`validate_name`]: the one rule for names that become path components (modalities,
 //!   targets, splits, datasets, methods, experiments, runs);
 //! - [`budget`]: the memory budget checked before allocating from a header, an option or a
@@ -40,7 +41,7 @@ pub mod npy;
 
 use std::path::Path;
 
-pub use atomic::{temp_path, write_atomic, write_atomic_with};
+pub use atomic::{temp_path, write_atomic, write_atomic_group, write_atomic_with};
 pub use error::{IoError, Result};
 pub use lock::FolderLock;
 pub use name::{name_problem, validate_name, validate_unique_names, NameKind, MAX_NAME_BYTES};

@@ -215,10 +215,40 @@ fn prepare_folder(
             log::RunLog::remove(out)?;
         }
     } else {
+        // A run of another config replaces the folder's: its checkpoint and results go
+        // first, so that a failure before this run's first checkpoint never leaves them beside
+        // a config they were not made with (a resume or an evaluation would take them for
+        // this run's). A rerun of the same config keeps them until its own replace them.
+        let same = config_path.exists()
+            && unioma_io::read_bounded_to_string(&config_path)
+                .ok()
+                .and_then(|text| {
+                    let name = config_path.display().to_string();
+                    TrainConfig::from_toml_with_registry(&text, &name, &[], registry).ok()
+                })
+                .is_some_and(|saved| &saved == cfg);
+        if !same {
+            for name in RUN_OUTPUTS {
+                remove_if_present(&out.join(name))?;
+            }
+        }
         unioma_io::write_atomic(&config_path, cfg.to_toml().as_bytes())?;
         log::RunLog::remove(out)?;
     }
     Ok(started_fresh)
+}
+
+/// What a run writes besides its config and log: removed when a run of another config
+/// starts in the folder.
+const RUN_OUTPUTS: [&str; 3] = [checkpoint::FILE, "summary.json", "eval-test.json"];
+
+fn remove_if_present(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(TrainError::io(path, "removing", e))
+        }
+        _ => Ok(()),
+    }
 }
 
 /// The model of the run's seed, its parameters drawn on the CPU whatever the device (one seed
