@@ -148,6 +148,16 @@ pub fn run(which: BenchCommand) -> Result<(), CliError> {
 
 fn bench_train(a: TrainBench) -> Result<(), CliError> {
     use unioma_train::trainer::PhaseTimes;
+    if a.steps == 0 || a.methods.is_empty() || a.modalities.is_empty() {
+        return Err(CliError::Usage(
+            "need at least one step, one method and one modality count".into(),
+        ));
+    }
+    if let Some(s) = a.sets.iter().find(|s| s.trim_start().starts_with("data.")) {
+        return Err(CliError::Usage(format!(
+            "--set {s}: bench train takes its data from --data DIR (or the built-in data widened to M modalities)"
+        )));
+    }
     let scratch = std::env::temp_dir().join(format!("unioma-bench-train-{}", std::process::id()));
     let mut rows = Vec::new();
     println!(
@@ -585,6 +595,14 @@ fn bench_tck(a: TckBench) -> Result<(), CliError> {
     if a.n < 2 || a.t < 6 || a.v == 0 {
         return Err(CliError::Usage("need --n >= 2, --t >= 6, --v >= 1".into()));
     }
+    // Three copies of the series (complete and two with missing values) and the N x N
+    // kernels, the fit's own features aside.
+    let series = unioma_io::budget::array_bytes(&[a.n, a.t, a.v, 3], 8);
+    let kernels = unioma_io::budget::array_bytes(&[a.n, a.n, 2], 8);
+    crate::arrays::check_budget(
+        format!("--n {} --t {} --v {}", a.n, a.t, a.v),
+        series + kernels,
+    )?;
     let complete = crate::examples::process_series(a.n, a.t, a.v, 0.0, a.seed);
     let opts = TckOptions {
         seed: a.seed,

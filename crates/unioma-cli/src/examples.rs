@@ -27,7 +27,8 @@ pub fn cloud_distances(n: usize, d: usize, seed: u64) -> Array2<f64> {
 
 /// Multivariate series from four generating processes (sinusoids of 1, 2, 3.5 and 5 cycles with
 /// phase noise; each variable a phase-shifted copy with its own noise), a fraction `missing`
-/// of values set to NaN at random. Row order cycles through the processes.
+/// of values set to NaN at random (one value of each series always kept). Row order cycles
+/// through the processes.
 pub fn process_series(
     n: usize,
     t: usize,
@@ -49,9 +50,14 @@ pub fn process_series(
         }
     }
     if missing > 0.0 {
-        for val in x.iter_mut() {
-            if rng.random::<f64>() < missing {
-                *val = f64::NAN;
+        for mut series in x.outer_iter_mut() {
+            // Blanked at random, but never a whole series: a series with no observed value
+            // is refused by the fit.
+            let keep = rng.random_range(0..series.len());
+            for (k, val) in series.iter_mut().enumerate() {
+                if rng.random::<f64>() < missing && k != keep {
+                    *val = f64::NAN;
+                }
             }
         }
     }

@@ -75,6 +75,11 @@ pub struct ExperimentArgs {
 /// Runs `unioma experiment`.
 pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
     // Checked before anything is read or written.
+    if a.jobs == 0 {
+        return Err(CliError::Usage(
+            "--jobs 0: at least one cell must run at a time".into(),
+        ));
+    }
     let shard_of = a.shard.as_deref().map(parse_shard).transpose()?;
     if a.emit_slurm && shard_of.is_some() {
         return Err(CliError::Usage(

@@ -849,6 +849,26 @@ fn data_import_arrays_from_npy_and_csv() {
         s(&out),
     ]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown modality kind 'audio'"));
+    // A modality with no value per sample is named by its file, not by the manifest.
+    ndarray_npy::write_npy(d("empty.npy"), &ndarray::Array2::<f64>::zeros((n, 0))).unwrap();
+    let empty = format!("e={}", s(&d("empty.npy")));
+    let bad = unioma(&[
+        "data",
+        "import",
+        "arrays",
+        "--modality",
+        &empty,
+        "--modality",
+        &imu,
+        "--out",
+        s(&out),
+    ]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        err.contains("empty.npy") && err.contains("non-empty value per sample"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -333,6 +333,103 @@ fn the_hostile_sweep_ends_in_refusals_or_correct_results() {
     resume.push("--resume");
     sw.case(&resume, Refused, "dataset changed", None);
 
+    // Benchmarks: sizes against the budget, counts that time nothing, data from --data only.
+    sw.case(
+        &[
+            "bench",
+            "tck",
+            "--n",
+            "100000000",
+            "--t",
+            "1000",
+            "--v",
+            "100",
+        ],
+        Refused,
+        "memory budget",
+        None,
+    );
+    sw.case(
+        &["bench", "tck", "--n", "10", "--t", "6", "--v", "1"],
+        Accepted,
+        "",
+        None,
+    );
+    sw.case(
+        &["bench", "train", "--steps", "0", "--modalities", "3"],
+        Refused,
+        "at least one step",
+        None,
+    );
+    sw.case(
+        &[
+            "bench",
+            "train",
+            "--steps",
+            "1",
+            "--set",
+            "data.dir=somewhere",
+        ],
+        Refused,
+        "--data DIR",
+        None,
+    );
+    sw.case(
+        &[
+            "--memory-budget",
+            "1K",
+            "data",
+            "generate",
+            "gap",
+            "--samples",
+            "1000",
+            "--out",
+            o,
+        ],
+        Refused,
+        "memory budget",
+        Some(&out),
+    );
+    sw.case(
+        &["experiment", f, "--out", o, "--jobs", "0"],
+        Refused,
+        "--jobs",
+        Some(&out),
+    );
+    let lost = d.join("lost.toml");
+    std::fs::write(
+        &lost,
+        "name = \"l\"\nmethods = [\"pairwise\"]\n[[datasets]]\nname = \"gone\"\nset = [\"data.dir=/nonexistent/unioma-data\"]\n",
+    )
+    .unwrap();
+    sw.case(
+        &["experiment", s(&lost), "--out", o],
+        Refused,
+        "no dataset there",
+        Some(&out),
+    );
+    // One-dimensional embeddings train.
+    let narrow = d.join("narrow");
+    let mut a = vec![
+        "train",
+        "--out",
+        s(&narrow),
+        "--no-eval",
+        "--set",
+        "model.embed_dim=1",
+    ];
+    a.extend_from_slice(&TINY_TRAIN);
+    sw.case(&a, Accepted, "", None);
+    // A forced run of another config that fails leaves no checkpoint or summary of the old
+    // one beside its config: eval and --resume find nothing to take for it.
+    assert!(narrow.join("checkpoint.bin").exists() && narrow.join("summary.json").exists());
+    let mut other = vec!["train", "--out", s(&narrow), "--no-eval", "--force"];
+    other.extend_from_slice(&TINY_TRAIN);
+    other.extend(["--set", "optim.lr=1e300"]);
+    sw.case(&other, Refused, "not finite", None);
+    assert!(!narrow.join("checkpoint.bin").exists() && !narrow.join("summary.json").exists());
+    sw.case(&["eval", s(&narrow)], Refused, "no checkpoint", None);
+
     let counts: Vec<String> = sw
         .counts
         .iter()

@@ -229,6 +229,15 @@ pub fn generate(config: &GapConfig) -> Result<(Manifest, BTreeMap<String, Split>
     let names = modality_names(config);
     let paired = config.modalities;
     let instances = config.samples.div_ceil(views).max(3);
+    // Every value is held twice (generated, then split) before it is written: float32
+    // features of every modality, two int64 targets.
+    let per_sample = (names.len() * d * 4 + 2 * 8) as u128;
+    unioma_io::budget::check(
+        format!("gap with {} samples", config.samples),
+        (instances as u128 * views as u128)
+            .saturating_mul(per_sample)
+            .saturating_mul(2),
+    )?;
     // The fixed mixing matrices: one stream of their own.
     let mut mix_rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x6A9_0001);
     let lat = k + INSTANCE_DIM;

@@ -308,6 +308,12 @@ pub fn import(spec: &ImportSpec) -> Result<(Manifest, BTreeMap<String, Split>)> 
                 a.shape()
             )));
         }
+        if a.shape()[1..].contains(&0) {
+            return Err(field(format!(
+                "a {kind:?} modality needs a non-empty value per sample, got shape {:?}",
+                a.shape()
+            )));
+        }
         check_rows(&mut n, a.shape()[0], &src.path)?;
         let has_nan = a.iter().any(|v| v.is_nan());
         if a.iter().any(|v| v.is_infinite()) || (has_nan && kind != ModalityKind::Series) {

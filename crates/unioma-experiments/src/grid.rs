@@ -207,6 +207,29 @@ impl ExperimentSpec {
                 }
             }
         }
+        // A dataset folder that is not there fails now, not at its first cell.
+        let mut seen = std::collections::BTreeSet::new();
+        for c in &out {
+            if let Some(dir) = c
+                .config
+                .data
+                .dir
+                .as_ref()
+                .filter(|d| seen.insert(d.to_path_buf()))
+            {
+                let manifest = dir.join("manifest.json");
+                if !manifest.is_file() {
+                    return Err(ExperimentError::spec(
+                        format!("experiment `{}` dataset `{}`", self.name, c.dataset),
+                        format!(
+                            "data.dir {}: no dataset there ({} is missing)",
+                            dir.display(),
+                            manifest.display()
+                        ),
+                    ));
+                }
+            }
+        }
         self.check_selection(&out)?;
         Ok(out)
     }

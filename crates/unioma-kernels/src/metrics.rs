@@ -96,7 +96,10 @@ pub fn knn_overlap(k1: ArrayView2<'_, f64>, k2: ArrayView2<'_, f64>, k: usize) -
     if k == 0 || k >= n {
         return Err(KernelError::InvalidOption {
             name: "k",
-            reason: format!("must be in 1..{n} for {n} samples, got {k}"),
+            reason: format!(
+                "must be between 1 and {} for {n} samples, got {k}",
+                n.saturating_sub(1)
+            ),
         });
     }
     let (a, b) = (neighbours(k1, k), neighbours(k2, k));

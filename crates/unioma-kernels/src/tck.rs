@@ -378,21 +378,45 @@ impl Tck {
                 .and_then(|x| x.checked_mul(sv))
                 .zip(c.checked_mul(sv));
             let theta_sum: f64 = g.theta.iter().sum();
-            let ok = c >= 1
-                && st >= 1
-                && sv >= 1
-                && sizes.is_some_and(|(mu, s2)| g.mu.len() == mu && g.s2.len() == s2)
-                && g.theta.len() == c
-                && g.vars.iter().all(|&var| var < m.v)
-                && g.t_start.checked_add(st).is_some_and(|end| end <= m.t)
-                && g.s2.iter().all(|s| *s > 0.0 && s.is_finite())
-                && g.mu.iter().all(|x| x.is_finite())
-                && g.theta.iter().all(|p| p.is_finite() && *p >= 0.0)
-                && theta_sum > 0.0;
-            if !ok {
-                return Err(KernelError::Model(format!(
-                    "mixture {k} is inconsistent with the model's shape"
-                )));
+            // The first field at fault, named.
+            let problem = if c == 0 || st == 0 || sv == 0 {
+                Some("components, t_len and vars must each be at least 1".to_string())
+            } else if sizes.is_none_or(|(mu, s2)| g.mu.len() != mu || g.s2.len() != s2) {
+                Some(format!(
+                    "mu has {} and s2 {} values for {c} components x {st} time steps x {sv} variables",
+                    g.mu.len(),
+                    g.s2.len()
+                ))
+            } else if g.theta.len() != c {
+                Some(format!(
+                    "theta has {} weights for {c} components",
+                    g.theta.len()
+                ))
+            } else if let Some(&var) = g.vars.iter().find(|&&var| var >= m.v) {
+                Some(format!(
+                    "vars names variable {var} of a model of {} variables",
+                    m.v
+                ))
+            } else if g.t_start.checked_add(st).is_none_or(|end| end > m.t) {
+                Some(format!(
+                    "t_start {} + t_len {st} runs past the model's {} time steps",
+                    g.t_start, m.t
+                ))
+            } else if let Some(s) = g.s2.iter().find(|s| !(**s > 0.0 && s.is_finite())) {
+                Some(format!(
+                    "s2 holds {s}: variances must be positive and finite"
+                ))
+            } else if let Some(x) = g.mu.iter().find(|x| !x.is_finite()) {
+                Some(format!("mu holds {x}"))
+            } else if let Some(p) = g.theta.iter().find(|p| !(p.is_finite() && **p >= 0.0)) {
+                Some(format!("theta holds {p}: weights must be finite and >= 0"))
+            } else if (theta_sum - 1.0).abs() > 1e-6 {
+                Some(format!("theta sums to {theta_sum}, not 1"))
+            } else {
+                None
+            };
+            if let Some(problem) = problem {
+                return Err(KernelError::Model(format!("mixture {k}: {problem}")));
             }
         }
         Ok(m)

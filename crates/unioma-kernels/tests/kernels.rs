@@ -432,6 +432,19 @@ fn robust_to_offsets_constant_columns_and_hostile_models() {
         Tck::from_json(&m.to_json()),
         Err(KernelError::Model(_))
     ));
+    // Each broken field is named.
+    let named = |edit: &dyn Fn(&mut Tck), field: &str| {
+        let mut m = model.clone();
+        edit(&mut m);
+        match Tck::from_json(&m.to_json()) {
+            Err(KernelError::Model(msg)) => assert!(msg.contains(field), "{field}: {msg}"),
+            other => panic!("{field}: {other:?}"),
+        }
+    };
+    named(&|m| m.gmms[0].s2[0] = 0.0, "s2");
+    named(&|m| m.gmms[0].theta[0] += 0.5, "theta sums to");
+    named(&|m| m.gmms[0].t_start = 1000, "t_start");
+    named(&|m| m.gmms[0].theta.push(0.0), "theta has");
     let huge = TckOptions {
         randomisations: usize::MAX,
         ..Default::default()

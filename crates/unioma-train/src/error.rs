@@ -54,7 +54,7 @@ pub enum TrainError {
         reason: String,
     },
     /// A run folder has no checkpoint to resume from or evaluate.
-    #[error("{}: no checkpoint in the run folder (train it first, or drop --resume)", path.display())]
+    #[error("{}: no checkpoint in the run folder (train it first; a fresh `train` without --resume starts one)", path.display())]
     NoCheckpoint {
         /// The checkpoint path looked for.
         path: PathBuf,
