@@ -50,14 +50,53 @@ impl<'py, D: ndarray::Dimension> Input<'py, D> {
     }
 }
 
+/// Refuses work whose arrays would need more than the memory budget (8 GiB, or
+/// `UNIOMA_MEMORY_BUDGET`), before anything is allocated: a failed allocation would abort the
+/// interpreter.
+fn check_memory(what: impl FnOnce() -> String, bytes: u128) -> PyResult<()> {
+    let budget = unioma_io::budget::budget().map_err(|e| PyValueError::new_err(e.to_string()))?;
+    if bytes <= budget as u128 {
+        // The usual case, on every call: no message built.
+        return Ok(());
+    }
+    unioma_io::budget::check_with(budget, what(), bytes)
+        .map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+/// An input's own size against the budget, counted twice: the solvers copy (or convert) what
+/// they are given and keep buffers of its size (a broadcast view of one value counts whole).
+fn check_input_memory(name: &str, shape: &[usize]) -> PyResult<()> {
+    let bytes = unioma_io::budget::array_bytes(shape, 8).saturating_mul(2);
+    check_memory(|| format!("{name} of shape {shape:?}"), bytes)
+}
+
+/// A solve between structures of `n1` and `n2` points: the structures, the plan and about
+/// five more `n1 x n2` arrays (gradient, products, the LP's buffers).
+fn check_solve_memory(what: &str, n1: usize, n2: usize) -> PyResult<()> {
+    let (a, b) = (n1 as u128, n2 as u128);
+    let elements = a * a + b * b + 6 * a * b;
+    check_memory(
+        || format!("{what} of {n1} and {n2} points"),
+        elements.saturating_mul(8),
+    )
+}
+
+/// `count` square arrays of side `n`.
+fn check_square_memory(what: &str, n: usize, count: usize) -> PyResult<()> {
+    let bytes = unioma_io::budget::array_bytes(&[n, n, count], 8);
+    check_memory(|| format!("{what} ({count} arrays of {n} x {n})"), bytes)
+}
+
 fn input<'py, D: ndarray::Dimension>(
     name: &str,
     obj: &Bound<'py, PyAny>,
 ) -> PyResult<Input<'py, D>> {
     if let Ok(a) = obj.extract::<PyReadonlyArray<'py, f64, D>>() {
+        check_input_memory(name, a.shape())?;
         return Ok(Input::F64(a));
     }
     if let Ok(a) = obj.extract::<PyReadonlyArray<'py, f32, D>>() {
+        check_input_memory(name, a.shape())?;
         return Ok(Input::F32(a.as_array().mapv(f64::from)));
     }
     let what = match obj.cast::<numpy::PyUntypedArray>() {
@@ -186,6 +225,14 @@ fn gw_options(
     })
 }
 
+/// The most threads a call may ask for: 8 per core (at least 64). Each count keeps its pool
+/// for the life of the process, and a count in the thousands takes seconds just to start.
+fn max_threads() -> usize {
+    std::thread::available_parallelism()
+        .map_or(8, |n| n.get() * 8)
+        .max(64)
+}
+
 /// A pool of `threads` threads, or `None` for rayon's global pool (every core).
 fn thread_pool(threads: Option<usize>) -> PyResult<Option<Arc<rayon::ThreadPool>>> {
     // One pool per thread count and process: starting threads on every call cost more than a
@@ -193,11 +240,15 @@ fn thread_pool(threads: Option<usize>) -> PyResult<Option<Arc<rayon::ThreadPool>
     // a forked child (a data loader's worker) has none of its parent's threads.
     type Pools = HashMap<(u32, usize), Arc<rayon::ThreadPool>>;
     static POOLS: OnceLock<Mutex<Pools>> = OnceLock::new();
+    let most = max_threads();
     match threads {
         None => Ok(None),
         Some(0) => Err(PyValueError::new_err(
             "threads must be at least 1 (or None)",
         )),
+        Some(n) if n > most => Err(PyValueError::new_err(format!(
+            "threads must be at most {most} (8 per core of this machine), got {n}"
+        ))),
         Some(n) => {
             let mut pools = POOLS
                 .get_or_init(Default::default)
@@ -255,6 +306,7 @@ fn gw<'py>(
 ) -> PyResult<SolveOut<'py>> {
     let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
     let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    check_solve_memory("GW", c1.view().nrows(), c2.view().nrows())?;
     let (p, q) = (opt_input::<Ix1>("p", p)?, opt_input::<Ix1>("q", q)?);
     let g0 = opt_input::<Ix2>("G0", g0)?;
     let (c1v, c2v) = (c1.view(), c2.view());
@@ -290,6 +342,7 @@ fn fgw<'py>(
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64, f64, f64, usize, bool)> {
     let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
     let (m, c1, c2) = (input2("M", m)?, input2("C1", c1)?, input2("C2", c2)?);
+    check_solve_memory("fused GW", c1.view().nrows(), c2.view().nrows())?;
     let (p, q) = (opt_input::<Ix1>("p", p)?, opt_input::<Ix1>("q", q)?);
     let g0 = opt_input::<Ix2>("G0", g0)?;
     let (mv, c1v, c2v) = (m.view(), c1.view(), c2.view());
@@ -353,6 +406,7 @@ fn srgw<'py>(
     let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
     let m = opt_input::<Ix2>("M", m)?;
     let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    check_solve_memory("semi-relaxed GW", c1.view().nrows(), c2.view().nrows())?;
     let p = opt_input::<Ix1>("p", p)?;
     let g0 = opt_input::<Ix2>("G0", g0)?;
     let mv = m.as_ref().map(|a| a.view());
@@ -397,6 +451,7 @@ fn entropic_srgw<'py>(
     };
     let m = opt_input::<Ix2>("M", m)?;
     let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    check_solve_memory("semi-relaxed GW", c1.view().nrows(), c2.view().nrows())?;
     let p = opt_input::<Ix1>("p", p)?;
     let g0 = opt_input::<Ix2>("G0", g0)?;
     let mv = m.as_ref().map(|a| a.view());
@@ -541,6 +596,7 @@ fn entropic_gw<'py>(
         ..EntropicOptions::default()
     };
     let (c1, c2) = (input2("C1", c1)?, input2("C2", c2)?);
+    check_solve_memory("GW", c1.view().nrows(), c2.view().nrows())?;
     let (p, q) = (opt_input::<Ix1>("p", p)?, opt_input::<Ix1>("q", q)?);
     let g0 = opt_input::<Ix2>("G0", g0)?;
     let (c1v, c2v) = (c1.view(), c2.view());
@@ -579,6 +635,13 @@ fn barycenter<'py>(
     bool,
 )> {
     let cs: Vec<Input<'py, Ix2>> = inputs("Cs", &cs)?;
+    let largest = cs.iter().map(|c| c.view().nrows()).max().unwrap_or(0);
+    // The barycenter, each input's plan and its solve's buffers.
+    check_memory(
+        || format!("a barycenter of size {size} of {} structures", cs.len()),
+        (size as u128 * size as u128 * 4 + cs.len() as u128 * 8 * size as u128 * largest as u128)
+            .saturating_mul(8),
+    )?;
     let ps = marginals(ps.as_deref(), cs.len())?;
     let init = opt_input::<Ix2>("init_C", init)?;
     let inputs: Vec<BarycenterInput<'_>> = cs
@@ -679,6 +742,20 @@ fn fgw_barycenter<'py>(
     let ps = marginals(ps.as_deref(), cs.len())?;
     let p = opt_input::<Ix1>("p", p)?;
     let (c0, x0) = (input2("init_C", init_c)?, input2("init_X", init_x)?);
+    let (size, largest) = (
+        c0.view().nrows(),
+        cs.iter().map(|c| c.view().nrows()).max().unwrap_or(0),
+    );
+    check_memory(
+        || {
+            format!(
+                "a fused barycenter of size {size} of {} structures",
+                cs.len()
+            )
+        },
+        (size as u128 * size as u128 * 4 + cs.len() as u128 * 8 * size as u128 * largest as u128)
+            .saturating_mul(8),
+    )?;
     let inputs: Vec<unioma_ot::FusedInput<'_>> = cs
         .iter()
         .zip(&ys)
@@ -775,6 +852,7 @@ fn consensus<'py>(
     starts: Option<Vec<Option<Bound<'py, PyAny>>>>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let ks: Vec<Input<'py, Ix2>> = inputs("kernels", &kernels)?;
+    check_square_memory("the consensus", size, ks.len() + 4)?;
     // Each modality's first coupling (size x n_m), or `p qᵀ` where `None`.
     let starts = starts.unwrap_or_default();
     if !starts.is_empty() && starts.len() != ks.len() {
@@ -859,6 +937,8 @@ fn gw_pairwise<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let opts = gw_options(loss, symmetric, max_iter, tol_rel, tol_abs)?;
     let cs: Vec<Input<'py, Ix2>> = inputs("Cs", &cs)?;
+    let largest = cs.iter().map(|c| c.view().nrows()).max().unwrap_or(0);
+    check_solve_memory("GW pairs", largest, largest)?;
     let n = cs.len();
     for (i, c) in cs.iter().enumerate() {
         let (r, k) = c.view().dim();
@@ -984,6 +1064,7 @@ fn fixed_plan_gradients<'py>(
 ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
     let loss = loss_of(loss)?;
     let (c1, c2, t) = (input2("C1", c1)?, input2("C2", c2)?, input2("T", plan)?);
+    check_solve_memory("fixed-plan gradients", c1.view().nrows(), c2.view().nrows())?;
     let (c1v, c2v, tv) = (c1.view(), c2.view(), t.view());
     let g =
         solve(py, || unioma_ot::fixed_plan_gradients(c1v, c2v, tv, loss))?.map_err(value_err)?;
@@ -1009,6 +1090,7 @@ fn rbf<'py>(
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
     let x = input2("X", x)?;
     let xv = x.view();
+    check_square_memory("the RBF kernel of X", xv.nrows(), 2)?;
     let (k, g) = solve(py, || -> unioma_kernels::Result<(Array2<f64>, f64)> {
         let z: CowArray<'_, f64, Ix2> = if standardize {
             let st = unioma_kernels::Standardizer::fit(xv)?;
@@ -1028,6 +1110,7 @@ fn rbf<'py>(
 fn unit_gram<'py>(py: Python<'py>, f: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let f = input2("F", f)?;
     let fv = f.view();
+    check_square_memory("the kernel of F", fv.nrows(), 2)?;
     let k = solve(py, || unioma_kernels::unit_diagonal(&fv.dot(&fv.t())))?;
     Ok(k.into_pyarray(py))
 }
@@ -1089,6 +1172,14 @@ fn embedding_gw_terms<'py>(
     }
     let c = input2("cstar", cstar)?;
     let zs = inputs::<Ix2>("zs", &zs)?;
+    let rows = zs.iter().map(|z| z.view().nrows()).max().unwrap_or(0);
+    // Per modality `K_z`, `d²`, the term's matrix and the consensus's copy (solved couplings:
+    // a GW solve each, in parallel).
+    check_square_memory(
+        "the embedding kernels of a batch",
+        rows,
+        6 * zs.len().max(1),
+    )?;
     let (cv, zv): (_, Vec<_>) = (c.view(), zs.iter().map(|z| z.view()).collect());
     let opts = gw_options("square_loss", Some(true), max_iter, 1e-9, 1e-9)?;
     let terms = solve(py, || {
@@ -1311,6 +1402,18 @@ impl TckModel {
     }
 }
 
+/// Refuses `bytes` of arrays beyond the memory budget with a `ValueError` naming `what`: for
+/// the Python wrappers, before they allocate a start or a copy.
+#[pyfunction]
+fn _check_memory(what: &str, bytes: f64) -> PyResult<()> {
+    let bytes = if bytes.is_finite() && bytes >= 0.0 {
+        bytes as u128
+    } else {
+        u128::MAX
+    };
+    check_memory(|| what.to_string(), bytes)
+}
+
 /// Whether `a` is a borrowed view (no copy) when passed as a structure matrix: float64 of any
 /// memory order is read in place; float32 is converted.
 #[pyfunction]
@@ -1350,6 +1453,7 @@ fn _unioma(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(cka, m)?)?;
     m.add_function(wrap_pyfunction!(knn_overlap, m)?)?;
     m.add_function(wrap_pyfunction!(_borrows, m)?)?;
+    m.add_function(wrap_pyfunction!(_check_memory, m)?)?;
     m.add_function(wrap_pyfunction!(_marginal_tol, m)?)?;
     m.add_class::<TckModel>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -55,6 +55,8 @@ impl Stage1 {
                 weights.len()
             )));
         }
+        // Each modality's input kernel, the consensus and the solve's buffers.
+        crate::check_square_memory("the batch's input kernels and consensus", size, m + 6)?;
         let kinds = kinds
             .iter()
             .map(|k| {

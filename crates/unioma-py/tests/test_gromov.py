@@ -422,3 +422,46 @@ def test_gil_is_released_during_solves():
 
 def test_version():
     assert unioma.__version__ == "0.1.0"
+
+
+def test_sizes_past_the_memory_budget_and_absurd_thread_counts_are_refused():
+    # A broadcast view costs nothing to pass but everything to copy: refused, not attempted
+    # (a failed allocation would abort the interpreter).
+    big = np.broadcast_to(np.float64(1.0), (60000, 60000))
+    small = np.ones((2, 2))
+    for call in (
+        lambda: gromov.gromov_wasserstein2(big, small),
+        lambda: gromov.entropic_gromov_wasserstein2(big, small),
+        lambda: gromov.semirelaxed_gromov_wasserstein2(big, small),
+        lambda: gromov.gw_pairwise([big, small]),
+        lambda: gromov.gromov_barycenters(40000, [small]),
+        lambda: gromov.fgw_barycenters(40000, [np.ones((2, 2))], [small]),
+        lambda: gromov.lowrank_gromov_wasserstein_samples(
+            np.broadcast_to(np.float64(1.0), (10**9, 2)), np.ones((5, 2))
+        ),
+    ):
+        with pytest.raises(ValueError, match="memory budget"):
+            call()
+    c = np.random.default_rng(0).random((4, 4))
+    c = c + c.T
+    with pytest.raises(ValueError, match="threads must be at most"):
+        gromov.gw_pairwise([c, c, c], threads=10**6)
+
+
+def test_degenerate_calls_are_answered_or_refused_by_name():
+    rng = np.random.default_rng(1)
+    c, d = rng.random((5, 5)), rng.random((4, 4))
+    c, d = c + c.T, d + d.T
+    # One point (its random start all zeros): the weighted mean of every entry.
+    one = gromov.gromov_barycenters(1, [c, d], random_state=0)
+    assert one.shape == (1, 1) and np.isclose(one[0, 0], (c.mean() + d.mean()) / 2, rtol=1e-12)
+    for call in (
+        gromov.semirelaxed_fused_gromov_wasserstein,
+        gromov.semirelaxed_fused_gromov_wasserstein2,
+        gromov.entropic_semirelaxed_fused_gromov_wasserstein,
+        gromov.entropic_semirelaxed_fused_gromov_wasserstein2,
+    ):
+        with pytest.raises(TypeError, match="M .* is required"):
+            call(None, c, d)
+    with pytest.raises(ValueError, match="X_s is empty"):
+        gromov.lowrank_gromov_wasserstein_samples(np.zeros((0, 3)), rng.random((5, 2)))

@@ -155,3 +155,23 @@ def test_consensus_of_identical_kernels_is_that_kernel():
     np.testing.assert_allclose(C, K, atol=1e-9)
     with pytest.raises(ValueError, match="sums to"):
         kernels.consensus([K, K], [0.5, 0.6])
+
+
+def test_tck_options_and_kernel_sizes_are_checked_by_name():
+    for kw, match in (
+        (dict(min_n=float("nan")), "min_n must be a fraction"),
+        (dict(min_n=2.0), "min_n must be a fraction"),
+        (dict(randomisations=-1), "randomisations must be an integer"),
+        (dict(iterations=0), "iterations must be an integer"),
+        (dict(seed=-1), "seed must be an integer"),
+        (dict(seed=2**70), "seed must be below"),
+        (dict(components=-3), "components must be an integer"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            kernels.Tck(**kw)
+    with pytest.raises(ValueError, match="between 1 and 7 for 8 samples"):
+        kernels.knn_overlap(np.eye(8), np.eye(8), k=8)
+    with pytest.raises(ValueError, match="memory budget"):
+        kernels.rbf(np.broadcast_to(np.float64(1.0), (60000, 2)))
+    with pytest.raises(ValueError, match="memory budget"):
+        kernels.consensus([np.eye(3), np.eye(3)], [0.5, 0.5], size=10**6)

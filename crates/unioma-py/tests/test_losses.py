@@ -127,3 +127,62 @@ def test_refusals():
     with pytest.raises(ValueError, match="at least 2"):
         losses.pairwise(zs[:1], S)
     assert math.isclose(float(losses.logit_scale(torch.tensor(10.0, dtype=torch.float64))), 100.0)
+
+
+def test_bad_values_are_refused_by_name():
+    zs = abc()
+    nan = [zs[0].clone(), zs[1], zs[2]]
+    nan[0][1, 2] = float("nan")
+    for call in (
+        lambda z: losses.pairwise(z, S),
+        lambda z: losses.symile(z, S),
+        lambda z: losses.gram(z, S),
+        lambda z: losses.triangle(z, S),
+        lambda z: losses.clip(z[0], z[1], S),
+        lambda z: losses.nt_xent(z[0], z[1], 0.1),
+        lambda z: losses.comm(z[:2], z[1:], 0.1),
+    ):
+        with pytest.raises(ValueError, match=r"embeddings\[0\] holds NaN"):
+            call(nan)
+    with pytest.raises(ValueError, match="empty"):
+        losses.pairwise([torch.zeros(0, 3)] * 2, S)
+    for scale in (float("nan"), float("inf"), 0.0, -1.0, 1e300):
+        with pytest.raises(ValueError, match="scale must be positive"):
+            losses.pairwise([z.float() for z in zs], scale)
+    with pytest.raises(ValueError, match="tau must be positive"):
+        losses.nt_xent(zs[0], zs[1], 0.0)
+    with pytest.raises(ValueError, match="one shape"):
+        losses.nt_xent(zs[0], zs[1][:2], 0.1)
+    # A negative anchor would name the anchor among the others too.
+    for anchor in (-1, 3, 1.0):
+        with pytest.raises(ValueError, match="anchor must be a modality index"):
+            losses.gram(zs, S, anchor=anchor)
+        with pytest.raises(ValueError, match="anchor must be a modality index"):
+            losses.triangle(zs, S, anchor=anchor)
+    with pytest.raises(ValueError, match="eps must be finite"):
+        losses.gram_volumes(zs[0], zs[1:], eps=-1.0)
+    with pytest.raises(ValueError, match="permutations"):
+        losses.symile(zs, S, permutations=[[[0, 1, 2]] * 3] * 2)
+    with pytest.raises(ValueError, match="log_scale is NaN"):
+        losses.logit_scale(torch.tensor(float("nan")))
+
+
+@pytest.mark.parametrize("name", ["clip", "pairwise", "symile", "gram", "triangle", "nt_xent", "pairwise_ot"])
+def test_a_zero_embedding_row_has_a_finite_gradient(name):
+    # A dead ReLU output: the norm's gradient at a zero row is 0, not the NaN of sqrt(0)'s.
+    g = torch.Generator().manual_seed(0)
+    zs = [torch.randn(6, 4, generator=g, dtype=torch.float64) for _ in range(3)]
+    zs[0][2] = 0.0
+    zs = [z.requires_grad_(True) for z in zs]
+    value = {
+        "clip": lambda: losses.clip(zs[0], zs[1], S),
+        "pairwise": lambda: losses.pairwise(zs, S),
+        "symile": lambda: losses.symile(zs, S, generator=torch.Generator().manual_seed(1)),
+        "gram": lambda: losses.gram(zs, S),
+        "triangle": lambda: losses.triangle(zs, S),
+        "nt_xent": lambda: losses.nt_xent(zs[0], zs[1], 0.1),
+        "pairwise_ot": lambda: losses.pairwise_ot(zs, S),
+    }[name]()
+    value.backward()
+    assert torch.isfinite(value)
+    assert bool(torch.isfinite(zs[0].grad).all()), zs[0].grad

@@ -271,6 +271,25 @@ def test_bad_options_and_contrastive_loss_are_refused():
         term([torch.eye(23), x[1]], z, 3.0)
 
 
+def test_non_finite_options_and_losses_are_refused():
+    for key in ("alpha", "lambda_lr", "lambda_temperature", "embedding_gamma_max"):
+        for bad in (float("nan"), float("inf")):
+            with pytest.raises(ValueError, match=f"{key} must be finite"):
+                UniOMA(["a", "b"], **{key: bad})
+    with pytest.raises(ValueError, match="at most"):
+        UniOMA(["a", "b"], threads=10**6)(*random_batch(3), 1.0)
+    x, z = random_batch(3)
+    z = [t.float() for t in z]
+    # Finite in float64, beyond float32: the loss would be inf and every gradient NaN.
+    with pytest.raises(ValueError, match="loss is not finite in torch.float32"):
+        UniOMA(["a", "b"])(x, z, 1e300)
+    with pytest.raises(TypeError, match="inputs of 'a' must be a real"):
+        UniOMA(["a", "b"])([x[0].numpy().astype(complex), x[1]], z, 1.0)
+    with pytest.raises(ValueError, match="needs .* but the memory budget"):
+        big = torch.randn(40000, 3)
+        UniOMA(["a", "b"])([big, big], [torch.randn(40000, 4)] * 2, 1.0)
+
+
 def test_float32_embeddings_give_a_float32_loss_near_the_float64_one():
     fx = load("pairing_solved")
     t64, t32 = module_of(fx), module_of(fx)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 import warnings
 from typing import Any, Optional
@@ -58,6 +59,18 @@ def real(x: Any, name: str) -> float:
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {type(x).__name__}")
     return float(x)
+
+
+def finite(x: Any, name: str, *, minimum: float = -math.inf, positive: bool = False) -> float:
+    """A finite real number, at least `minimum` (above 0 with `positive`)."""
+    v = real(x, name)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {x}")
+    if positive and not v > 0:
+        raise ValueError(f"{name} must be positive, got {x}")
+    if v < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {x}")
+    return v
 
 
 def check_loss(loss_fun: Any) -> str:

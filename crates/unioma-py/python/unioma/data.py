@@ -24,6 +24,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from . import _unioma
+from ._arrays import count
 from .kernels import Tck
 
 __all__ = ["Dataset", "InputFeatures", "Split"]
@@ -146,6 +147,7 @@ class Dataset:
         and the run's `seed`; `tck_components=None` is the reference default)."""
         if series_kernel not in ("tck", "rbf"):
             raise ValueError(f"unknown series_kernel '{series_kernel}' (expected 'tck' or 'rbf')")
+        image_pool = count(image_pool, "image_pool")
         names = list(self.splits)
         raw = {s: self.arrays(s)[0] for s in names}
         kinds, tcks = [], {}

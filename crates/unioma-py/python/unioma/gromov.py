@@ -354,6 +354,12 @@ def _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter, tol, ep
     return plan_like(plan, C1), log
 
 
+def _feature_cost(M, fname):
+    """A fused solve's feature cost must be given (`None` would solve the plain problem)."""
+    if M is None:
+        raise TypeError(f"{fname}: M (the feature cost matrix) is required; use the non-fused call without it")
+
+
 def _finish(T, lg, key, log, value):
     if not value:
         return (T, lg) if log else T
@@ -393,6 +399,7 @@ def semirelaxed_fused_gromov_wasserstein(M, C1, C2, p=None, loss_fun="square_los
     """The semi-relaxed fused GW coupling, as `ot.gromov.semirelaxed_fused_gromov_wasserstein`;
     `log["srfgw_dist"]`, `log["lin_loss"]`, `log["quad_loss"]`, `log["q"]`."""
     del random_state
+    _feature_cost(M, "semirelaxed_fused_gromov_wasserstein")
     T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter,
                          (tol_rel, tol_abs), None, kwargs,
                          "semirelaxed_fused_gromov_wasserstein", "srfgw_dist")
@@ -406,6 +413,7 @@ def semirelaxed_fused_gromov_wasserstein2(M, C1, C2, p=None, loss_fun="square_lo
     """The semi-relaxed fused GW value, as
     `ot.gromov.semirelaxed_fused_gromov_wasserstein2`."""
     del random_state
+    _feature_cost(M, "semirelaxed_fused_gromov_wasserstein2")
     T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter,
                          (tol_rel, tol_abs), None, kwargs,
                          "semirelaxed_fused_gromov_wasserstein2", "srfgw_dist")
@@ -453,6 +461,7 @@ def entropic_semirelaxed_fused_gromov_wasserstein(M, C1, C2, p=None, loss_fun="s
     `log["lin_loss"]`, `log["quad_loss"]`, `log["q"]`."""
     fname = "entropic_semirelaxed_fused_gromov_wasserstein"
     _no_verbose(verbose, fname)
+    _feature_cost(M, fname)
     del random_state
     T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter, tol, epsilon,
                          {}, fname, "srfgw_dist")
@@ -467,6 +476,7 @@ def entropic_semirelaxed_fused_gromov_wasserstein2(M, C1, C2, p=None, loss_fun="
     `ot.gromov.entropic_semirelaxed_fused_gromov_wasserstein2`."""
     fname = "entropic_semirelaxed_fused_gromov_wasserstein2"
     _no_verbose(verbose, fname)
+    _feature_cost(M, fname)
     del random_state
     T, lg = _semirelaxed(M, C1, C2, p, loss_fun, symmetric, alpha, G0, max_iter, tol, epsilon,
                          {}, fname, "srfgw_dist")
@@ -517,6 +527,14 @@ def lowrank_gromov_wasserstein_samples(X_s, X_t, a=None, b=None, reg=0, rank=Non
         )
     xs, xt = as_float(X_s, "X_s", ndim=2), as_float(X_t, "X_t", ndim=2)
     ns, nt = xs.shape[0], xt.shape[0]
+    for name, x in (("X_s", xs), ("X_t", xt)):
+        if x.shape[0] == 0 or x.shape[1] == 0:
+            raise ValueError(f"{fname}: {name} is empty, shape {x.shape}")
+    # The marginals and the solver's copies of the clouds, before any is made (the start's
+    # factors are counted once the rank is known).
+    _unioma._check_memory(
+        f"{fname} of {ns} and {nt} points", 8.0 * (2 * (ns + nt) + 2.0 * (xs.size + xt.size))
+    )
     a_ = opt_float(a, "a", ndim=1)
     b_ = opt_float(b, "b", ndim=1)
     if rank is None:
@@ -532,6 +550,10 @@ def lowrank_gromov_wasserstein_samples(X_s, X_t, a=None, b=None, reg=0, rank=Non
     pb = np.full(nt, 1.0 / nt) if b_ is None else np.asarray(b_, dtype=np.float64)
     start = None
     if pa.shape == (ns,) and pb.shape == (nt,) and ns > 0 and nt > 0:
+        _unioma._check_memory(
+            f"{fname} of {ns} and {nt} points at rank {r}",
+            8.0 * ((ns + nt) * (r * 12 + 4) + 2.0 * (xs.size + xt.size)),
+        )
         start = _pot_lowrank_start(ns, nt, pa, pb, r, seed)
     q0, r0, g0 = start if start is not None else (None, None, None)
     Q, R, g, value, value_quad, value_unscaled, n_iter, converged, unconverged = (
@@ -592,7 +614,9 @@ def _pot_random_init(N: int, random_state: Any) -> np.ndarray:
     """`gromov_barycenters`' start for `init_C=None`: POT's random structure divided by its
     maximum."""
     c = _pot_random_structure(N, random_state)
-    return c / c.max()
+    top = c.max()
+    # One point (or points that coincide): every distance is 0, and so is the start.
+    return c / top if top > 0 else c
 
 
 def _barycenter_options(fname: str, stop_criterion: str, armijo: bool, verbose: bool) -> None:
@@ -671,6 +695,9 @@ def gromov_barycenters(
                 "gromov_barycenters: only the uniform barycenter marginal p is supported"
             )
     weights = _barycenter_weights(lambdas, len(cs))
+    if init_C is None:
+        # The random start is drawn here, before the barycenter's own check of its size.
+        _unioma._check_memory(f"gromov_barycenters of size {N}", 8.0 * 4 * N * N)
     init = _pot_random_init(N, random_state) if init_C is None else as_float(init_C, "init_C")
     C, objective, values, couplings, n_iter, converged = _unioma.barycenter(
         cs,
@@ -750,6 +777,8 @@ def fgw_barycenters(
         raise ValueError("If C is fixed it must be provided in init_C")
     if fixed_features and init_X is None:
         raise ValueError("If X is fixed it must be provided in init_X")
+    # The starts are made here, before the barycenter's own check of its size.
+    _unioma._check_memory(f"fgw_barycenters of size {N}", 8.0 * (4 * N * N + 2 * N * ys[0].shape[1]))
     if init_C is None:
         C0 = _pot_random_structure(N, random_state)
     else:

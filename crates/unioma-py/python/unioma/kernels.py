@@ -56,16 +56,25 @@ class Tck:
         iterations: int = 20,
         seed: int = 0,
     ) -> None:
+        def opt_count(x: Any, name: str) -> Optional[int]:
+            return None if x is None else count(x, name)
+
+        n = real(min_n, "min_n")
+        if not (0.0 < n <= 1.0):
+            raise ValueError(f"min_n must be a fraction in (0, 1], got {min_n}")
+        s = count(seed, "seed", minimum=0)
+        if s >= 1 << 64:
+            raise ValueError(f"seed must be below 2^64, got {seed}")
         self.params = dict(
-            components=components,
-            randomisations=randomisations,
-            min_n=min_n,
-            min_v=min_v,
-            max_v=max_v,
-            min_t=min_t,
-            max_t=max_t,
-            iterations=iterations,
-            seed=seed,
+            components=opt_count(components, "components"),
+            randomisations=count(randomisations, "randomisations"),
+            min_n=n,
+            min_v=opt_count(min_v, "min_v"),
+            max_v=opt_count(max_v, "max_v"),
+            min_t=count(min_t, "min_t"),
+            max_t=opt_count(max_t, "max_t"),
+            iterations=count(iterations, "iterations"),
+            seed=s,
         )
         self._model: Any = None
         self._train: Optional[np.ndarray] = None

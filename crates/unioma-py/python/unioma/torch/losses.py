@@ -38,8 +38,15 @@ __all__ = [
 
 
 def _unit(z: torch.Tensor) -> torch.Tensor:
-    """Rows scaled to unit L2 norm (zero rows stay zero), as `objectives::l2_normalise`."""
-    return z / z.square().sum(dim=1, keepdim=True).sqrt().clamp_min(1e-12)
+    """Rows scaled to unit L2 norm (zero rows stay zero), as `objectives::l2_normalise`. The
+    norm's own backward is 0 at a zero row (`sqrt` of a sum of squares would give NaN there,
+    which a dead ReLU output is enough to reach)."""
+    return z / torch.linalg.vector_norm(z, dim=1, keepdim=True).clamp_min(1e-12)
+
+
+def _finite(z: torch.Tensor, what: str) -> None:
+    if not bool(torch.isfinite(z.detach()).all()):
+        raise ValueError(f"{what} holds NaN or infinite values")
 
 
 def _check(zs: Sequence[torch.Tensor], what: str, minimum: int = 2) -> None:
@@ -51,6 +58,24 @@ def _check(zs: Sequence[torch.Tensor], what: str, minimum: int = 2) -> None:
     shapes = [tuple(z.shape) for z in zs]
     if len(set(shapes)) != 1:
         raise ValueError(f"{what}: the modalities' embeddings must have one shape, got {shapes}")
+    if shapes[0][0] == 0 or shapes[0][1] == 0:
+        raise ValueError(f"{what}: the embeddings are empty, shape {shapes[0]}")
+    for m, z in enumerate(zs):
+        _finite(z, f"{what}: embeddings[{m}]")
+
+
+def _positive(x, name: str, dtype: torch.dtype = torch.float64) -> None:
+    """A positive number or scalar tensor (a logit scale, a temperature), finite in `dtype`
+    (the embeddings')."""
+    v = float(x.detach()) if isinstance(x, torch.Tensor) else float(x)
+    if not (math.isfinite(v) and 0 < v <= torch.finfo(dtype).max):
+        raise ValueError(f"{name} must be positive and finite in {dtype}, got {v}")
+
+
+def _anchor(anchor, m: int, what: str) -> int:
+    if isinstance(anchor, bool) or not isinstance(anchor, int) or not 0 <= anchor < m:
+        raise ValueError(f"{what}: anchor must be a modality index in 0..{m - 1}, got {anchor!r}")
+    return anchor
 
 
 def _sce(logits: torch.Tensor, smoothing: float = 0.0) -> torch.Tensor:
@@ -63,21 +88,32 @@ def _sce(logits: torch.Tensor, smoothing: float = 0.0) -> torch.Tensor:
 def logit_scale(log_scale: torch.Tensor, max_logit_scale: float = 100.0) -> torch.Tensor:
     """`exp(min(log_scale, ln max_logit_scale))`: clamped when read (above the cap the
     parameter gets no gradient), as the trainer."""
+    if not (math.isfinite(max_logit_scale) and max_logit_scale > 0):
+        raise ValueError(f"max_logit_scale must be positive and finite, got {max_logit_scale}")
+    if not bool(torch.isnan(log_scale.detach()).logical_not().all()):
+        raise ValueError("log_scale is NaN")
     return log_scale.clamp(max=math.log(max_logit_scale)).exp()
 
 
 def clip(a: torch.Tensor, b: torch.Tensor, scale) -> torch.Tensor:
     """Symmetric CLIP loss of one pair, `SCE(sigma â b̂ᵀ)`."""
+    _check([a, b], "clip")
+    _positive(scale, "scale", a.dtype)
+    return _clip(a, b, scale)
+
+
+def _clip(a: torch.Tensor, b: torch.Tensor, scale) -> torch.Tensor:
     return _sce(scale * _unit(a) @ _unit(b).T)
 
 
 def pairwise(zs: Sequence[torch.Tensor], scale, reduction: str = "sum") -> torch.Tensor:
     """Pairwise (CMC, full graph): `sum_{a<b} CLIP(a, b)` (`reduction="mean"`: the mean)."""
     _check(zs, "pairwise")
+    _positive(scale, "scale", zs[0].dtype)
     if reduction not in ("sum", "mean"):
         raise ValueError(f"unknown reduction '{reduction}' (expected 'sum' or 'mean')")
     pairs = [(a, b) for a in range(len(zs)) for b in range(a + 1, len(zs))]
-    total = sum(clip(zs[a], zs[b], scale) for a, b in pairs)
+    total = sum(_clip(zs[a], zs[b], scale) for a, b in pairs)
     return total / len(pairs) if reduction == "mean" else total
 
 
@@ -102,8 +138,19 @@ def symile(
     `generator` when not given), the diagonal replaced by the positive MIP; `"n_squared"`: all
     `N^(M-1)` tuples (refused above `2^22` logits per anchor)."""
     _check(zs, "symile")
+    _positive(scale, "scale", zs[0].dtype)
     zs = [_unit(z) for z in zs] if normalise else list(zs)
     m, n = len(zs), zs[0].shape[0]
+    if permutations is not None:
+        if len(permutations) != m:
+            raise ValueError(f"symile: permutations has {len(permutations)} entries for {m} modalities")
+        for a in range(m):
+            for b in range(m):
+                if b == a:
+                    continue
+                p = permutations[a][b]
+                if len(p) != n or any(not 0 <= int(i) < n for i in p):
+                    raise ValueError(f"symile: permutations[{a}][{b}] must hold {n} row indices in 0..{n - 1}")
     if negatives == "n_squared":
         if float(n) ** m > float(1 << 22):
             raise ValueError(f"symile n_squared needs N^M = {n}^{m} logits per anchor, above 2^22")
@@ -149,6 +196,8 @@ def symile(
 def gram_volumes(anchor: torch.Tensor, others: Sequence[torch.Tensor], eps: float = 1e-6) -> torch.Tensor:
     """`V_ij = sqrt(|det G_ij| + eps)`, `G_ij` the Gram matrix of `(anchor_i, z^b_j for b in
     others)` (unit rows expected); Gaussian elimination with pivots floored at 1e-12."""
+    if not (math.isfinite(eps) and eps >= 0):
+        raise ValueError(f"gram_volumes: eps must be finite and >= 0, got {eps}")
     k = len(others) + 1
     grid: List[List[torch.Tensor]] = [[anchor.square().sum(dim=1, keepdim=True)] + [anchor @ z.T for z in others]]
     for r, zr in enumerate(others):
@@ -169,6 +218,8 @@ def gram(zs: Sequence[torch.Tensor], scale, anchor: int = 0, label_smoothing: fl
     """GRAM: `SCE(-sigma V, label_smoothing)` with `V` the volumes of the anchor (index
     `anchor`) and the other modalities (unit rows)."""
     _check(zs, "gram")
+    _positive(scale, "scale", zs[0].dtype)
+    anchor = _anchor(anchor, len(zs), "gram")
     zs = [_unit(z) for z in zs]
     others = [z for i, z in enumerate(zs) if i != anchor]
     return _sce(-scale * gram_volumes(zs[anchor], others, eps), label_smoothing)
@@ -188,6 +239,8 @@ def triangle(zs: Sequence[torch.Tensor], scale, anchor: int = 0, label_smoothing
     _check(zs, "triangle")
     if len(zs) != 3:
         raise ValueError(f"triangle takes exactly 3 modalities, got {len(zs)}; use gram for any M")
+    _positive(scale, "scale", zs[0].dtype)
+    anchor = _anchor(anchor, 3, "triangle")
     zs = [_unit(z) for z in zs]
     v, a = [z for i, z in enumerate(zs) if i != anchor]
     return _sce(-scale * triangle_areas(zs[anchor], v, a), label_smoothing)
@@ -196,6 +249,8 @@ def triangle(zs: Sequence[torch.Tensor], scale, anchor: int = 0, label_smoothing
 def nt_xent(a: torch.Tensor, b: torch.Tensor, tau: float) -> torch.Tensor:
     """NT-Xent between the rows of `a` and `b`: the `2N x 2N` cosine similarity over `tau`,
     self-similarities masked, positives `a_i`, `b_i`."""
+    _check([a, b], "nt_xent")
+    _positive(tau, "tau", a.dtype)
     n = a.shape[0]
     x = _unit(torch.cat([a, b], dim=0))
     sim = x @ x.T / tau - 1e9 * torch.eye(2 * n, dtype=x.dtype, device=x.device)
@@ -208,6 +263,7 @@ def comm(view1: Sequence[torch.Tensor], view2: Sequence[torch.Tensor], tau: floa
     z_all]`: `1/(M+1) sum_i [NTXent(z'_i, z''_all) + NTXent(z''_i, z'_all)] / 2`."""
     if len(view1) != len(view2) or len(view1) < 2:
         raise ValueError(f"comm needs two views of M + 1 >= 2 embeddings each, got {len(view1)} and {len(view2)}")
+    _check(list(view1) + list(view2), "comm")
     k = len(view1)
     total = sum((nt_xent(view1[i], view2[-1], tau) + nt_xent(view2[i], view1[-1], tau)) / 2 for i in range(k))
     return total / k

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from .. import _unioma
-from .._arrays import count, real
+from .._arrays import count, finite, real
 from . import distributed
 from .structure import embedding_kernel, fixed_coupling_gw, solve_coupling
 
@@ -230,9 +230,7 @@ class UniOMA(torch.nn.Module):
             if k not in INPUT_KERNELS:
                 raise ValueError(f"unknown input kernel '{k}' of modality '{m}' (expected one of {INPUT_KERNELS})")
         self.input_kernels = kinds
-        self.alpha = real(alpha, "alpha")
-        if self.alpha < 0:
-            raise ValueError(f"alpha must be non-negative, got {alpha}")
+        self.alpha = finite(alpha, "alpha", minimum=0.0)
         self.alpha_scale = _choice("alpha_scale", alpha_scale)
         self.couplings = _choice("couplings", couplings)
         self.coupling_start = _choice("coupling_start", coupling_start)
@@ -240,14 +238,10 @@ class UniOMA(torch.nn.Module):
         self.barycenter_iters = count(barycenter_iters, "barycenter_iters")
         self.gw_max_iter = count(gw_max_iter, "gw_max_iter")
         self.learn_lambda = bool(learn_lambda)
-        self.lambda_lr = real(lambda_lr, "lambda_lr")
-        self.lambda_temperature = real(lambda_temperature, "lambda_temperature")
-        if self.lambda_temperature < 0:
-            raise ValueError(f"lambda_temperature must be non-negative, got {lambda_temperature}")
+        self.lambda_lr = finite(lambda_lr, "lambda_lr", minimum=0.0)
+        self.lambda_temperature = finite(lambda_temperature, "lambda_temperature", minimum=0.0)
         self.embedding_kernel = _choice("embedding_kernel", embedding_kernel)
-        self.embedding_gamma_max = real(embedding_gamma_max, "embedding_gamma_max")
-        if not self.embedding_gamma_max > 0:
-            raise ValueError(f"embedding_gamma_max must be positive, got {embedding_gamma_max}")
+        self.embedding_gamma_max = finite(embedding_gamma_max, "embedding_gamma_max", positive=True)
         self.threads = None if threads is None else count(threads, "threads")
         self.process_group = process_group
         # The modality weights' logits and the relative alpha (NaN until the first step fixes
@@ -320,15 +314,21 @@ class UniOMA(torch.nn.Module):
                 raise ValueError(f"inputs of '{name}' has {r} rows for a batch of {n} embeddings")
 
     @staticmethod
-    def _host(x: Any) -> np.ndarray:
+    def _host(x: Any, name: str = "inputs") -> np.ndarray:
         """`x` as a host array for the Rust call: float32 and float64 CPU tensors and arrays as
-        they are (no copy; the call converts float32), anything else as float64."""
+        they are (no copy; the call converts float32), other real types as float64."""
         if isinstance(x, torch.Tensor):
             if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64):
                 return x.detach().numpy()
+            if x.is_complex():
+                raise TypeError(f"{name} must be real, got a {x.dtype} tensor")
             return x.detach().to("cpu", torch.float64).numpy()
         a = np.asarray(x)
-        return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
+        if a.dtype in (np.float32, np.float64):
+            return a
+        if a.dtype.kind not in "fiub":
+            raise TypeError(f"{name} must be a real float or integer array, got dtype {a.dtype}")
+        return a.astype(np.float64)
 
     def __getstate__(self) -> Dict[str, Any]:
         # A background stage 1 does not copy or pickle; the copy computes its own.
@@ -351,11 +351,12 @@ class UniOMA(torch.nn.Module):
         rank under `torch.distributed`; a precomputed kernel is already global)."""
         size, _ = distributed.world(self.process_group)
         out = []
-        for kind, x in zip(self.input_kernels, inputs):
+        for name, kind, x in zip(self.modalities, self.input_kernels, inputs):
+            what = f"inputs of '{name}'"
             if size > 1 and kind != "precomputed":
-                t = torch.as_tensor(self._host(x), device=device)
+                t = torch.as_tensor(self._host(x, what), device=device)
                 x = distributed.all_gather(t, self.process_group)
-            out.append(self._host(x))
+            out.append(self._host(x, what))
         return out
 
     def _lambda_list(self) -> Tuple[List[float], Optional[List[float]]]:
@@ -484,6 +485,15 @@ class UniOMA(torch.nn.Module):
             weighted = float((lam_values * d_values).sum())
 
         alpha_eff = self._alpha_for(lc_value, weighted, size, group)
+        total = alpha_eff * weighted + lc_value
+        if not (math.isfinite(total) and abs(total) <= torch.finfo(embeddings[0].dtype).max):
+            raise ValueError(
+                f"the loss is not finite in {embeddings[0].dtype}: contrastive {lc_value} + "
+                f"alpha {alpha_eff} x GW term {weighted}"
+            )
+        # The first training step fixes the relative alpha (once the loss is known to be good).
+        if self.alpha_scale == "relative" and self.training and not math.isfinite(float(self.alpha_eff)):
+            self.alpha_eff.fill_(alpha_eff)
         loss = structural * alpha_eff
         loss = loss + (lc if isinstance(lc, torch.Tensor) else lc_value)
         if learning and alpha_eff > 0:
@@ -533,8 +543,11 @@ class UniOMA(torch.nn.Module):
                 f"got {weighted} (contrastive {lc})"
             )
         a = self.alpha * lc / weighted
-        if self.training:
-            self.alpha_eff.fill_(a)
+        if not math.isfinite(a):
+            raise ValueError(
+                f"the relative alpha is not finite: alpha {self.alpha} x contrastive {lc} / "
+                f"GW term {weighted} = {a}; rescale the contrastive loss or use alpha_scale='absolute'"
+            )
         return a
 
     def _lambda_step(self, alpha_eff: float):

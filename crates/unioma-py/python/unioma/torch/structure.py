@@ -22,7 +22,7 @@ except ImportError as e:  # pragma: no cover - exercised only without torch
 
 from .. import _unioma
 from .. import kernels as _kernels
-from .._arrays import count, real
+from .._arrays import count, finite
 
 __all__ = [
     "GWStructureLoss",
@@ -53,14 +53,22 @@ def embedding_kernel(z: torch.Tensor, kernel: str = "rbf", gamma_max: float = 16
     """`K_z` of (N, d) embeddings, in the graph, exactly as `unioma_train::structure`:
     rows are L2-normalised; `rbf`: `exp(-gamma |z_i - z_j|²)` with
     `gamma = min(1 / median(d²), gamma_max)` from detached values; `cosine`: `(1 + cos) / 2`."""
+    if not isinstance(z, torch.Tensor):
+        raise TypeError(f"z must be a torch tensor, got {type(z).__name__}")
+    if z.is_complex():
+        raise TypeError(f"z must be real, got a {z.dtype} tensor")
     if z.dim() != 2:
         raise ValueError(f"z must be (N, d), got shape {tuple(z.shape)}")
-    zn = z / z.square().sum(dim=1, keepdim=True).sqrt().clamp_min(1e-12)
+    if kernel not in ("rbf", "cosine"):
+        raise ValueError(f"unknown embedding kernel '{kernel}' (expected 'rbf' or 'cosine')")
+    gamma_max = finite(gamma_max, "gamma_max", positive=True)
+    if not bool(torch.isfinite(z.detach()).all()):
+        raise ValueError("z holds NaN or infinite values")
+    # The norm's backward is 0 at a zero row, where `sqrt` of a sum of squares gives NaN.
+    zn = z / torch.linalg.vector_norm(z, dim=1, keepdim=True).clamp_min(1e-12)
     g = zn @ zn.T
     if kernel == "cosine":
         return (g + 1.0) / 2.0
-    if kernel != "rbf":
-        raise ValueError(f"unknown embedding kernel '{kernel}' (expected 'rbf' or 'cosine')")
     d2 = (2.0 - 2.0 * g).clamp_min(0.0)
     med = _median_off_diagonal(d2)
     gamma = min(1.0 / max(med, 1e-12), float(gamma_max))
@@ -69,8 +77,13 @@ def embedding_kernel(z: torch.Tensor, kernel: str = "rbf", gamma_max: float = 16
 
 def _cpu64(x: Any, name: str) -> np.ndarray:
     if isinstance(x, torch.Tensor):
+        if x.is_complex():
+            raise TypeError(f"{name} must be real, got a {x.dtype} tensor")
         return x.detach().to("cpu", torch.float64).numpy()
-    a = np.asarray(x, dtype=np.float64)
+    a = np.asarray(x)
+    if a.dtype.kind not in "fiub":
+        raise TypeError(f"{name} must be a real float or integer array, got dtype {a.dtype}")
+    a = a.astype(np.float64, copy=False)
     if a.ndim != 2:
         raise ValueError(f"{name} must be a 2-d matrix, got shape {a.shape}")
     return a
@@ -97,6 +110,11 @@ def solve_coupling(
 def fixed_coupling_gw(C: torch.Tensor, K: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     """Square-loss `GW(T) = sum_ijkl (C_ik - K_jl)² T_ij T_kl` at a fixed coupling `T`, as a
     torch expression (marginals are `T`'s own): `<C², p pᵀ> + <K², q qᵀ> - 2 <C, T K Tᵀ>`."""
+    if C.dim() != 2 or K.dim() != 2 or T.dim() != 2 or tuple(T.shape) != (C.shape[0], K.shape[0]):
+        raise ValueError(
+            f"fixed_coupling_gw: T must be (C rows, K rows) = ({C.shape[0]}, {K.shape[0]}) for "
+            f"C {tuple(C.shape)} and K {tuple(K.shape)}, got {tuple(T.shape)}"
+        )
     p, q = T.sum(dim=1), T.sum(dim=0)
     return (
         (C * C * torch.outer(p, p)).sum()
@@ -123,7 +141,7 @@ class GWStructureLoss(torch.nn.Module):
         if kernel not in ("rbf", "cosine"):
             raise ValueError(f"unknown embedding kernel '{kernel}' (expected 'rbf' or 'cosine')")
         self.kernel = kernel
-        self.gamma_max = real(gamma_max, "gamma_max")
+        self.gamma_max = finite(gamma_max, "gamma_max", positive=True)
         self.max_iter = count(max_iter, "max_iter")
         self.last_plan: Optional[torch.Tensor] = None
         self.last_kernel: Optional[torch.Tensor] = None
@@ -131,7 +149,9 @@ class GWStructureLoss(torch.nn.Module):
     def forward(self, cstar: Any, z: torch.Tensor) -> torch.Tensor:
         k = embedding_kernel(z, self.kernel, self.gamma_max)
         if not isinstance(cstar, torch.Tensor):
-            cstar = torch.as_tensor(np.asarray(cstar), device=z.device)
+            cstar = torch.as_tensor(_cpu64(cstar, "cstar"), device=z.device)
+        elif cstar.is_complex():
+            raise TypeError(f"cstar must be real, got a {cstar.dtype} tensor")
         c = cstar.to(device=z.device, dtype=k.dtype)
         if c.dim() != 2 or c.shape[0] != c.shape[1]:
             raise ValueError(f"cstar must be square, got shape {tuple(c.shape)}")
