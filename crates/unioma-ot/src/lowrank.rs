@@ -14,6 +14,7 @@
 //! The objective is POT's square-loss GW, `sum_{ijkl} (A_ik - B_jl)² P_ij P_kl`
 //! `= pᵀ (A∘A) p + qᵀ (B∘B) q - 2 <P, A P B>` with `p`, `q` the marginals of `P`.
 
+use ndarray::linalg::general_mat_mul;
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis};
 
 use crate::error::{OtError, Result};
@@ -529,6 +530,14 @@ impl Factor {
         Factor { x, ln }
     }
 
+    /// Two arrays of this factor's shape, for [`solve`]'s first step.
+    fn spare(&self) -> Factor {
+        Factor {
+            x: Array2::zeros(self.x.dim()),
+            ln: Array2::zeros(self.x.dim()),
+        }
+    }
+
     /// `x + FLOOR` and its logarithm from that of `x`: `ln(x + f) = ln x + ln(1 + f/x)`, and
     /// `ln(1 + y) = y - y²/2 + y³/3` to within `y⁴/4 <= 2.5e-17` for `y <= 1e-4`.
     fn floored(mut self) -> Self {
@@ -574,12 +583,17 @@ fn solve(
         GammaInit::Theory => Some(opts.alpha.powi(4) / (54.0 * prob.source_norms)),
     };
     let (mut q, mut r) = (Factor::new(q), Factor::new(r));
+    // The arrays of the iterate before: the next step's kernels and their logarithms are
+    // written into them, so an iteration allocates nothing of size N (with glibc's defaults,
+    // arrays of a few hundred KiB are mapped fresh and page-faulted in every time).
+    let mut spare = [q.spare(), r.spare()];
     let mut err = f64::INFINITY;
     let (mut iterations, mut dykstra_iterations, mut dykstra_unconverged) = (0, 0, 0);
     while iterations < opts.max_iter && err > opts.stop_thr {
-        let step = mirror_step(prob, &q, &r, &g, opts.reg, theory_gamma)?;
+        let [sq, sr] = spare;
+        let step = mirror_step(prob, &q, &r, &g, opts.reg, theory_gamma, [sq.ln, sr.ln])?;
         let gamma = step.gamma;
-        let proj = dykstra(step, &prob.p, &prob.q, opts)?;
+        let proj = dykstra(step, &prob.p, &prob.q, opts, [sq.x, sr.x])?;
         dykstra_iterations += proj.iterations;
         dykstra_unconverged += usize::from(!proj.converged);
         let kl_g: f64 = proj
@@ -592,7 +606,10 @@ fn solve(
         if !err.is_finite() {
             return Err(breakdown("the change between iterates is not finite"));
         }
-        (q, r, g) = (proj.q.floored(), proj.r.floored(), proj.g + FLOOR);
+        let old_q = std::mem::replace(&mut q, proj.q.floored());
+        let old_r = std::mem::replace(&mut r, proj.r.floored());
+        g = proj.g + FLOOR;
+        spare = [old_q, old_r];
         iterations += 1;
     }
     let (q, r) = (q.x, r.x);
@@ -653,6 +670,8 @@ struct Step {
 /// `grad_Q = -4 A P B R D`, `grad_R = -4 Bᵀ Pᵀ Aᵀ Q D`, `grad_g = -omega / g²` with
 /// `omega = diag(Qᵀ (-4 A P B R))`; with entropy, `reg ln X` is added to each. Then the step
 /// `K = X ∘ exp(-gamma grad)`.
+/// `h` holds two arrays of `Q`'s and `R`'s shapes, which become the step's `ln K1`, `ln K2`.
+#[allow(clippy::too_many_arguments)]
 fn mirror_step(
     prob: &Problem,
     q: &Factor,
@@ -660,6 +679,7 @@ fn mirror_step(
     g: &Array1<f64>,
     reg: f64,
     theory_gamma: Option<f64>,
+    h: [Array2<f64>; 2],
 ) -> Result<Step> {
     let (lq, q) = (&q.ln, &q.x);
     let (lr, r) = (&r.ln, &r.x);
@@ -671,8 +691,11 @@ fn mirror_step(
     let xw = x.dot(&y.dot(&z)) * -4.0; // -4 A2ᵀ P B R, k x r
     let s = x.t().dot(&e) * -4.0; // -4 D Qᵀ A Q, r x r
                                   // grad_Q = A1 (xw) D and grad_R = B2 (yᵀ s) D, each n x r.
-    let mut h1 = prob.a1.dot(&xw) * &dinv;
-    let mut h2 = prob.b2.dot(&y.t().dot(&s)) * &dinv;
+    let [mut h1, mut h2] = h;
+    general_mat_mul(1.0, &prob.a1, &xw, 0.0, &mut h1);
+    h1 *= &dinv;
+    general_mat_mul(1.0, &prob.b2, &y.t().dot(&s), 0.0, &mut h2);
+    h2 *= &dinv;
     let omega: Array1<f64> = (&e * &xw).sum_axis(Axis(0));
     let mut h3: Array1<f64> = -&omega * &dinv * &dinv;
     if reg != 0.0 {
@@ -777,16 +800,22 @@ fn scale_factor(mut k: Array2<f64>, mut ln_k: Array2<f64>, u: &[f64], v: &[f64])
 /// `{(Q, R, g): Q 1 = a, R 1 = b, Qᵀ 1 = Rᵀ 1 = g, g >= alpha}` (Scetbon, Cuturi and Peyré
 /// 2021, Algorithm 2), with POT's order of updates and stopping rule: the sum of the L1 errors
 /// of `Q 1` and `R 1`. `Qᵀ 1 = Rᵀ 1 = g` holds exactly (to rounding) at every iterate.
+/// `k` holds two arrays of the kernels' shapes, which become the projected `Q` and `R`.
 fn dykstra(
     step: Step,
     a: &Array1<f64>,
     b: &Array1<f64>,
     opts: &LowRankOptions,
+    k: [Array2<f64>; 2],
 ) -> Result<Projection> {
     let Step {
         ln_k1, ln_k2, k3, ..
     } = step;
-    let (k1, k2) = (ln_k1.mapv(f64::exp), ln_k2.mapv(f64::exp));
+    let [mut k1, mut k2] = k;
+    for (k, ln_k) in [(&mut k1, &ln_k1), (&mut k2, &ln_k2)] {
+        k.assign(ln_k);
+        crate::linalg::exp_in_place(slice_mut(k));
+    }
     let rank = k3.len();
     let (a, b) = (
         a.as_slice().expect("owned vector"),
@@ -962,8 +991,9 @@ mod tests {
             ..Default::default()
         };
         let (q, r) = (Factor::new(q), Factor::new(r));
-        let step = mirror_step(&prob, &q, &r, &g, 0.0, None).unwrap();
-        let proj = dykstra(step, &prob.p, &prob.q, &opts).unwrap();
+        let (sq, sr) = (q.spare(), r.spare());
+        let step = mirror_step(&prob, &q, &r, &g, 0.0, None, [sq.ln, sr.ln]).unwrap();
+        let proj = dykstra(step, &prob.p, &prob.q, &opts, [sq.x, sr.x]).unwrap();
         // The closed-form logarithms are those of the entries.
         for f in [&proj.q, &proj.r] {
             let err = (&f.x.mapv(f64::ln) - &f.ln).fold(0.0f64, |m, v| m.max(v.abs()));
