@@ -81,6 +81,11 @@ pub fn experiment(a: ExperimentArgs) -> Result<(), CliError> {
         ));
     }
     let shard_of = a.shard.as_deref().map(parse_shard).transpose()?;
+    if a.report && shard_of.is_some() {
+        return Err(CliError::Usage(
+            "--report with --shard: one shard's cells are not the grid; run `unioma report OUT` once every shard has finished".into(),
+        ));
+    }
     if a.emit_slurm && shard_of.is_some() {
         return Err(CliError::Usage(
             "--shard with --emit-slurm: the script gives each array task its own shard; leave --shard out".into(),

@@ -208,10 +208,46 @@ fn the_hostile_sweep_ends_in_refusals_or_correct_results() {
             s(&x),
             "--out",
             s(&k),
-            "--raw",
         ],
         Refused,
         "underflow",
+        Some(&k),
+    );
+    // Options of another kernel are refused rather than ignored.
+    for (kind, extra) in [
+        ("linear", "--raw"),
+        ("cosine", "--gamma=2"),
+        ("tck", "--pool=2"),
+    ] {
+        sw.case(
+            &[
+                "kernel",
+                "--kind",
+                kind,
+                "--input",
+                s(&x),
+                "--out",
+                s(&k),
+                extra,
+            ],
+            Refused,
+            "apply to",
+            Some(&k),
+        );
+    }
+    sw.case(
+        &[
+            "kernel",
+            "--kind",
+            "rbf",
+            "--input",
+            s(&x),
+            "--out",
+            s(&k),
+            "--pool=2",
+        ],
+        Refused,
+        "not images to pool",
         Some(&k),
     );
     let y = d.join("y.npy");
@@ -394,6 +430,12 @@ fn the_hostile_sweep_ends_in_refusals_or_correct_results() {
         &["experiment", f, "--out", o, "--jobs", "0"],
         Refused,
         "--jobs",
+        Some(&out),
+    );
+    sw.case(
+        &["experiment", f, "--out", o, "--shard", "0/2", "--report"],
+        Refused,
+        "once every shard has finished",
         Some(&out),
     );
     let lost = d.join("lost.toml");

@@ -19,6 +19,7 @@
 //! (dataset, method, sweep point, seed) is a cell `DIR/<dataset>/<method>/<key>=<value>/seed-k`,
 //! and the report selects per (dataset, method) on validation ([`crate::sweep`]).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -349,12 +350,7 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<CellRun> {
         // A broken cell (killed before its eval.json, or a damaged one): start it again.
         std::fs::remove_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, "clearing", e))?;
     }
-    let mut config = cell.config.clone();
-    if config.structure.tck_cache == unioma_train::config::TckCache::Default {
-        // Cells of one dataset and seed fit the same TCK: fit it once for the grid.
-        config.structure.tck_cache = unioma_train::config::TckCache::Folder(out.join("tck-cache"));
-    }
-    let mut t = Trainer::new(config, &dir, false)?;
+    let mut t = Trainer::new(run_config(cell, out), &dir, false)?;
     t.run(None)?;
     let mut report = evaluate_trainer(&t, "test")?;
     report.sweep = cell.sweep.clone();
@@ -362,6 +358,138 @@ fn run_cell(cell: &Cell, out: &Path) -> Result<CellRun> {
     // Written last: its presence marks the cell finished.
     crate::evaluate::write_report(&dir, &report)?;
     Ok(CellRun::Ran(Box::new(report)))
+}
+
+/// The config a cell's run is trained with: the cell's, its TCK cache in the grid's folder.
+fn run_config(cell: &Cell, out: &Path) -> TrainConfig {
+    let mut config = cell.config.clone();
+    if config.structure.tck_cache == unioma_train::config::TckCache::Default {
+        // Cells of one dataset and seed fit the same TCK: fit it once for the grid.
+        config.structure.tck_cache = unioma_train::config::TckCache::Folder(out.join("tck-cache"));
+    }
+    config
+}
+
+/// The first dotted key whose value differs between two TOML documents, with both values.
+fn first_difference(
+    a: &toml::Table,
+    b: &toml::Table,
+    prefix: &str,
+) -> Option<(String, String, String)> {
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    for k in keys {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match (a.get(k), b.get(k)) {
+            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
+                if let Some(d) = first_difference(x, y, &key) {
+                    return Some(d);
+                }
+            }
+            (x, y) if x != y => {
+                let show =
+                    |v: Option<&toml::Value>| v.map_or("(unset)".to_string(), |v| v.to_string());
+                return Some((key, show(x), show(y)));
+            }
+            _ => {}
+        }
+    }
+    None
+}
+
+/// Refuses a finished cell whose run does not belong to the grid as it is now: trained with
+/// another config (the spec, `--set` or `--seeds` changed since) or on another version of its
+/// dataset (`fingerprints`: each data folder's now). Its results would be reported under the
+/// new spec.
+fn check_finished(
+    cell: &Cell,
+    out: &Path,
+    report: &EvalReport,
+    fingerprints: &mut BTreeMap<PathBuf, String>,
+) -> Result<()> {
+    let dir = cell.dir(out);
+    let path = dir.join("config.toml");
+    let remedy = format!(
+        "give another --out, or remove {} to train it again",
+        dir.display()
+    );
+    let text = unioma_io::read_bounded_to_string(&path)?;
+    let mut want = run_config(cell, out);
+    let saved = TrainConfig::from_toml_with_overrides(&text, &path.display().to_string(), &[]).ok();
+    if let Some(s) = &saved {
+        // Where the TCK cache lies follows from how `--out` was spelled, not from the run.
+        want.structure.tck_cache = s.structure.tck_cache.clone();
+    }
+    if saved.as_ref() != Some(&want) {
+        let parse = |t: &str| t.parse::<toml::Table>().unwrap_or_default();
+        let (key, old, new) = first_difference(&parse(&text), &parse(&want.to_toml()), "")
+            .unwrap_or_else(|| ("(the file)".into(), "unreadable".into(), "a config".into()));
+        return Err(ExperimentError::spec(
+            format!("cell {}", cell.name()),
+            format!(
+                "finished with another config ({key} = {old} in {}, {new} now): the grid changed since it ran; {remedy}",
+                path.display()
+            ),
+        ));
+    }
+    if let (Some(data_dir), Some(trained)) = (&want.data.dir, &report.dataset) {
+        if !fingerprints.contains_key(data_dir) {
+            let now = unioma_data::Dataset::open(data_dir)?
+                .fingerprint()
+                .to_string();
+            fingerprints.insert(data_dir.clone(), now);
+        }
+        let now = &fingerprints[data_dir];
+        if now != trained {
+            return Err(ExperimentError::spec(
+                format!("cell {}", cell.name()),
+                format!(
+                    "finished on another version of {} (fingerprint {trained}, now {now}); {remedy}",
+                    data_dir.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a grid whose (dataset, method) has sweep points while the folder holds plain seed
+/// folders of it (or the other way round), from a run of the spec before a `[sweep]` was
+/// added or removed: the report would take them for a point of the sweep.
+fn check_layout(cells: &[Cell], out: &Path) -> Result<()> {
+    let mut seen = std::collections::BTreeSet::new();
+    for c in cells {
+        let base = out.join(&c.dataset).join(method_dir(&c.method));
+        if !seen.insert(base.clone()) {
+            continue;
+        }
+        let swept = crate::sweep::folder(&c.sweep).is_some();
+        let Ok(entries) = std::fs::read_dir(&base) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if !e.path().is_dir() || name.starts_with('.') {
+                continue;
+            }
+            let plain_seed = name.starts_with("seed-");
+            if swept == plain_seed {
+                return Err(ExperimentError::spec(
+                    format!("experiment folder {}", base.display()),
+                    format!(
+                        "holds {} (from a run {} a [sweep]), but this grid {} one: give another --out, or remove it",
+                        e.path().display(),
+                        if plain_seed { "without" } else { "with" },
+                        if swept { "has" } else { "has no" }
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Runs `cells` under `out` with `jobs` cells at a time, skipping finished ones; stops
@@ -374,10 +502,15 @@ pub fn run_cells(
     stop_after: Option<usize>,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<GridOutcome> {
-    let todo: Vec<&Cell> = cells
-        .iter()
-        .filter(|c| finished(&c.dir(out)).is_none())
-        .collect();
+    check_layout(cells, out)?;
+    let mut fingerprints = BTreeMap::new();
+    let mut todo: Vec<&Cell> = Vec::new();
+    for c in cells {
+        match finished(&c.dir(out)) {
+            Some(report) => check_finished(c, out, &report, &mut fingerprints)?,
+            None => todo.push(c),
+        }
+    }
     let skipped = cells.len() - todo.len();
     let next = AtomicUsize::new(0);
     let started = AtomicUsize::new(0);

@@ -280,3 +280,42 @@ set = ["data.builtin.samples=200", "optim.threads=2"]
         other => panic!("expected a cell error, got {other:?}"),
     }
 }
+
+#[test]
+fn finished_cells_of_another_spec_are_refused_and_a_report_without_its_digest_reruns() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = spec(dir.path());
+    let cells = spec.cells(Some(1), &[]).unwrap();
+    let out = dir.path().join("out");
+    let quiet = |_: &str| {};
+    run_cells(&cells[..1], &out, 1, None, &quiet).unwrap();
+    // The same cell with another learning rate: its finished run is not this cell's.
+    let changed = spec.cells(Some(1), &["optim.lr=0.5".into()]).unwrap();
+    let e = run_cells(&changed[..1], &out, 1, None, &quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("optim.lr = 0.001") && e.contains("0.5 now") && e.contains("another --out"),
+        "{e}"
+    );
+    // A sweep added over the same (dataset, method) folder.
+    let mut swept = SPEC.to_string();
+    swept.push_str("[sweep]\n\"objective.alpha\" = [0.1, 1.0]\n[select]\nmetric = \"val_loss\"\n");
+    let path = dir.path().join("swept.toml");
+    std::fs::write(&path, swept).unwrap();
+    let with_sweep = ExperimentSpec::load(&path)
+        .unwrap()
+        .cells(Some(1), &[])
+        .unwrap();
+    let e = run_cells(&with_sweep, &out, 1, None, &quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("without a [sweep]"), "{e}");
+    // A report whose digest was removed is not finished: the cell is trained again.
+    let report = cells[0].dir(&out).join("eval.json");
+    std::fs::remove_file(report.with_file_name("eval.json.crc32")).unwrap();
+    assert!(finished(&cells[0].dir(&out)).is_none());
+    let again = run_cells(&cells[..1], &out, 1, None, &quiet).unwrap();
+    assert_eq!((again.ran, again.skipped), (1, 0));
+    assert!(finished(&cells[0].dir(&out)).is_some());
+}

@@ -61,6 +61,7 @@ fn hand_report(method: &str, seed: u64, x: f64) -> EvalReport {
         per_modality: [("a".to_string(), alone.clone()), ("b".to_string(), alone)].into(),
         few_label: BTreeMap::new(),
         undefined_pairs: BTreeMap::new(),
+        dataset: None,
     }
 }
 
@@ -73,7 +74,7 @@ fn write(out: &Path, ds: &str, mut r: EvalReport) {
     let dir = dir.join(format!("seed-{}", r.seed));
     std::fs::create_dir_all(&dir).unwrap();
     r.run = dir.display().to_string();
-    std::fs::write(dir.join("eval.json"), serde_json::to_string(&r).unwrap()).unwrap();
+    unioma_experiments::evaluate::write_report(&dir, &r).unwrap();
 }
 
 fn csv_metrics(path: &Path) -> Vec<String> {

@@ -145,6 +145,10 @@ pub struct EvalReport {
     /// constant one.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub undefined_pairs: BTreeMap<String, String>,
+    /// The fingerprint of the dataset folder the run was trained on (`None` for the built-in
+    /// data): a grid rerun after the data changed refuses its finished cells.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<String>,
 }
 
 /// The probe scores of one representation (see [`EvalReport`] for each field's meaning).
@@ -226,15 +230,28 @@ pub fn write_report(dir: &Path, report: &EvalReport) -> Result<()> {
     Ok(())
 }
 
-/// Reads `dir/eval.json`: `None` when there is none; an error when it does not parse or does
-/// not match its digest. A report without a digest (written by hand or by an older unioma) is
-/// read as it is.
+/// Reads `dir/eval.json`: `None` when there is none; an error when it does not parse, does
+/// not match its digest or has none.
 pub fn read_report(dir: &Path) -> Result<Option<EvalReport>> {
     let path = dir.join(REPORT_FILE);
     if !path.exists() {
         return Ok(None);
     }
-    let bytes = unioma_io::digest::read_verified(&path)?.into_bytes();
+    // Every report this crate writes has its digest: one without it was written or edited by
+    // hand (deleting the digest would otherwise switch the check off).
+    let bytes = match unioma_io::digest::read_verified(&path)? {
+        unioma_io::digest::Verified::Checked(bytes) => bytes,
+        unioma_io::digest::Verified::NoDigest(_) => {
+            return Err(ExperimentError::io(
+                &path,
+                "reading",
+                format!(
+                    "its digest {} is missing: not a report as unioma writes it (edited, or its digest removed); run the cell again",
+                    unioma_io::digest::digest_path(&path).display()
+                ),
+            ))
+        }
+    };
     serde_json::from_slice(&bytes)
         .map(Some)
         .map_err(|e| ExperimentError::io(&path, "parsing", e))
@@ -330,6 +347,7 @@ fn evaluate_with(t: &Trainer, split: &str, extras: bool) -> Result<EvalReport> {
         per_modality,
         few_label,
         undefined_pairs: targets.undefined_pairs,
+        dataset: t.data.fingerprint.clone(),
     })
 }
 

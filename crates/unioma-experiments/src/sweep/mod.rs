@@ -225,6 +225,7 @@ pub fn points(sweep: &toml::Table, origin: &str) -> Result<Vec<SweepPoint>> {
             return Err(err("the list of values is empty".into()));
         }
         let mut seen = Vec::new();
+        let mut numbers: Vec<(f64, String)> = Vec::new();
         for v in list {
             if matches!(
                 v,
@@ -252,6 +253,18 @@ pub fn points(sweep: &toml::Table, origin: &str) -> Result<Vec<SweepPoint>> {
             }
             if seen.contains(&l) {
                 return Err(err(format!("`{l}` is listed twice")));
+            }
+            // `1` and `1.0` are one value under two labels: two folders of one config.
+            let number = match v {
+                toml::Value::Integer(i) => Some(*i as f64),
+                toml::Value::Float(f) => Some(*f),
+                _ => None,
+            };
+            if let Some(x) = number {
+                if let Some(other) = numbers.iter().find(|(y, _)| *y == x) {
+                    return Err(err(format!("`{l}` is listed twice (as `{}`)", other.1)));
+                }
+                numbers.push((x, l.clone()));
             }
             seen.push(l);
         }
@@ -326,6 +339,7 @@ mod tests {
             ("seed = [1, 2]", "grid sets"),
             ("\"data.dir\" = [\"a/b\"]", "folder"),
             ("\"objective.alpha\" = [1, 1]", "twice"),
+            ("\"objective.alpha\" = [1, 1.0]", "listed twice (as `1`)"),
             ("\"data.modalities\" = [[\"a\"]]", "numbers, strings"),
         ] {
             let t: toml::Table = text.parse().unwrap();
