@@ -82,9 +82,26 @@ pub fn kernel(a: KernelArgs) -> Result<(), CliError> {
         format!("the kernel of {n} samples of {}", a.input.display()),
         3 * 8 * n * n,
     )?;
+    // Options of one kernel given to another are refused, not ignored.
+    if a.kind != KindArg::Rbf && (a.gamma.is_some() || a.raw) {
+        return Err(CliError::Usage(
+            "--gamma and --raw apply to --kind rbf".into(),
+        ));
+    }
+    if a.kind == KindArg::Tck && (a.pool != 1 || a.encoder.is_some()) {
+        return Err(CliError::Usage(
+            "--pool and --encoder apply to features and images, not to --kind tck".into(),
+        ));
+    }
     let x = read_any(&a.input)?;
     let ndim = x.ndim();
     let input = a.input.display().to_string();
+    if a.pool != 1 && ndim == 2 {
+        return Err(CliError::Usage(format!(
+            "--pool {}: {input} holds features (N, D), not images to pool",
+            a.pool
+        )));
+    }
     let start = Instant::now();
     let mut described = String::from("series");
     let k = if a.kind == KindArg::Tck {

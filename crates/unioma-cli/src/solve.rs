@@ -188,11 +188,18 @@ pub fn gw(a: GwArgs) -> Result<(), CliError> {
         println!("{out}");
     } else {
         println!("GW = {:.12e}", r.value);
+        let cap = a.max_iter.unwrap_or(match a.solver {
+            SolverArg::Cg => GwOptions::default().max_iter,
+            _ => EntropicOptions::default().max_iter,
+        });
         println!(
             "{} iterations, {}, {:.3} ms ({}x{})",
             r.iterations,
             if r.converged {
                 "converged"
+            } else if r.iterations < cap && a.solver != SolverArg::Cg {
+                // The outer iterates settled; the last inner Sinkhorn solve did not.
+                "not converged: the plan settled but its last Sinkhorn solve hit its cap (a larger --epsilon helps)"
             } else {
                 "iteration cap reached"
             },

@@ -243,9 +243,22 @@ fn barycenter_in_range(
     for (index, inp) in inputs.iter().enumerate() {
         let checked = (|| {
             let (c, n) = validate::square_matrix("input structure", inp.c)?;
-            let p = validate::marginal("input marginal", inp.p, n, "its structure")?;
-            // Inputs are the second argument of GW(C, C_s).
-            opts.loss.check_domain(&[], 0, &c, n)?;
+            let p = validate::marginal("of the input", inp.p, n, "its structure")?;
+            // Inputs are the second argument of GW(C, C_s): named as the input, not as `C2`.
+            opts.loss.check_domain(&[], 0, &c, n).map_err(|e| match e {
+                OtError::KlDomain {
+                    requirement,
+                    index,
+                    value,
+                    ..
+                } => OtError::KlDomain {
+                    name: "the input structure",
+                    requirement,
+                    index,
+                    value,
+                },
+                other => other,
+            })?;
             Ok(Input { c, n, p })
         })();
         data.push(checked.map_err(|source| OtError::BarycenterInput {
