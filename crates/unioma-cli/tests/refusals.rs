@@ -355,6 +355,17 @@ fn the_hostile_sweep_ends_in_refusals_or_correct_results() {
     let cfg = std::fs::read_to_string(&cfg_path).unwrap();
     std::fs::write(&cfg_path, cfg.replace("embed_dim = 32", "embed_dim = 16")).unwrap();
     sw.case(&["eval", s(&run_dir)], Refused, "checkpoint", None);
+    // Edited so that the weights still fit (another objective): refused by the checkpoint's
+    // record of the config, for eval and for --resume alike.
+    let other = cfg.replace("name = \"pairwise+gw\"", "name = \"symile+gw\"");
+    assert_ne!(other, cfg);
+    std::fs::write(&cfg_path, &other).unwrap();
+    sw.case(
+        &["eval", s(&run_dir)],
+        Refused,
+        "not the config the run was trained with",
+        None,
+    );
     std::fs::write(&cfg_path, &cfg).unwrap();
     // The data regenerated with another seed: eval and --resume refuse the run.
     let joined = strs(&gen("1", true));

@@ -88,7 +88,7 @@ impl Trainer {
             restored
         } else {
             let mut fresh = TrainState::fresh(cfg.seed);
-            fresh.inputs = tck_checksums(&cfg, &data, out)?;
+            fresh.inputs = recorded_inputs(&cfg, &data, out)?;
             (fresh, model, optim)
         };
         let scalers = data
@@ -283,9 +283,14 @@ fn draw_model(cfg: &TrainConfig, data: &RunData, fuses: bool, target: &Device) -
 /// The key of the dataset's fingerprint among a checkpoint's recorded inputs.
 const DATASET_INPUT: &str = "dataset";
 
-/// What the run's weights depend on beyond its config: CRC-32 of its fitted TCK files (none
+/// The key of the config's CRC-32 among a checkpoint's recorded inputs: a `config.toml`
+/// edited after training (another objective whose weights still fit) is refused instead of
+/// evaluated or resumed under a name it was not trained with.
+const CONFIG_INPUT: &str = "config";
+
+/// What the run's weights depend on: CRC-32 of its config and of its fitted TCK files (none
 /// without the TCK) and the dataset folder's fingerprint (none for the built-in data).
-fn tck_checksums(
+fn recorded_inputs(
     cfg: &TrainConfig,
     data: &RunData,
     out: &Path,
@@ -298,6 +303,10 @@ fn tck_checksums(
     if let Some(f) = &data.fingerprint {
         sums.insert(DATASET_INPUT.to_string(), f.clone());
     }
+    sums.insert(
+        CONFIG_INPUT.to_string(),
+        unioma_io::digest::crc32_hex(cfg.to_toml().as_bytes()),
+    );
     Ok(sums)
 }
 
@@ -310,7 +319,7 @@ fn restore(
     model: Model,
     optim: ModuleOptimizer,
 ) -> Result<(TrainState, Model, ModuleOptimizer)> {
-    let tck_sums = tck_checksums(cfg, data, out)?;
+    let tck_sums = recorded_inputs(cfg, data, out)?;
     let (state, model, optim) = checkpoint::load(&out.join(checkpoint::FILE), model, optim)?;
     if let Some((name, sum)) = state
         .inputs
@@ -318,6 +327,15 @@ fn restore(
         .find(|(name, sum)| tck_sums.get(*name) != Some(*sum))
     {
         let now = tck_sums.get(name).map_or("missing", String::as_str);
+        if name == CONFIG_INPUT {
+            return Err(TrainError::invalid(
+                "config.toml",
+                format!(
+                    "{} is not the config the run was trained with (its checkpoint records CRC-32 {sum}, the config gives {now}): edited since; restore it, or train the run again",
+                    out.join("config.toml").display()
+                ),
+            ));
+        }
         if name == DATASET_INPUT {
             return Err(TrainError::invalid(
                 "data.dir",
