@@ -86,7 +86,8 @@ fn select_on_validation(
     for f in found {
         let val = f.report.validation.as_ref().ok_or_else(|| {
             ExperimentError::spec(
-                f.report.run.clone(),
+                // The folder read, not the one the cell was first written in (`run`).
+                f.dir.display().to_string(),
                 "a sweep cell without validation scores (its eval.json was written without them): delete it and run the grid again",
             )
         })?;
