@@ -401,7 +401,7 @@ fn first_difference(
 }
 
 /// Refuses a finished cell whose run does not belong to the grid as it is now: trained with
-/// another config (the spec, `--set` or `--seeds` changed since) or on another version of its
+/// another config (the spec or `--set` changed since) or on another version of its
 /// dataset (`fingerprints`: each data folder's now). Its results would be reported under the
 /// new spec.
 fn check_finished(
