@@ -7,15 +7,17 @@ use unioma_train::objectives::Registry;
 
 use super::numbers::mean_std;
 
-/// Two-sided paired t-test p-value of the differences `d` (NaN with fewer than 2 pairs;
-/// 1 or 0 when every difference is equal).
+/// Two-sided paired t-test p-value of the differences `d` (NaN with fewer than 2 pairs; 1
+/// when every difference is 0; NaN when every difference is the same other value: the t
+/// statistic is undefined, and a p of 0 would claim certainty that two seeds, say, whose
+/// scores moved by the same quantum do not give).
 pub fn paired_p(d: &[f64]) -> f64 {
     if d.len() < 2 {
         return f64::NAN;
     }
     let (m, s) = mean_std(d);
     if s == 0.0 {
-        return if m == 0.0 { 1.0 } else { 0.0 };
+        return if m == 0.0 { 1.0 } else { f64::NAN };
     }
     let t = m / (s / (d.len() as f64).sqrt());
     let dist = StudentsT::new(0.0, 1.0, (d.len() - 1) as f64).expect("valid degrees of freedom");
@@ -67,6 +69,7 @@ mod tests {
         assert!((paired_p(&[1.0, 2.0, 3.0]) - 0.07418).abs() < 1e-4);
         assert!(paired_p(&[1.0]).is_nan());
         assert_eq!(paired_p(&[0.0, 0.0]), 1.0);
+        assert!(paired_p(&[3.571, 3.571]).is_nan());
     }
 
     #[test]
