@@ -224,6 +224,16 @@ pub fn points(sweep: &toml::Table, origin: &str) -> Result<Vec<SweepPoint>> {
         if list.is_empty() {
             return Err(err("the list of values is empty".into()));
         }
+        // A key the config does not have, or a section given a value, is named here rather
+        // than by the grid's own overrides later.
+        if let Some(first) = list.first() {
+            unioma_train::TrainConfig::from_toml_with_overrides(
+                "",
+                origin,
+                &[format!("{key}={first}")],
+            )
+            .map_err(|e| err(format!("not a config key that takes `{first}`: {e}")))?;
+        }
         let mut seen = Vec::new();
         let mut numbers: Vec<(f64, String)> = Vec::new();
         for v in list {
@@ -340,6 +350,7 @@ mod tests {
             ("\"data.dir\" = [\"a/b\"]", "folder"),
             ("\"objective.alpha\" = [1, 1]", "twice"),
             ("\"objective.alpha\" = [1, 1.0]", "listed twice (as `1`)"),
+            ("\"objective\" = [1]", "not a config key"),
             ("\"data.modalities\" = [[\"a\"]]", "numbers, strings"),
         ] {
             let t: toml::Table = text.parse().unwrap();
