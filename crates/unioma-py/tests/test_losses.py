@@ -159,6 +159,8 @@ def test_bad_values_are_refused_by_name():
             losses.gram(zs, S, anchor=anchor)
         with pytest.raises(ValueError, match="anchor must be a modality index"):
             losses.triangle(zs, S, anchor=anchor)
+    # A numpy integer is an index like any other.
+    close(losses.gram(zs, S, anchor=np.int64(1)), float(losses.gram(zs, S, anchor=1)))
     with pytest.raises(ValueError, match="eps must be finite"):
         losses.gram_volumes(zs[0], zs[1:], eps=-1.0)
     with pytest.raises(ValueError, match="permutations"):

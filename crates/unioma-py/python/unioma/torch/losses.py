@@ -13,6 +13,7 @@ TRIANGLE `1 / tau`). Each function returns a scalar tensor in the graph.
 from __future__ import annotations
 
 import math
+import numbers
 from typing import List, Optional, Sequence
 
 import numpy as np
@@ -73,9 +74,9 @@ def _positive(x, name: str, dtype: torch.dtype = torch.float64) -> None:
 
 
 def _anchor(anchor, m: int, what: str) -> int:
-    if isinstance(anchor, bool) or not isinstance(anchor, int) or not 0 <= anchor < m:
+    if isinstance(anchor, bool) or not isinstance(anchor, numbers.Integral) or not 0 <= anchor < m:
         raise ValueError(f"{what}: anchor must be a modality index in 0..{m - 1}, got {anchor!r}")
-    return anchor
+    return int(anchor)
 
 
 def _sce(logits: torch.Tensor, smoothing: float = 0.0) -> torch.Tensor:
