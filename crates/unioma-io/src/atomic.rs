@@ -61,16 +61,17 @@ pub fn temp_path(path: &Path) -> PathBuf {
     ))
 }
 
-/// Writes `path` atomically; `write` streams the contents.
-pub fn write_atomic_with(
+/// `path`'s contents written by `write` to its temporary file, flushed and synced: what is
+/// left is the rename (the guard removes the temporary file if that never happens).
+fn stage(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
-) -> Result<()> {
+) -> Result<TempGuard> {
     let tmp = temp_path(path);
     let file =
         File::create(&tmp).map_err(|e| IoError::io(path, "create a temporary file for", e))?;
     let guard = TempGuard {
-        path: tmp.clone(),
+        path: tmp,
         armed: true,
     };
     let mut w = BufWriter::new(file);
@@ -78,10 +79,22 @@ pub fn write_atomic_with(
         .and_then(|()| w.flush())
         .and_then(|()| w.get_ref().sync_all())
         .map_err(|e| IoError::io(path, "write", e))?;
-    drop(w);
-    std::fs::rename(&tmp, path).map_err(|e| IoError::io(path, "rename into", e))?;
+    Ok(guard)
+}
+
+/// Renames a staged file over `path`.
+fn commit(path: &Path, guard: TempGuard) -> Result<()> {
+    std::fs::rename(&guard.path, path).map_err(|e| IoError::io(path, "rename into", e))?;
     guard.keep();
     Ok(())
+}
+
+/// Writes `path` atomically; `write` streams the contents.
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<()> {
+    commit(path, stage(path, write)?)
 }
 
 /// [`write_atomic_with`] for bytes in memory.
@@ -104,25 +117,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// assert_eq!(std::fs::read(&a).unwrap(), b"1");
 /// ```
 pub fn write_atomic_group(files: &[(&Path, &[u8])]) -> Result<()> {
-    let mut staged = Vec::with_capacity(files.len());
-    for &(path, bytes) in files {
-        let tmp = temp_path(path);
-        let file =
-            File::create(&tmp).map_err(|e| IoError::io(path, "create a temporary file for", e))?;
-        let guard = TempGuard {
-            path: tmp.clone(),
-            armed: true,
-        };
-        let mut w = BufWriter::new(file);
-        w.write_all(bytes)
-            .and_then(|()| w.flush())
-            .and_then(|()| w.get_ref().sync_all())
-            .map_err(|e| IoError::io(path, "write", e))?;
-        staged.push((path, tmp, guard));
-    }
-    for (path, tmp, guard) in staged {
-        std::fs::rename(&tmp, path).map_err(|e| IoError::io(path, "rename into", e))?;
-        guard.keep();
+    let staged = files
+        .iter()
+        .map(|&(path, bytes)| Ok((path, stage(path, |w| w.write_all(bytes))?)))
+        .collect::<Result<Vec<_>>>()?;
+    for (path, guard) in staged {
+        commit(path, guard)?;
     }
     Ok(())
 }
