@@ -81,6 +81,17 @@ fn check_solve_memory(what: &str, n1: usize, n2: usize) -> PyResult<()> {
     )
 }
 
+/// A barycenter of `size` points of the structures `cs`: the barycenter and its buffers, each
+/// input's plan and its solve's buffers.
+fn check_barycenter_memory(what: &str, size: usize, cs: &[Input<'_, Ix2>]) -> PyResult<()> {
+    let largest = cs.iter().map(|c| c.view().nrows()).max().unwrap_or(0) as u128;
+    let (size, count) = (size as u128, cs.len() as u128);
+    check_memory(
+        || format!("{what} of size {size} of {count} structures"),
+        (size * size * 4 + count * 8 * size * largest).saturating_mul(8),
+    )
+}
+
 /// `count` square arrays of side `n`.
 fn check_square_memory(what: &str, n: usize, count: usize) -> PyResult<()> {
     let bytes = unioma_io::budget::array_bytes(&[n, n, count], 8);
@@ -635,13 +646,7 @@ fn barycenter<'py>(
     bool,
 )> {
     let cs: Vec<Input<'py, Ix2>> = inputs("Cs", &cs)?;
-    let largest = cs.iter().map(|c| c.view().nrows()).max().unwrap_or(0);
-    // The barycenter, each input's plan and its solve's buffers.
-    check_memory(
-        || format!("a barycenter of size {size} of {} structures", cs.len()),
-        (size as u128 * size as u128 * 4 + cs.len() as u128 * 8 * size as u128 * largest as u128)
-            .saturating_mul(8),
-    )?;
+    check_barycenter_memory("a barycenter", size, &cs)?;
     let ps = marginals(ps.as_deref(), cs.len())?;
     let init = opt_input::<Ix2>("init_C", init)?;
     let inputs: Vec<BarycenterInput<'_>> = cs
@@ -742,20 +747,7 @@ fn fgw_barycenter<'py>(
     let ps = marginals(ps.as_deref(), cs.len())?;
     let p = opt_input::<Ix1>("p", p)?;
     let (c0, x0) = (input2("init_C", init_c)?, input2("init_X", init_x)?);
-    let (size, largest) = (
-        c0.view().nrows(),
-        cs.iter().map(|c| c.view().nrows()).max().unwrap_or(0),
-    );
-    check_memory(
-        || {
-            format!(
-                "a fused barycenter of size {size} of {} structures",
-                cs.len()
-            )
-        },
-        (size as u128 * size as u128 * 4 + cs.len() as u128 * 8 * size as u128 * largest as u128)
-            .saturating_mul(8),
-    )?;
+    check_barycenter_memory("a fused barycenter", c0.view().nrows(), &cs)?;
     let inputs: Vec<unioma_ot::FusedInput<'_>> = cs
         .iter()
         .zip(&ys)
