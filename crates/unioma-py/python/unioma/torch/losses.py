@@ -111,6 +111,11 @@ def pairwise(zs: Sequence[torch.Tensor], scale, reduction: str = "sum") -> torch
     """Pairwise (CMC, full graph): `sum_{a<b} CLIP(a, b)` (`reduction="mean"`: the mean)."""
     _check(zs, "pairwise")
     _positive(scale, "scale", zs[0].dtype)
+    return _pairwise(zs, scale, reduction)
+
+
+def _pairwise(zs: Sequence[torch.Tensor], scale, reduction: str) -> torch.Tensor:
+    """`pairwise` on checked embeddings."""
     if reduction not in ("sum", "mean"):
         raise ValueError(f"unknown reduction '{reduction}' (expected 'sum' or 'mean')")
     pairs = [(a, b) for a in range(len(zs)) for b in range(a + 1, len(zs))]
@@ -276,6 +281,7 @@ def pairwise_ot(zs: Sequence[torch.Tensor], scale, epsilon: float = 0.05, weight
     `C_ab = 1 - cos(z^a_i, z^b_j)` and `T_ab` its entropic plan (uniform marginals, `epsilon`,
     log-domain Sinkhorn in Rust, held fixed)."""
     _check(zs, "pairwise_ot")
+    _positive(scale, "scale", zs[0].dtype)
     if not (epsilon > 0 and math.isfinite(epsilon)):
         raise ValueError(f"epsilon must be positive, got {epsilon}")
     if not (weight >= 0 and math.isfinite(weight)):
@@ -286,4 +292,4 @@ def pairwise_ot(zs: Sequence[torch.Tensor], scale, epsilon: float = 0.05, weight
             cost = 1 - _unit(zs[a]) @ _unit(zs[b]).T
             plan, _, _ = _unioma.entropic_plan(cost.detach().to("cpu", torch.float64).numpy(), float(epsilon))
             r = r + (torch.as_tensor(np.asarray(plan), dtype=cost.dtype, device=cost.device) * cost).sum()
-    return pairwise(zs, scale, reduction) + weight * r
+    return _pairwise(zs, scale, reduction) + weight * r

@@ -484,7 +484,7 @@ class UniOMA(torch.nn.Module):
                 structural = structural + self.lambda_temperature * neg_entropy.to(device=device, dtype=dtype)
             weighted = float((lam_values * d_values).sum())
 
-        alpha_eff = self._alpha_for(lc_value, weighted, size, group)
+        alpha_eff, first = self._alpha_for(lc_value, weighted, size, group)
         total = alpha_eff * weighted + lc_value
         if not (math.isfinite(total) and abs(total) <= torch.finfo(embeddings[0].dtype).max):
             raise ValueError(
@@ -492,7 +492,7 @@ class UniOMA(torch.nn.Module):
                 f"alpha {alpha_eff} x GW term {weighted}"
             )
         # The first training step fixes the relative alpha (once the loss is known to be good).
-        if self.alpha_scale == "relative" and self.training and not math.isfinite(float(self.alpha_eff)):
+        if first and self.training:
             self.alpha_eff.fill_(alpha_eff)
         loss = structural * alpha_eff
         loss = loss + (lc if isinstance(lc, torch.Tensor) else lc_value)
@@ -527,12 +527,14 @@ class UniOMA(torch.nn.Module):
         dtype = embeddings[0].dtype
         return torch.stack([x.to(dtype) for x in ds]), plans
 
-    def _alpha_for(self, lc: float, weighted: float, size: int, group: Any) -> float:
+    def _alpha_for(self, lc: float, weighted: float, size: int, group: Any) -> Tuple[float, bool]:
+        """The alpha the term is weighed with, and whether it is the relative alpha computed
+        now (the first step's, which the caller stores)."""
         if self.alpha_scale == "absolute":
-            return self.alpha
+            return self.alpha, False
         a = float(self.alpha_eff)
         if math.isfinite(a):
-            return a
+            return a, False
         if size > 1:
             t = torch.tensor([lc], dtype=torch.float64, device=distributed.collective_device(group))
             torch.distributed.all_reduce(t, group=group)
@@ -548,7 +550,7 @@ class UniOMA(torch.nn.Module):
                 f"the relative alpha is not finite: alpha {self.alpha} x contrastive {lc} / "
                 f"GW term {weighted} = {a}; rescale the contrastive loss or use alpha_scale='absolute'"
             )
-        return a
+        return a, True
 
     def _lambda_step(self, alpha_eff: float):
         def step(grad: torch.Tensor) -> None:
