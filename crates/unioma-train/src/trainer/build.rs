@@ -197,15 +197,13 @@ fn prepare_folder(
             path: checkpoint_path,
         });
     }
-    if resume {
+    let saved = || -> Result<TrainConfig> {
         let text = unioma_io::read_bounded_to_string(&config_path)?;
-        let saved = TrainConfig::from_toml_with_registry(
-            &text,
-            &config_path.display().to_string(),
-            &[],
-            registry,
-        )?;
-        if &saved != cfg {
+        let name = config_path.display().to_string();
+        TrainConfig::from_toml_with_registry(&text, &name, &[], registry)
+    };
+    if resume {
+        if &saved()? != cfg {
             return Err(TrainError::invalid(
                 "--resume",
                 "the config differs from the one the run was started with; resume with the same config and --set values",
@@ -219,14 +217,7 @@ fn prepare_folder(
         // first, so that a failure before this run's first checkpoint never leaves them beside
         // a config they were not made with (a resume or an evaluation would take them for
         // this run's). A rerun of the same config keeps them until its own replace them.
-        let same = config_path.exists()
-            && unioma_io::read_bounded_to_string(&config_path)
-                .ok()
-                .and_then(|text| {
-                    let name = config_path.display().to_string();
-                    TrainConfig::from_toml_with_registry(&text, &name, &[], registry).ok()
-                })
-                .is_some_and(|saved| &saved == cfg);
+        let same = config_path.exists() && saved().is_ok_and(|saved| &saved == cfg);
         if !same {
             for name in RUN_OUTPUTS {
                 remove_if_present(&out.join(name))?;
